@@ -1,0 +1,5 @@
+"""armplan driver package."""
+
+import logging
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())

@@ -1,0 +1,268 @@
+"""Typed errors of armplan, each carrying the data a caller needs.
+
+Every error has a stable ``code`` that the transport edge maps to an error
+reply, and ``detail()`` with the error's data as plain JSON values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = [
+    "ApproachNotInPlane",
+    "ArmplanError",
+    "BeyondJointLimits",
+    "CellOutOfGrid",
+    "ConfigError",
+    "InvalidInput",
+    "NoSolutionFound",
+    "OutOfReach",
+    "StartInCollision",
+    "GoalInCollision",
+    "CollisionNotResolved",
+    "TimingFailed",
+]
+
+
+class ArmplanError(Exception):
+    """Base class of every error armplan raises on purpose."""
+
+    code: str = "error"
+
+    def detail(self) -> dict[str, Any]:
+        """The error's data as JSON values (overridden where there is data)."""
+        return {}
+
+
+class ConfigError(ArmplanError):
+    """A robot, scene or service file is malformed.
+
+    Attributes:
+        file: The file.
+        key: Dotted path of the offending key (``joints[2].lower_rad``).
+        reason: What is wrong with it.
+    """
+
+    code = "bad_config"
+
+    def __init__(self, file: str, key: str, reason: str) -> None:
+        self.file, self.key, self.reason = file, key, reason
+        super().__init__(f"{file}: {key}: {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"file": self.file, "key": self.key, "reason": self.reason}
+
+
+class InvalidInput(ArmplanError, ValueError):
+    """A request value is malformed: wrong shape, NaN, inf or wrong type.
+
+    Attributes:
+        name: Which input.
+        reason: What is wrong with it.
+    """
+
+    code = "invalid_input"
+
+    def __init__(self, name: str, reason: str) -> None:
+        self.name, self.reason = name, reason
+        super().__init__(f"{name}: {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"name": self.name, "reason": self.reason}
+
+
+class CellOutOfGrid(InvalidInput):
+    """A grid cell outside the table."""
+
+    code = "cell_out_of_grid"
+
+    def __init__(self, cell: Sequence[int], rows: int, cols: int) -> None:
+        self.cell, self.rows, self.cols = tuple(cell), rows, cols
+        super().__init__("cell", f"{self.cell} is outside 1..{rows} x 1..{cols}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"cell": list(self.cell), "rows": self.rows, "cols": self.cols}
+
+
+class OutOfReach(ArmplanError):
+    """The target position is farther or nearer than the arm can reach.
+
+    Attributes:
+        position: Target tool position in the base frame [m].
+        wrist_distance: Distance from the shoulder to the wrist centre [m].
+        reach_min: Smallest reachable wrist distance [m].
+        reach_max: Largest reachable wrist distance [m].
+    """
+
+    code = "out_of_reach"
+
+    def __init__(
+        self,
+        position: Sequence[float],
+        wrist_distance: float,
+        reach_min: float,
+        reach_max: float,
+    ) -> None:
+        self.position = [float(v) for v in position]
+        self.wrist_distance = float(wrist_distance)
+        self.reach_min, self.reach_max = float(reach_min), float(reach_max)
+        side = "too far" if wrist_distance > reach_max else "too close"
+        super().__init__(
+            f"target {self.position} is {side}: wrist at {wrist_distance:.4f} m "
+            f"from the shoulder, reach is [{reach_min:.4f}, {reach_max:.4f}] m"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {
+            "position": self.position,
+            "wrist_distance_m": self.wrist_distance,
+            "reach_min_m": self.reach_min,
+            "reach_max_m": self.reach_max,
+        }
+
+
+class ApproachNotInPlane(ArmplanError):
+    """The tool's approach axis leaves the arm's vertical plane.
+
+    A 5-DOF arm keeps its tool axis in the vertical plane through the base
+    axis and the tool position, so such an orientation cannot be produced.
+
+    Attributes:
+        position: Target tool position [m].
+        approach: Target tool z axis (unit vector).
+        out_of_plane: Component of the approach normal to the plane.
+    """
+
+    code = "approach_not_in_plane"
+
+    def __init__(
+        self, position: Sequence[float], approach: Sequence[float], out_of_plane: float
+    ) -> None:
+        self.position = [float(v) for v in position]
+        self.approach = [float(v) for v in approach]
+        self.out_of_plane = float(out_of_plane)
+        super().__init__(
+            f"approach {self.approach} at {self.position} leaves the arm's vertical "
+            f"plane by {out_of_plane:.3g}: a 5-DOF arm cannot produce it"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {
+            "position": self.position,
+            "approach": self.approach,
+            "out_of_plane": self.out_of_plane,
+        }
+
+
+class BeyondJointLimits(ArmplanError):
+    """Every branch that reaches the target violates some joint limit.
+
+    Attributes:
+        joint: Name of the violated joint of the branch nearest to its limits.
+        value: That joint's value [rad].
+        lower: Its lower limit [rad].
+        upper: Its upper limit [rad].
+        branches: Number of branches tried.
+    """
+
+    code = "beyond_joint_limits"
+
+    def __init__(
+        self, joint: str, value: float, lower: float, upper: float, branches: int = 1
+    ) -> None:
+        self.joint, self.value = joint, float(value)
+        self.lower, self.upper, self.branches = float(lower), float(upper), branches
+        super().__init__(
+            f"joint {joint} = {value:.4f} rad is outside [{lower:.4f}, {upper:.4f}] "
+            f"(best of {branches} branches)"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {
+            "joint": self.joint,
+            "value_rad": self.value,
+            "lower_rad": self.lower,
+            "upper_rad": self.upper,
+            "branches": self.branches,
+        }
+
+
+class _ContactError(ArmplanError):
+    """A state or motion in contact: which link touched which object."""
+
+    def __init__(self, what: str, link: str, obj: str, distance_m: float) -> None:
+        self.link, self.obj, self.distance_m = link, obj, float(distance_m)
+        super().__init__(
+            f"{what}: {link} is {distance_m * 1e3:.1f} mm from {obj} "
+            "(below the clearance margin)"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {"link": self.link, "object": self.obj, "distance_m": self.distance_m}
+
+
+class StartInCollision(_ContactError):
+    """The start configuration is in collision."""
+
+    code = "start_in_collision"
+
+    def __init__(self, link: str, obj: str, distance_m: float) -> None:
+        super().__init__("start in collision", link, obj, distance_m)
+
+
+class GoalInCollision(_ContactError):
+    """Every goal configuration is in collision."""
+
+    code = "goal_in_collision"
+
+    def __init__(self, link: str, obj: str, distance_m: float) -> None:
+        super().__init__("goal in collision", link, obj, distance_m)
+
+
+class CollisionNotResolved(_ContactError):
+    """The verified trajectory still touches the world after every re-solve.
+
+    Attributes:
+        t: Time of the first contact along the path (normalised 0..1).
+    """
+
+    code = "collision"
+
+    def __init__(self, link: str, obj: str, distance_m: float, s: float) -> None:
+        self.s = float(s)
+        super().__init__(f"contact at path parameter {s:.3f}", link, obj, distance_m)
+
+    def detail(self) -> dict[str, Any]:
+        return {**super().detail(), "s": self.s}
+
+
+class NoSolutionFound(ArmplanError):
+    """The optimizer found no feasible trajectory from any seed.
+
+    Attributes:
+        reason: The solver's last status.
+        seeds: Number of seeds tried.
+    """
+
+    code = "no_solution"
+
+    def __init__(self, reason: str, seeds: int) -> None:
+        self.reason, self.seeds = reason, seeds
+        super().__init__(f"no feasible trajectory from {seeds} seeds: {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason, "seeds": self.seeds}
+
+
+class TimingFailed(ArmplanError):
+    """Time parameterization failed or produced a trajectory over a limit."""
+
+    code = "timing_failed"
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"time parameterization failed: {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason}

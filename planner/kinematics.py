@@ -1,0 +1,213 @@
+"""Forward kinematics from the DH table, one code path for numpy and CasADi.
+
+A transform is held as a 3x4 nested list of entries (the last row is always
+0 0 0 1). Entries are Python floats where the DH table makes them constant,
+and numpy arrays (batched over configurations) or CasADi expressions where
+they depend on q. The same :func:`frame_chain` therefore gives the batched
+numeric FK and the symbolic FK the optimizer differentiates; Pinocchio is
+built from the same constant DH factors in :mod:`planner.pinocchio_model`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from planner.model import Robot
+
+__all__ = [
+    "dh_constant",
+    "fk",
+    "fk_casadi",
+    "frame_chain",
+    "frames",
+    "frames_casadi",
+    "tool_down_rotation",
+]
+
+Entry = Any  # float | np.ndarray | casadi.SX | casadi.MX
+Transform = list[list[Entry]]
+
+
+def _exact(value: float) -> float:
+    """Snap cos/sin of the DH angles to exact 0 and ±1 (cos(pi/2) = 6e-17)."""
+    for exact in (0.0, 1.0, -1.0):
+        if abs(value - exact) < 1e-15:
+            return exact
+    return value
+
+
+def _mul(x: Entry, y: Entry) -> Entry:
+    """Entry product that keeps constant zeros and ones out of expressions."""
+    if isinstance(x, float):
+        if x == 0.0:
+            return 0.0
+        if x == 1.0:
+            return y
+    if isinstance(y, float):
+        if y == 0.0:
+            return 0.0
+        if y == 1.0:
+            return x
+    return x * y
+
+
+def _add(x: Entry, y: Entry) -> Entry:
+    if isinstance(x, float) and x == 0.0:
+        return y
+    if isinstance(y, float) and y == 0.0:
+        return x
+    return x + y
+
+
+def _compose(a: Transform, b: Transform) -> Transform:
+    """The product a @ b of two homogeneous transforms."""
+    out: Transform = []
+    for row in range(3):
+        entries = []
+        for col in range(4):
+            total: Entry = a[row][3] if col == 3 else 0.0
+            for k in range(3):
+                total = _add(total, _mul(a[row][k], b[k][col]))
+            entries.append(total)
+        out.append(entries)
+    return out
+
+
+def dh_constant(a_m: float, alpha_rad: float, d_m: float) -> Transform:
+    """RotX(alpha) TransX(a) TransZ(d): the joint placement of a DH row.
+
+    A modified DH row is RotX(alpha) TransX(a) RotZ(theta) TransZ(d), and
+    RotZ(theta) commutes with TransZ(d), so the row is this constant
+    placement followed by the joint's rotation about its z axis.
+    """
+    ca, sa = _exact(math.cos(alpha_rad)), _exact(math.sin(alpha_rad))
+    return [
+        [1.0, 0.0, 0.0, float(a_m)],
+        [0.0, ca, -sa, _exact(-sa * d_m)],
+        [0.0, sa, ca, _exact(ca * d_m)],
+    ]
+
+
+def _rot_z(c: Entry, s: Entry) -> Transform:
+    return [[c, _mul(-1.0, s), 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]
+
+
+def _trans_z(z_m: float) -> Transform:
+    return [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, float(z_m)]]
+
+
+def frame_chain(
+    robot: Robot, cos_q: Sequence[Entry], sin_q: Sequence[Entry]
+) -> list[Transform]:
+    """Frames of the chain in the base-plate frame, for any entry type.
+
+    Args:
+        robot: The arm.
+        cos_q: cos(q_i) per joint (floats, arrays or CasADi expressions).
+        sin_q: sin(q_i) per joint.
+
+    Returns:
+        dof + 2 transforms: the base plate (identity), each joint's frame
+        1..dof, and the tool tip.
+    """
+    current = _trans_z(0.0)
+    out = [current]
+    current = _trans_z(robot.base_z_m)
+    for joint, c, s in zip(robot.joints, cos_q, sin_q, strict=True):
+        current = _compose(current, dh_constant(joint.a_m, joint.alpha_rad, joint.d_m))
+        current = _compose(current, _rot_z(c, s))
+        out.append(current)
+    out.append(_compose(current, _trans_z(robot.tool_z_m)))
+    return out
+
+
+def _to_numpy(transform: Transform, shape: tuple[int, ...]) -> np.ndarray:
+    out = np.zeros((*shape, 4, 4))
+    for row in range(3):
+        for col in range(4):
+            out[..., row, col] = transform[row][col]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _q_array(robot: Robot, q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (robot.dof,):
+        raise ValueError(f"q must have shape (..., {robot.dof}), got {q.shape}")
+    return q
+
+
+def frames(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """All frames of the chain, batched.
+
+    Args:
+        q: Configurations, shape (..., dof) [rad].
+
+    Returns:
+        Shape (..., dof + 2, 4, 4): base plate, joint frames 1..dof, tool.
+    """
+    q = _q_array(robot, q)
+    chain = frame_chain(robot, list(np.moveaxis(np.cos(q), -1, 0)),
+                        list(np.moveaxis(np.sin(q), -1, 0)))
+    return np.stack([_to_numpy(t, q.shape[:-1]) for t in chain], axis=-3)
+
+
+def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Tool pose in the base-plate frame, batched.
+
+    Args:
+        q: Configurations, shape (..., dof) [rad].
+
+    Returns:
+        Homogeneous transforms, shape (..., 4, 4).
+    """
+    q = _q_array(robot, q)
+    chain = frame_chain(robot, list(np.moveaxis(np.cos(q), -1, 0)),
+                        list(np.moveaxis(np.sin(q), -1, 0)))
+    return _to_numpy(chain[-1], q.shape[:-1])
+
+
+def _casadi_matrix(transform: Transform) -> Any:
+    import casadi as ca
+
+    rows = [ca.horzcat(*row) for row in transform]
+    return ca.vertcat(*rows, ca.horzcat(0.0, 0.0, 0.0, 1.0))
+
+
+def frames_casadi(robot: Robot, q: Any) -> list[Any]:
+    """All frames of the chain as CasADi 4x4 expressions of ``q`` (SX or MX)."""
+    import casadi as ca
+
+    cos_q = [ca.cos(q[i]) for i in range(robot.dof)]
+    sin_q = [ca.sin(q[i]) for i in range(robot.dof)]
+    return [_casadi_matrix(t) for t in frame_chain(robot, cos_q, sin_q)]
+
+
+def fk_casadi(robot: Robot) -> Callable[..., Any]:
+    """A CasADi Function ``q (dof) -> T (4x4)`` of the tool pose."""
+    import casadi as ca
+
+    q = ca.SX.sym("q", robot.dof)
+    return ca.Function("fk", [q], [frames_casadi(robot, q)[-1]], ["q"], ["T"])
+
+
+def tool_down_rotation(yaw_rad: np.ndarray | float) -> np.ndarray:
+    """Rotation of a pointing-down tool whose x axis has the given yaw.
+
+    Args:
+        yaw_rad: Yaw about world z of the tool x axis, shape (...) [rad].
+
+    Returns:
+        Rotation matrices, shape (..., 3, 3): Rz(yaw) @ diag(1, -1, -1).
+    """
+    yaw = np.asarray(yaw_rad, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.zeros((*yaw.shape, 3, 3))
+    out[..., 0, 0], out[..., 0, 1] = c, s
+    out[..., 1, 0], out[..., 1, 1] = s, -c
+    out[..., 2, 2] = -1.0
+    return out

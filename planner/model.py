@@ -1,0 +1,293 @@
+"""The robot as data: DH table, limits, servo calibration, collision capsules.
+
+Loaded once from a robot TOML file into frozen, validated dataclasses. All
+values are SI (m, rad, s, kg); servo ticks appear only in the calibration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner._toml import Table, load_toml
+from planner.exceptions import InvalidInput
+
+__all__ = [
+    "CollisionCapsule",
+    "Gripper",
+    "Joint",
+    "Robot",
+    "ServoBus",
+    "load_robot",
+    "validate_configuration",
+]
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One revolute joint: its modified-DH row, limits and servo calibration.
+
+    The DH row is (a_{i-1}, alpha_{i-1}, d_i, theta_i = q_i). Ticks follow
+    ``tick = tick_offset + tick_sign * q * ticks_per_rev / (2 pi)``.
+    """
+
+    name: str
+    a_m: float
+    alpha_rad: float
+    d_m: float
+    lower_rad: float
+    upper_rad: float
+    velocity_rad_s: float
+    acceleration_rad_s2: float
+    jerk_rad_s3: float
+    servo_id: int
+    tick_offset: int
+    tick_sign: int
+    tick_min: int
+    tick_max: int
+    mass_kg: float
+    com_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ServoBus:
+    """Facts of the servo model and the bus."""
+
+    model_number: int
+    protocol: float
+    baud_rate: int
+    ticks_per_rev: int
+    stall_torque_nm: float
+    no_load_speed_rad_s: float
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """The gripper servo: its id, open and closed ticks, actuation time."""
+
+    servo_id: int
+    open_tick: int
+    closed_tick: int
+    actuation_time_s: float
+
+
+@dataclass(frozen=True)
+class CollisionCapsule:
+    """A capsule between two points of a joint frame (0 = the base plate)."""
+
+    name: str
+    frame: int
+    from_m: tuple[float, float, float]
+    to_m: tuple[float, float, float]
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A serial arm described by modified DH, with its servos and geometry."""
+
+    name: str
+    base_z_m: float
+    tool_z_m: float
+    joints: tuple[Joint, ...]
+    home_rad: tuple[float, ...]
+    servo: ServoBus
+    gripper: Gripper
+    collision: tuple[CollisionCapsule, ...]
+    source: str = "<memory>"
+
+    @property
+    def dof(self) -> int:
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [joint.name for joint in self.joints]
+
+    @property
+    def rad_per_tick(self) -> float:
+        return 2.0 * math.pi / self.servo.ticks_per_rev
+
+    @property
+    def q_home(self) -> np.ndarray:
+        """Home configuration, shape (dof,) [rad]."""
+        return np.array(self.home_rad)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Effective lower limits, shape (dof,) [rad]: joint ∩ tick limits."""
+        return np.array([_effective_limits(j, self.rad_per_tick)[0] for j in self.joints])
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Effective upper limits, shape (dof,) [rad]: joint ∩ tick limits."""
+        return np.array([_effective_limits(j, self.rad_per_tick)[1] for j in self.joints])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array([j.velocity_rad_s for j in self.joints])
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        return np.array([j.acceleration_rad_s2 for j in self.joints])
+
+    @property
+    def jerk(self) -> np.ndarray:
+        return np.array([j.jerk_rad_s3 for j in self.joints])
+
+    def with_tool(self, tool_z_m: float) -> Robot:
+        """A copy with another tool length (the report's 0.099 m, say)."""
+        return Robot(**{**self.__dict__, "tool_z_m": float(tool_z_m)})
+
+    def to_ticks(self, q_rad: np.ndarray) -> np.ndarray:
+        """Joint angles, shape (..., dof) [rad], to servo ticks (rounded)."""
+        offset = np.array([j.tick_offset for j in self.joints])
+        sign = np.array([j.tick_sign for j in self.joints])
+        return np.rint(offset + sign * np.asarray(q_rad) / self.rad_per_tick).astype(int)
+
+    def from_ticks(self, ticks: np.ndarray) -> np.ndarray:
+        """Servo ticks, shape (..., dof), to joint angles [rad]."""
+        offset = np.array([j.tick_offset for j in self.joints])
+        sign = np.array([j.tick_sign for j in self.joints])
+        return (np.asarray(ticks, dtype=float) - offset) * sign * self.rad_per_tick
+
+
+def _effective_limits(joint: Joint, rad_per_tick: float) -> tuple[float, float]:
+    ends = [
+        (joint.tick_min - joint.tick_offset) * joint.tick_sign * rad_per_tick,
+        (joint.tick_max - joint.tick_offset) * joint.tick_sign * rad_per_tick,
+    ]
+    return max(joint.lower_rad, min(ends)), min(joint.upper_rad, max(ends))
+
+
+def validate_configuration(robot: Robot, q: object, name: str = "q") -> np.ndarray:
+    """Check a joint vector's shape and finiteness (not its limits).
+
+    Returns:
+        The configuration as a float array, shape (dof,) [rad].
+
+    Raises:
+        InvalidInput: Wrong length, not numbers, NaN or inf.
+    """
+    try:
+        array = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(name, f"must be {robot.dof} numbers") from None
+    if array.shape != (robot.dof,):
+        raise InvalidInput(name, f"must be {robot.dof} numbers, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidInput(name, f"must be finite, got {array.tolist()}")
+    return array
+
+
+def load_robot(path: str | Path) -> Robot:
+    """Load and validate a robot file.
+
+    Raises:
+        ConfigError: Naming the file, the key and the reason.
+    """
+    path = Path(path)
+    root = load_toml(path)
+    joints = tuple(_read_joint(t) for t in root.tables("joints"))
+    if not joints:
+        raise root.error("joints", "needs at least one joint")
+    servo_table = root.table("servo")
+    servo = ServoBus(
+        model_number=servo_table.integer("model_number", 0, 65535),
+        protocol=servo_table.number("protocol", 1.0, 2.0),
+        baud_rate=servo_table.integer("baud_rate", 9600, 4_500_000),
+        ticks_per_rev=servo_table.integer("ticks_per_rev", 2),
+        stall_torque_nm=servo_table.number("stall_torque_nm", positive=True),
+        no_load_speed_rad_s=servo_table.number("no_load_speed_rad_s", positive=True),
+    )
+    servo_table.close()
+    gripper_table = root.table("gripper")
+    gripper = Gripper(
+        servo_id=gripper_table.integer("servo_id", 0, 252),
+        open_tick=gripper_table.integer("open_tick", 0, servo.ticks_per_rev - 1),
+        closed_tick=gripper_table.integer("closed_tick", 0, servo.ticks_per_rev - 1),
+        actuation_time_s=gripper_table.number("actuation_time_s", 0.0, 10.0),
+    )
+    gripper_table.close()
+    capsules = tuple(_read_capsule(t, len(joints)) for t in root.tables("collision"))
+    robot = Robot(
+        name=root.string("name"),
+        base_z_m=root.number("base_z_m", -1.0, 1.0),
+        tool_z_m=root.number("tool_z_m", 0.0, 1.0),
+        joints=joints,
+        home_rad=root.vector("home_rad", len(joints)),
+        servo=servo,
+        gripper=gripper,
+        collision=capsules,
+        source=str(path),
+    )
+    root.close()
+    _check_robot(robot, root)
+    return robot
+
+
+def _read_joint(t: Table) -> Joint:
+    joint = Joint(
+        name=t.string("name"),
+        a_m=t.number("a_m", -1.0, 1.0),
+        alpha_rad=t.number("alpha_rad", -math.pi, math.pi),
+        d_m=t.number("d_m", -1.0, 1.0),
+        lower_rad=t.number("lower_rad", -4 * math.pi, 4 * math.pi),
+        upper_rad=t.number("upper_rad", -4 * math.pi, 4 * math.pi),
+        velocity_rad_s=t.number("velocity_rad_s", positive=True),
+        acceleration_rad_s2=t.number("acceleration_rad_s2", positive=True),
+        jerk_rad_s3=t.number("jerk_rad_s3", positive=True),
+        servo_id=t.integer("servo_id", 0, 252),
+        tick_offset=t.integer("tick_offset", 0, 65535),
+        tick_sign=t.integer("tick_sign", -1, 1),
+        tick_min=t.integer("tick_min", 0, 65535),
+        tick_max=t.integer("tick_max", 0, 65535),
+        mass_kg=t.number("mass_kg", 0.0, 10.0),
+        com_m=t.vector("com_m", 3),  # type: ignore[arg-type]
+    )
+    t.close()
+    if joint.lower_rad >= joint.upper_rad:
+        raise t.error("upper_rad", f"must exceed lower_rad = {joint.lower_rad}")
+    if joint.tick_sign == 0:
+        raise t.error("tick_sign", "must be +1 or -1")
+    if joint.tick_min >= joint.tick_max:
+        raise t.error("tick_max", f"must exceed tick_min = {joint.tick_min}")
+    return joint
+
+
+def _read_capsule(t: Table, dof: int) -> CollisionCapsule:
+    capsule = CollisionCapsule(
+        name=t.string("name"),
+        frame=t.integer("frame", 0, dof),
+        from_m=t.vector("from_m", 3),  # type: ignore[arg-type]
+        to_m=t.vector("to_m", 3),  # type: ignore[arg-type]
+        radius_m=t.number("radius_m", positive=True, hi=0.5),
+    )
+    t.close()
+    return capsule
+
+
+def _check_robot(robot: Robot, root: Table) -> None:
+    ids = [j.servo_id for j in robot.joints] + [robot.gripper.servo_id]
+    if len(set(ids)) != len(ids):
+        raise root.error("joints", f"servo ids must be distinct, got {ids}")
+    names = [j.name for j in robot.joints]
+    if len(set(names)) != len(names):
+        raise root.error("joints", f"joint names must be distinct, got {names}")
+    capsule_names = [c.name for c in robot.collision]
+    if len(set(capsule_names)) != len(capsule_names):
+        raise root.error("collision", f"names must be distinct, got {capsule_names}")
+    for index, joint in enumerate(robot.joints):
+        lo, hi = robot.lower[index], robot.upper[index]
+        if lo >= hi:
+            raise root.error(
+                f"joints[{index}]", "joint limits and tick limits do not overlap"
+            )
+        if not lo <= robot.home_rad[index] <= hi:
+            raise root.error(
+                "home_rad",
+                f"{joint.name} = {robot.home_rad[index]} is outside [{lo:.4f}, {hi:.4f}]",
+            )

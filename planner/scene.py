@@ -1,0 +1,189 @@
+"""The world as data: the table grid, totems, grasp heights and margins.
+
+Grid cells (i, j) in 1..rows x 1..cols exist only here and at the edges; the
+rest of armplan works with positions in the base frame [m].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from planner._toml import load_toml
+from planner.exceptions import CellOutOfGrid, InvalidInput
+from planner.model import Robot, load_robot
+
+__all__ = ["AllowedContact", "Cell", "Scene", "Totem", "load_scene", "parse_cell"]
+
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class Totem:
+    """A vertical cylinder standing on the table [m]."""
+
+    cell: Cell
+    radius_m: float
+    height_m: float
+
+
+@dataclass(frozen=True)
+class AllowedContact:
+    """A (link, object) pair whose contact is expected, not a collision."""
+
+    link: str
+    obj: str
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A robot on a gridded table with totems, and the task's heights."""
+
+    name: str
+    robot: Robot
+    rows: int
+    cols: int
+    pitch_m: float
+    robot_cell: Cell
+    table_z_m: float
+    table_half_size_m: float
+    grasp_height_m: float
+    approach_m: float
+    max_raise_m: float
+    clearance_m: float
+    totem_radius_m: float
+    totem_height_m: float
+    totems: tuple[Totem, ...]
+    allowed_contacts: tuple[AllowedContact, ...] = field(default=())
+    source: str = "<memory>"
+
+    @property
+    def cells(self) -> list[Cell]:
+        """Every cell, row-major: (1, 1), (1, 2), ..."""
+        return [(i, j) for i in range(1, self.rows + 1) for j in range(1, self.cols + 1)]
+
+    def check_cell(self, cell: Cell) -> Cell:
+        """Return ``cell`` if it is on the grid, else raise CellOutOfGrid."""
+        i, j = cell
+        if not (1 <= i <= self.rows and 1 <= j <= self.cols):
+            raise CellOutOfGrid(cell, self.rows, self.cols)
+        return (int(i), int(j))
+
+    def cell_center(self, cell: Cell) -> np.ndarray:
+        """Centre of a cell on the table plane, shape (3,) [m] (base frame)."""
+        i, j = self.check_cell(cell)
+        return np.array(
+            [
+                (i - self.robot_cell[0]) * self.pitch_m,
+                (j - self.robot_cell[1]) * self.pitch_m,
+                self.table_z_m,
+            ]
+        )
+
+    def grasp_position(self, cell: Cell, raise_m: float = 0.0) -> np.ndarray:
+        """Tool-tip position for a pointing-down grasp in ``cell`` [m]."""
+        return self.cell_center(cell) + np.array([0.0, 0.0, self.grasp_height_m + raise_m])
+
+    def totem_at(self, cell: Cell) -> Totem | None:
+        return next((t for t in self.totems if t.cell == cell), None)
+
+    def with_totems(self, totems: tuple[Totem, ...]) -> Scene:
+        """A copy with another set of totems (the scene as a task runs)."""
+        return replace(self, totems=totems)
+
+    def new_totem(self, cell: Cell) -> Totem:
+        return Totem(self.check_cell(cell), self.totem_radius_m, self.totem_height_m)
+
+
+def parse_cell(text: str) -> Cell:
+    """Parse ``"I,J"`` into a cell (not yet checked against a grid)."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except ValueError:
+        raise InvalidInput("cell", f"expected I,J with integers, got {text!r}") from None
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Load and validate a scene file and the robot file it names.
+
+    Raises:
+        ConfigError: Naming the file, the key and the reason.
+    """
+    path = Path(path)
+    root = load_toml(path)
+    robot_file = root.string("robot")
+    robot = load_robot(path.parent / robot_file)
+    grid = root.table("grid")
+    rows, cols = grid.integer("rows", 1, 99), grid.integer("cols", 1, 99)
+    pitch = grid.number("pitch_m", positive=True, hi=1.0)
+    robot_cell = grid.int_pair("robot_cell")
+    grid.close()
+    table = root.table("table")
+    table_z = table.number("z_m", -1.0, 1.0)
+    half_size = table.number("half_size_m", positive=True, hi=5.0)
+    table.close()
+    grasp = root.table("grasp")
+    heights = dict(
+        grasp_height_m=grasp.number("height_m", positive=True, hi=1.0),
+        approach_m=grasp.number("approach_m", positive=True, hi=1.0),
+        max_raise_m=grasp.number("max_raise_m", 0.0, 1.0),
+        clearance_m=grasp.number("clearance_m", 0.0, 0.1),
+    )
+    grasp.close()
+    totem_defaults = root.table("totem")
+    radius = totem_defaults.number("radius_m", positive=True, hi=pitch)
+    height = totem_defaults.number("height_m", positive=True, hi=1.0)
+    totem_defaults.close()
+    totems = []
+    for t in root.tables("totems", required=False):
+        cell = t.int_pair("cell")
+        totems.append(
+            Totem(
+                cell,
+                t.number("radius_m", positive=True, hi=pitch, default=radius),
+                t.number("height_m", positive=True, hi=1.0, default=height),
+            )
+        )
+        t.close()
+        if not (1 <= cell[0] <= rows and 1 <= cell[1] <= cols):
+            raise t.error("cell", f"{cell} is outside 1..{rows} x 1..{cols}")
+        if cell == robot_cell:
+            raise t.error("cell", "is the robot's cell")
+    occupied = [t.cell for t in totems]
+    if len(set(occupied)) != len(occupied):
+        raise root.error("totems", f"two totems share a cell: {occupied}")
+    link_names = {c.name for c in robot.collision}
+    contacts = []
+    for t in root.tables("allowed_contacts", required=False):
+        contact = AllowedContact(t.string("link"), t.string("object"))
+        t.close()
+        if contact.link not in link_names:
+            raise t.error("link", f"{contact.link!r} is not one of {sorted(link_names)}")
+        contacts.append(contact)
+    scene = Scene(
+        name=root.string("name"),
+        robot=robot,
+        rows=rows,
+        cols=cols,
+        pitch_m=pitch,
+        robot_cell=robot_cell,
+        table_z_m=table_z,
+        table_half_size_m=half_size,
+        totem_radius_m=radius,
+        totem_height_m=height,
+        totems=tuple(totems),
+        allowed_contacts=tuple(contacts),
+        source=str(path),
+        **heights,
+    )
+    root.close()
+    if not (1 <= robot_cell[0] <= rows and 1 <= robot_cell[1] <= cols):
+        raise root.error("grid.robot_cell", f"{robot_cell} is outside the grid")
+    return scene
+
+

@@ -1,0 +1,5 @@
+"""armplan transport package."""
+
+import logging
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())
