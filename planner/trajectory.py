@@ -1,0 +1,174 @@
+"""The time-parameterized trajectory: what the planner produces and the
+driver executes, and its JSON form (the message schema's ``trajectory``).
+
+SI units: t [s], q [rad], qd [rad/s], qdd [rad/s^2].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.exceptions import InvalidInput
+
+__all__ = ["GripperEvent", "Segment", "Trajectory", "TRAJECTORY_VERSION"]
+
+TRAJECTORY_VERSION = 1
+GRIPPER_ACTIONS = ("open", "close")
+
+
+@dataclass(frozen=True)
+class GripperEvent:
+    """Open or close the gripper at time ``t_s`` (the arm holds still)."""
+
+    t_s: float
+    action: str
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A named part of the motion, ``t0_s`` to ``t1_s``."""
+
+    name: str
+    t0_s: float
+    t1_s: float
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Joint trajectory sampled on a time grid.
+
+    Attributes:
+        joint_names: One name per joint.
+        t: Sample times, shape (N,) [s], strictly increasing, t[0] = 0.
+        q: Positions, shape (N, dof) [rad].
+        qd: Velocities, shape (N, dof) [rad/s].
+        qdd: Accelerations, shape (N, dof) [rad/s^2].
+        gripper: Gripper events in time order.
+        segments: Named parts of the motion.
+        min_clearance_m: Smallest verified distance to the world [m].
+        timing_ms: Planning time per stage [ms].
+    """
+
+    joint_names: tuple[str, ...]
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    gripper: tuple[GripperEvent, ...] = ()
+    segments: tuple[Segment, ...] = ()
+    min_clearance_m: float = math.inf
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of the message schema (plain lists, SI units)."""
+        return {
+            "version": TRAJECTORY_VERSION,
+            "joint_names": list(self.joint_names),
+            "t": self.t.tolist(),
+            "q": self.q.tolist(),
+            "qd": self.qd.tolist(),
+            "qdd": self.qdd.tolist(),
+            "gripper": [{"t": e.t_s, "action": e.action} for e in self.gripper],
+            "segments": [{"name": s.name, "t0": s.t0_s, "t1": s.t1_s} for s in self.segments],
+            "min_clearance_m": (
+                None if math.isinf(self.min_clearance_m) else self.min_clearance_m
+            ),
+            "timing_ms": dict(self.timing_ms),
+        }
+
+    @classmethod
+    def from_json(cls, data: Any) -> Trajectory:
+        """Parse and check the shape of a trajectory object.
+
+        Only the form is checked here (keys, shapes, finite numbers, time
+        increasing); limits are the executor's business.
+
+        Raises:
+            InvalidInput: Naming the field and what is wrong with it.
+        """
+        if not isinstance(data, dict):
+            raise InvalidInput("trajectory", "must be a JSON object")
+        version = data.get("version", TRAJECTORY_VERSION)
+        if version != TRAJECTORY_VERSION:
+            raise InvalidInput("version", f"unsupported {version!r}, expected 1")
+        names = data.get("joint_names")
+        if not isinstance(names, list) or not names or not all(
+            isinstance(n, str) for n in names
+        ):
+            raise InvalidInput("joint_names", "must be a non-empty list of strings")
+        t = _array(data, "t", (None,))
+        n = t.shape[0]
+        if n < 2:
+            raise InvalidInput("t", "needs at least two samples")
+        if np.any(np.diff(t) <= 0.0):
+            index = int(np.argmax(np.diff(t) <= 0.0))
+            raise InvalidInput("t", f"must increase strictly (sample {index + 1})")
+        arrays = {k: _array(data, k, (n, len(names))) for k in ("q", "qd", "qdd")}
+        events = []
+        for index, item in enumerate(data.get("gripper", [])):
+            if (
+                not isinstance(item, dict)
+                or item.get("action") not in GRIPPER_ACTIONS
+                or not _finite_number(item.get("t"))
+            ):
+                raise InvalidInput(
+                    f"gripper[{index}]", "must be {t: number, action: open|close}"
+                )
+            events.append(GripperEvent(float(item["t"]), item["action"]))
+        segments = []
+        for index, item in enumerate(data.get("segments", [])):
+            if not isinstance(item, dict) or not isinstance(item.get("name"), str) or not (
+                _finite_number(item.get("t0")) and _finite_number(item.get("t1"))
+            ):
+                raise InvalidInput(f"segments[{index}]", "must be {name, t0, t1}")
+            segments.append(Segment(item["name"], float(item["t0"]), float(item["t1"])))
+        clearance = data.get("min_clearance_m")
+        return cls(
+            joint_names=tuple(names),
+            t=t,
+            gripper=tuple(sorted(events, key=lambda e: e.t_s)),
+            segments=tuple(segments),
+            min_clearance_m=float(clearance) if _finite_number(clearance) else math.inf,
+            timing_ms={
+                str(k): float(v)
+                for k, v in (data.get("timing_ms") or {}).items()
+                if _finite_number(v)
+            },
+            **arrays,
+        )
+
+
+def _finite_number(value: Any) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+    )
+
+
+def _array(data: dict[str, Any], key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    if key not in data:
+        raise InvalidInput(key, "missing")
+    try:
+        array = np.asarray(data[key], dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(key, "must be numbers") from None
+    if array.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+    ):
+        raise InvalidInput(key, f"must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidInput(key, "must be finite (no NaN or inf)")
+    return array
