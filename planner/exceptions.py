@@ -14,13 +14,13 @@ __all__ = [
     "ArmplanError",
     "BeyondJointLimits",
     "CellOutOfGrid",
+    "CollisionNotResolved",
     "ConfigError",
+    "GoalInCollision",
     "InvalidInput",
     "NoSolutionFound",
     "OutOfReach",
     "StartInCollision",
-    "GoalInCollision",
-    "CollisionNotResolved",
     "TimingFailed",
 ]
 

@@ -151,8 +151,9 @@ def frames(robot: Robot, q: np.ndarray) -> np.ndarray:
         Shape (..., dof + 2, 4, 4): base plate, joint frames 1..dof, tool.
     """
     q = _q_array(robot, q)
-    chain = frame_chain(robot, list(np.moveaxis(np.cos(q), -1, 0)),
-                        list(np.moveaxis(np.sin(q), -1, 0)))
+    chain = frame_chain(
+        robot, list(np.moveaxis(np.cos(q), -1, 0)), list(np.moveaxis(np.sin(q), -1, 0))
+    )
     return np.stack([_to_numpy(t, q.shape[:-1]) for t in chain], axis=-3)
 
 
@@ -166,8 +167,9 @@ def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
         Homogeneous transforms, shape (..., 4, 4).
     """
     q = _q_array(robot, q)
-    chain = frame_chain(robot, list(np.moveaxis(np.cos(q), -1, 0)),
-                        list(np.moveaxis(np.sin(q), -1, 0)))
+    chain = frame_chain(
+        robot, list(np.moveaxis(np.cos(q), -1, 0)), list(np.moveaxis(np.sin(q), -1, 0))
+    )
     return _to_numpy(chain[-1], q.shape[:-1])
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from planner.exceptions import InvalidInput
 
-__all__ = ["GripperEvent", "Segment", "Trajectory", "TRAJECTORY_VERSION"]
+__all__ = ["TRAJECTORY_VERSION", "GripperEvent", "Segment", "Trajectory"]
 
 TRAJECTORY_VERSION = 1
 GRIPPER_ACTIONS = ("open", "close")

@@ -1,0 +1,238 @@
+"""The ``armplan`` command: one entry point, a subcommand per job.
+
+Numbers are SI on the command line (m, rad); cells are ``I,J``. Errors are
+one line on stderr and a non-zero exit; with ``--json`` also an error object
+``{"error": {"code", "message", "detail"}}`` on stdout. No traceback for a
+user's mistake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.exceptions import ArmplanError, InvalidInput
+from planner.scene import Scene, load_scene, parse_cell
+from scenes import DEFAULT_SCENE
+
+__all__ = ["main"]
+
+log = logging.getLogger(__name__)
+
+EXIT_USER_ERROR = 2
+EXIT_FAILURE = 1
+
+
+class _ArgumentError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of exiting, so errors share one format."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise _ArgumentError(message)
+
+
+def _emit(payload: dict[str, Any], stream: Any = None) -> None:
+    json.dump(payload, stream or sys.stdout, indent=None, separators=(",", ":"))
+    (stream or sys.stdout).write("\n")
+
+
+def _write_json(path: str, payload: dict[str, Any]) -> None:
+    if path == "-":
+        _emit(payload)
+        return
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(payload, indent=1) + "\n")
+
+
+def _floats(values: Sequence[str], name: str) -> np.ndarray:
+    try:
+        array = np.array([float(v) for v in values])
+    except ValueError:
+        raise InvalidInput(name, f"must be numbers, got {list(values)}") from None
+    if not np.all(np.isfinite(array)):
+        raise InvalidInput(name, f"must be finite, got {array.tolist()}")
+    return array
+
+
+def _joints_arg(text: str, scene: Scene, name: str) -> np.ndarray:
+    from planner.model import validate_configuration
+
+    return validate_configuration(scene.robot, _floats(text.split(","), name), name)
+
+
+# --- fk / ik -------------------------------------------------------------
+
+
+def _cmd_fk(args: argparse.Namespace, scene: Scene) -> int:
+    from planner.kinematics import fk
+    from planner.model import validate_configuration
+
+    robot = scene.robot if args.tool is None else scene.robot.with_tool(args.tool)
+    q = validate_configuration(robot, _floats(args.q, "q"), "q")
+    pose = fk(robot, q)
+    payload = {"position": pose[:3, 3].tolist(), "rotation": pose[:3, :3].tolist()}
+    if args.json:
+        _emit(payload)
+    else:
+        print("position [m]:", np.array2string(pose[:3, 3], precision=6))
+        print("rotation:\n" + np.array2string(pose[:3, :3], precision=6))
+    return 0
+
+
+def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
+    from planner.ik import solve_ik
+    from planner.kinematics import tool_down_rotation
+
+    if args.cell is not None:
+        if args.xyz:
+            raise InvalidInput("ik", "give either X Y Z or --cell, not both")
+        position = scene.grasp_position(scene.check_cell(parse_cell(args.cell)))
+    elif len(args.xyz) == 3:
+        position = _floats(args.xyz, "position")
+    else:
+        raise InvalidInput("position", "give X Y Z [m] or --cell I,J")
+    rotation = None
+    if args.yaw is not None:
+        rotation = tool_down_rotation(float(_floats([args.yaw], "yaw")[0]))
+    solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
+    payload = {
+        "position": position.tolist(),
+        "solutions": [s.q.tolist() for s in solutions],
+        "within_limits": [s.within_limits for s in solutions],
+    }
+    if args.json:
+        _emit(payload)
+    else:
+        for s in solutions:
+            mark = "ok " if s.within_limits else "lim"
+            print(mark, np.array2string(s.q, precision=5, floatmode="fixed"))
+    return 0
+
+
+# --- map -----------------------------------------------------------------
+
+
+def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
+    from planner.workspace import ik_map, ik_map_to_json
+
+    if not args.ik_only:
+        raise InvalidInput("map", "full-plan maps are not built yet: use --ik-only")
+    cells = ik_map(scene)
+    payload = ik_map_to_json(scene, cells)
+    if args.json:
+        _write_json(args.json, payload)
+    if args.png:
+        from planner.plots import plot_ik_map
+
+        plot_ik_map(scene, cells, args.png)
+    if not args.json or args.json != "-":
+        counts = {
+            s: sum(c.status.value == s for c in cells) for s in ("green", "yellow", "red")
+        }
+        print(
+            f"{scene.name}: {counts['green']} green, {counts['yellow']} yellow, "
+            f"{counts['red']} red"
+        )
+    return 0
+
+
+# --- driver / emulator (the driver package parses its own arguments) -------
+
+
+def _delegate(module: str, function: str) -> Callable[[list[str]], int]:
+    def run(argv: list[str]) -> int:
+        import importlib
+
+        return int(getattr(importlib.import_module(module), function)(argv))
+
+    return run
+
+
+DELEGATED = {
+    "driver": _delegate("driver.cli", "main_driver"),
+    "emulator": _delegate("driver.cli", "main_emulator"),
+}
+
+
+def _parser() -> _Parser:
+    parser = _Parser(prog="armplan", description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def command(name: str, help_text: str) -> _Parser:
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML file")
+        p.add_argument(
+            "--json",
+            nargs="?",
+            const="-",
+            default=None,
+            help="JSON output (to a file, or stdout)",
+        )
+        return p
+
+    p = command("fk", "forward kinematics: tool pose of a configuration")
+    p.add_argument("q", nargs="+", help="Q1 ... Q5 [rad]")
+    p.add_argument("--tool", type=float, default=None, help="tool length override [m]")
+    p.set_defaults(run=_cmd_fk)
+
+    p = command("ik", "inverse kinematics, every branch, tool pointing down")
+    p.add_argument("xyz", nargs="*", help="X Y Z tool-tip position [m]")
+    p.add_argument("--yaw", default=None, help="grasp yaw [rad] (default: free)")
+    p.add_argument("--cell", default=None, help="I,J: the cell's grasp point")
+    p.set_defaults(run=_cmd_ik)
+
+    p = command("map", "workspace map of every cell")
+    p.add_argument("--ik-only", action="store_true", help="IK reachability only")
+    p.add_argument("--png", default=None, help="write the map as a PNG")
+    p.set_defaults(run=_cmd_map)
+
+    for name in DELEGATED:
+        sub.add_parser(name, help=f"{name} (see armplan {name} --help)", add_help=False)
+    return parser
+
+
+def _fail(
+    code: str, message: str, detail: dict[str, Any], as_json: bool, status: int
+) -> int:
+    print(f"armplan: error: {message}", file=sys.stderr)
+    if as_json:
+        _emit({"error": {"code": code, "message": message, "detail": detail}})
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``armplan``; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    as_json = "--json" in argv or any(a.startswith("--json=") for a in argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    if first in DELEGATED:
+        rest = argv[argv.index(first) + 1 :]
+        return DELEGATED[first](rest)
+    try:
+        args = _parser().parse_args(argv)
+    except _ArgumentError as error:
+        return _fail("usage", str(error), {}, as_json, EXIT_USER_ERROR)
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        scene = load_scene(args.scene)
+        return int(args.run(args, scene))
+    except ArmplanError as error:
+        return _fail(error.code, str(error), error.detail(), as_json, EXIT_USER_ERROR)
+    except KeyboardInterrupt:
+        return _fail("interrupted", "interrupted", {}, as_json, 130)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

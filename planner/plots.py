@@ -1,0 +1,85 @@
+"""Figures a person reads at a glance: workspace maps and joint plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from matplotlib.patches import Patch, Rectangle
+
+from planner.scene import Scene
+from planner.workspace import CellReach, Reach
+
+__all__ = ["plot_ik_map"]
+
+COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.RED: "#e57373"}
+
+
+def _save(figure: plt.Figure, path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(figure)
+
+
+def draw_grid(axes: plt.Axes, scene: Scene, cells: list[CellReach]) -> None:
+    """Coloured cells with labels; x to the right, y up, as seen from above."""
+    for reach in cells:
+        i, j = reach.cell
+        axes.add_patch(
+            Rectangle(
+                (i - 0.5, j - 0.5),
+                1,
+                1,
+                facecolor=COLOURS[reach.status],
+                edgecolor="white",
+                linewidth=2,
+            )
+        )
+        label = f"{i},{j}"
+        if reach.cell == scene.robot_cell:
+            axes.plot(i, j, marker="s", markersize=22, color="#37474f")
+            axes.text(i, j, "robot", ha="center", va="center", color="white", fontsize=7)
+            continue
+        if reach.status is Reach.YELLOW and reach.raise_m is not None:
+            label += f"\n+{reach.raise_m * 1e3:.1f} mm"
+        elif reach.status is not Reach.RED:
+            label += f"\n{reach.branches} br"
+        axes.text(i, j, label, ha="center", va="center", fontsize=7)
+    for totem in scene.totems:
+        i, j = totem.cell
+        axes.add_patch(plt.Circle((i + 0.33, j + 0.33), 0.1, color="#263238"))
+    axes.set_xlim(0.5, scene.rows + 0.5)
+    axes.set_ylim(0.5, scene.cols + 0.5)
+    axes.set_aspect("equal")
+    axes.set_xticks(range(1, scene.rows + 1))
+    axes.set_yticks(range(1, scene.cols + 1))
+    axes.set_xlabel("i  (x = (i - 5) · 4 cm)")
+    axes.set_ylabel("j  (y = (j - 5) · 4 cm)")
+
+
+def plot_ik_map(scene: Scene, cells: list[CellReach], path: str | Path) -> None:
+    """The IK-only workspace map as a PNG."""
+    figure, axes = plt.subplots(figsize=(6.4, 6.4))
+    draw_grid(axes, scene, cells)
+    axes.set_title(
+        f"{scene.name}: reach pointing down at z = {scene.grasp_height_m * 1e3:.0f} mm"
+    )
+    axes.legend(
+        handles=[
+            Patch(color=COLOURS[Reach.GREEN], label="reachable"),
+            Patch(
+                color=COLOURS[Reach.YELLOW],
+                label=f"reachable raised ≤ {scene.max_raise_m * 1e3:.0f} mm",
+            ),
+            Patch(color=COLOURS[Reach.RED], label="out of range"),
+            plt.Line2D([], [], marker="o", linestyle="", color="#263238", label="totem"),
+        ],
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        ncol=2,
+        frameon=False,
+    )
+    _save(figure, path)

@@ -1,0 +1,19 @@
+"""Shared fixtures: the lab scene and its robot, loaded once."""
+
+from __future__ import annotations
+
+import pytest
+
+from planner.model import Robot
+from planner.scene import Scene, load_scene
+from scenes import DEFAULT_SCENE
+
+
+@pytest.fixture(scope="session")
+def scene() -> Scene:
+    return load_scene(DEFAULT_SCENE)
+
+
+@pytest.fixture(scope="session")
+def robot(scene: Scene) -> Robot:
+    return scene.robot

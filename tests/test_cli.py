@@ -1,0 +1,89 @@
+"""The armplan command as a user runs it: real processes, JSON out, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "planner.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+def test_fk_json():
+    result = run("fk", "0", "0", "0", "0", "0", "--tool", "0.099", "--json")
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(result.stdout)
+    assert payload["position"] == pytest.approx([0.296, 0.0, -0.011], abs=1e-12)
+    assert payload["rotation"] == [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+
+
+def test_ik_cell_json():
+    result = run("ik", "--cell", "1,1", "--json")
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(result.stdout)
+    assert len(payload["solutions"]) == len(payload["within_limits"]) == 4
+    assert payload["within_limits"][:2] == [True, True]
+    assert payload["position"] == pytest.approx([-0.16, -0.16, 0.065])
+
+
+def test_ik_xyz_with_yaw():
+    result = run("ik", "0.2", "0.0", "0.065", "--yaw", "0.5", "--json")
+    assert result.returncode == 0, result.stderr
+    q = json.loads(result.stdout)["solutions"][0]
+    assert q[0] - q[4] == pytest.approx(0.5, abs=1e-9) or q[0] - q[
+        4
+    ] + 3.141592653589793 == pytest.approx(0.5, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("args", "code"),
+    [
+        (("fk", "0", "0", "nan", "0", "0", "--json"), "invalid_input"),
+        (("fk", "0", "0", "0", "--json"), "invalid_input"),
+        (("ik", "--cell", "0,3", "--json"), "cell_out_of_grid"),
+        (("ik", "--cell", "10,1", "--json"), "cell_out_of_grid"),
+        (("ik", "--cell", "a,b", "--json"), "invalid_input"),
+        (("ik", "0.5", "0", "0.065", "--json"), "out_of_reach"),
+        (("ik", "--cell", "6,5", "--json"), "beyond_joint_limits"),
+        (("ik", "inf", "0", "0", "--json"), "invalid_input"),
+        (
+            ("fk", "0", "0", "0", "0", "0", "--scene", "/nonexistent.toml", "--json"),
+            "bad_config",
+        ),
+        (("frobnicate", "--json"), "usage"),
+    ],
+)
+def test_errors_are_one_line_and_json(args, code):
+    result = run(*args)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert result.stderr.startswith("armplan: error: ")
+    assert json.loads(result.stdout)["error"]["code"] == code
+
+
+def test_map_ik_only_writes_json_and_png(tmp_path):
+    result = run(
+        "map",
+        "--ik-only",
+        "--json",
+        str(tmp_path / "m.json"),
+        "--png",
+        str(tmp_path / "m.png"),
+    )
+    assert result.returncode == 0, result.stderr
+    payload = json.loads((tmp_path / "m.json").read_text())
+    assert len(payload["cells"]) == 81
+    png = (tmp_path / "m.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert "36 green, 8 yellow, 37 red" in result.stdout
