@@ -1,0 +1,89 @@
+"""The optimizer's smooth collision model: spheres along the arm's capsules.
+
+Each collision capsule of the robot file is covered by spheres of its
+radius, spaced at most one radius apart along its axis; a carried totem by
+spheres along the tool axis below the tip. Distances to the table (a
+half-space) and to the totems (vertical cylinders) are smooth CasADi
+expressions of q, so IPOPT can keep them above the clearance margin. FCL
+(:mod:`collision`) then verifies the exact geometry of the dense result.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner.kinematics import frames_casadi
+from planner.model import Robot
+
+__all__ = ["SMOOTH_EPS_M", "Sphere", "arm_spheres", "attached_spheres", "sphere_centres",
+           "cylinder_distance", "smooth_max0"]
+
+SMOOTH_EPS_M = 1e-3
+"""Smoothing width of max(x, 0) [m]; the smoothed distance overestimates the
+true one by at most half of it, which the constraints subtract."""
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A sphere fixed in a chain frame (index as in ``frames``: 0 = base plate,
+    k = joint k, dof + 1 = tool tip)."""
+
+    body: str
+    frame: int
+    centre_m: tuple[float, float, float]
+    radius_m: float
+
+
+def arm_spheres(robot: Robot) -> list[Sphere]:
+    """Spheres covering every collision capsule, at most a radius apart."""
+    out = []
+    for capsule in robot.collision:
+        start, end = np.array(capsule.from_m), np.array(capsule.to_m)
+        count = max(2, math.ceil(np.linalg.norm(end - start) / capsule.radius_m) + 1)
+        for t in np.linspace(0.0, 1.0, count):
+            centre = start + t * (end - start)
+            out.append(Sphere(capsule.name, capsule.frame, tuple(centre), capsule.radius_m))
+    return out
+
+
+def attached_spheres(robot: Robot, radius_m: float, height_m: float) -> list[Sphere]:
+    """Spheres covering a totem hanging below the tool tip (top at the tip)."""
+    count = max(2, math.ceil(height_m / radius_m) + 1)
+    tool = robot.dof + 1
+    return [
+        Sphere("grasped_totem", tool, (0.0, 0.0, float(z)), radius_m)
+        for z in np.linspace(radius_m, height_m - radius_m, count)
+    ]
+
+
+def sphere_centres(robot: Robot, q: Any, spheres: list[Sphere]) -> list[Any]:
+    """World positions of the sphere centres as CasADi 3-vectors of q."""
+    chain = frames_casadi(robot, q)
+    return [
+        chain[s.frame][:3, :3] @ ca.DM(s.centre_m) + chain[s.frame][:3, 3] for s in spheres
+    ]
+
+
+def smooth_max0(x: Any) -> Any:
+    """A smooth max(x, 0), above it by at most SMOOTH_EPS_M / 2."""
+    return 0.5 * (x + ca.sqrt(x * x + SMOOTH_EPS_M**2))
+
+
+def cylinder_distance(
+    centre: Any, radius_m: float, base_xy: Any, cyl_radius_m: Any, cyl_height_m: Any
+) -> Any:
+    """Smooth signed-ish distance between a sphere and a vertical cylinder.
+
+    Exact outside the cylinder's radius or above its top (the distance to the
+    nearest point of a flat-topped cylinder), minus the smoothing bias so it
+    never overestimates. Inside both (penetration) it is at most 0.
+    """
+    horizontal = ca.sqrt((centre[0] - base_xy[0]) ** 2 + (centre[1] - base_xy[1]) ** 2 + 1e-12)
+    outward = smooth_max0(horizontal - cyl_radius_m)
+    above = smooth_max0(centre[2] - cyl_height_m)
+    return ca.sqrt(outward**2 + above**2 + 1e-12) - radius_m - SMOOTH_EPS_M

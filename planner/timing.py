@@ -1,0 +1,289 @@
+"""Time parameterization: TOPP-RA along a geometric path, Ruckig for
+point-to-point moves, and the limit check of the sampled result.
+
+TOPP-RA gives the time-optimal timing of a fixed path under joint velocity
+and acceleration limits (and optionally gravity torques against the servos'
+stall torque). Ruckig gives jerk-limited time-optimal joint moves between
+rest states. Both produce :class:`Piece` objects that :func:`assemble`
+samples at the driver's rate into a :class:`~planner.trajectory.Trajectory`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.exceptions import TimingFailed
+from planner.model import Robot
+from planner.trajectory import GripperEvent, Segment, Trajectory
+
+__all__ = [
+    "GeometricPath",
+    "LimitReport",
+    "Piece",
+    "TimingOptions",
+    "assemble",
+    "check_limits",
+    "hold",
+    "ruckig_move",
+    "toppra_path",
+]
+
+log = logging.getLogger(__name__)
+
+Evaluate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class TimingOptions:
+    """Settings of the time parameterization."""
+
+    rate_hz: float = 100.0
+    """Sampling rate of the output (the driver's rate)."""
+    limit_scale: float = 0.95
+    """Fraction of the velocity / acceleration limits TOPP-RA plans with, so
+    the spline between its grid points stays under the real limits."""
+    gridpoints: int = 200
+    gravity_torque: bool = False
+    """Also bound the gravity torques by the servos' stall torque."""
+    torque_scale: float = 0.8
+
+
+@dataclass(frozen=True)
+class Piece:
+    """A timed part of the motion: ``evaluate(t)`` for t in [0, duration]."""
+
+    name: str
+    duration_s: float
+    evaluate: Evaluate
+    gripper: str | None = None  # "open" / "close" at the piece's start
+
+
+class GeometricPath:
+    """The C2 spline through path waypoints, by normalised arc length s in [0, 1].
+
+    This one curve is what the collision check samples and what TOPP-RA
+    times, so the verified geometry is the executed geometry.
+    """
+
+    def __init__(self, waypoints: np.ndarray) -> None:
+        import toppra as ta
+
+        waypoints = np.asarray(waypoints, dtype=float)
+        steps = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+        keep = np.concatenate([[True], steps > 1e-9])
+        self.waypoints = waypoints[keep]
+        self.spline = None
+        if len(self.waypoints) >= 2:
+            s = np.concatenate([[0.0], np.cumsum(steps[keep[1:]])])
+            self.spline = ta.SplineInterpolator(s / s[-1], self.waypoints, bc_type="clamped")
+
+    @property
+    def is_point(self) -> bool:
+        return self.spline is None
+
+    def sample(self, count: int) -> np.ndarray:
+        """Points at ``count`` uniform values of s, shape (count, dof) [rad]."""
+        if self.spline is None:
+            return np.tile(self.waypoints[0], (count, 1))
+        return np.asarray(self.spline(np.linspace(0.0, 1.0, count)))
+
+
+def toppra_path(
+    robot: Robot,
+    path: GeometricPath,
+    name: str,
+    options: TimingOptions | None = None,
+) -> Piece:
+    """Time-optimal timing of a geometric path, rest to rest.
+
+    The limits are scaled by ``options.limit_scale``; if the 1 kHz resampled
+    result still exceeds a limit (the spline between TOPP-RA's grid points),
+    the scale is lowered and TOPP-RA runs again (at most three times).
+
+    Raises:
+        TimingFailed: TOPP-RA found no parameterization within the limits.
+    """
+    options = options or TimingOptions()
+    if path.is_point:
+        return hold(robot, path.waypoints[0], 0.0, name)
+    scale = options.limit_scale
+    for _ in range(3):
+        piece = _toppra_once(robot, path, name, options, scale)
+        report = check_limits(robot, [piece])
+        worst = max(report.velocity, report.acceleration)
+        if worst <= 1.0:
+            return piece
+        scale *= 0.98 / worst
+    raise TimingFailed(
+        f"{name!r} exceeds its limits after retiming (velocity {report.velocity:.3f}, "
+        f"acceleration {report.acceleration:.3f} of the limit)"
+    )
+
+
+def _toppra_once(
+    robot: Robot, path: GeometricPath, name: str, options: TimingOptions, scale: float
+) -> Piece:
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    velocity = scale * robot.velocity
+    acceleration = scale * robot.acceleration
+    constraints = [
+        constraint.JointVelocityConstraint(np.stack([-velocity, velocity], axis=1)),
+        constraint.JointAccelerationConstraint(np.stack([-acceleration, acceleration], axis=1)),
+    ]
+    if options.gravity_torque:
+        constraints.append(_torque_constraint(robot, options.torque_scale))
+    instance = algo.TOPPRA(
+        constraints,
+        path.spline,
+        gridpoints=np.linspace(0.0, 1.0, options.gridpoints + 1),
+        solver_wrapper="seidel",
+        parametrizer="ParametrizeConstAccel",
+    )
+    timed = instance.compute_trajectory(0.0, 0.0)
+    if timed is None:
+        raise TimingFailed(f"TOPP-RA found no parameterization of {name!r}")
+
+    def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.clip(t, 0.0, timed.duration)
+        return timed(t), timed(t, 1), timed(t, 2)
+
+    return Piece(name, float(timed.duration), evaluate)
+
+
+def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-def]
+    import pinocchio as pin
+    import toppra.constraint as constraint
+
+    from planner.pinocchio_model import build_model
+
+    model = build_model(robot)
+    data = model.createData()
+
+    def inverse_dynamics(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return np.asarray(pin.rnea(model, data, q, qd, qdd))
+
+    limit = scale * robot.servo.stall_torque_nm * np.ones(robot.dof)
+    return constraint.JointTorqueConstraint(
+        inverse_dynamics, np.stack([-limit, limit], axis=1), np.zeros(robot.dof)
+    )
+
+
+def ruckig_move(robot: Robot, q_from: np.ndarray, q_to: np.ndarray, name: str) -> Piece:
+    """Jerk-limited time-optimal joint move between two rest states (Ruckig).
+
+    Raises:
+        TimingFailed: Ruckig rejected the input.
+    """
+    from ruckig import InputParameter, Result, Ruckig
+    from ruckig import Trajectory as RuckigTrajectory
+
+    dof = robot.dof
+    generator = Ruckig(dof)
+    request = InputParameter(dof)
+    request.current_position = list(map(float, q_from))
+    request.target_position = list(map(float, q_to))
+    request.max_velocity = list(map(float, robot.velocity))
+    request.max_acceleration = list(map(float, robot.acceleration))
+    request.max_jerk = list(map(float, robot.jerk))
+    move = RuckigTrajectory(dof)
+    result = generator.calculate(request, move)
+    if result not in (Result.Working, Result.Finished):
+        raise TimingFailed(f"Ruckig rejected {name!r}: {result}")
+
+    def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        states = [move.at_time(float(ti)) for ti in np.clip(t, 0.0, move.duration)]
+        return tuple(np.array([s[i] for s in states]) for i in range(3))  # type: ignore[return-value]
+
+    return Piece(name, float(move.duration), evaluate)
+
+
+def hold(
+    robot: Robot, q: np.ndarray, duration_s: float, name: str, gripper: str | None = None
+) -> Piece:
+    """Stand still at ``q`` for ``duration_s`` (e.g. while the gripper acts)."""
+    q = np.asarray(q, dtype=float)
+
+    def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(np.atleast_1d(t))
+        return np.tile(q, (n, 1)), np.zeros((n, robot.dof)), np.zeros((n, robot.dof))
+
+    return Piece(name, float(duration_s), evaluate, gripper)
+
+
+def assemble(
+    robot: Robot, pieces: list[Piece], rate_hz: float = 100.0
+) -> Trajectory:
+    """Sample consecutive pieces at ``rate_hz`` into one trajectory.
+
+    Each piece's end is sampled exactly, so rest states at the junctions are
+    kept; the time grid is uniform within a piece.
+    """
+    times, qs, qds, qdds, events, segments = [], [], [], [], [], []
+    t0 = 0.0
+    for index, piece in enumerate(pieces):
+        count = max(1, int(np.ceil(piece.duration_s * rate_hz - 1e-9)))
+        local = np.linspace(0.0, piece.duration_s, count + 1)
+        if index > 0:
+            local = local[1:]  # the previous piece ended at this instant
+        q, qd, qdd = piece.evaluate(local)
+        if piece.gripper is not None:
+            events.append(GripperEvent(t0, piece.gripper))
+        segments.append(Segment(piece.name, t0, t0 + piece.duration_s))
+        times.append(t0 + local)
+        qs.append(q)
+        qds.append(qd)
+        qdds.append(qdd)
+        t0 += piece.duration_s
+    t = np.concatenate(times)
+    keep = np.concatenate([[True], np.diff(t) > 1e-9])
+    return Trajectory(
+        joint_names=tuple(robot.joint_names),
+        t=t[keep],
+        q=np.concatenate(qs)[keep],
+        qd=np.concatenate(qds)[keep],
+        qdd=np.concatenate(qdds)[keep],
+        gripper=tuple(events),
+        segments=tuple(segments),
+    )
+
+
+@dataclass(frozen=True)
+class LimitReport:
+    """Largest use of each limit, as a fraction of it (<= 1 holds)."""
+
+    position: float
+    velocity: float
+    acceleration: float
+    jerk: float
+
+    @property
+    def ok(self) -> bool:
+        return max(self.position, self.velocity, self.acceleration) <= 1.0
+
+
+def check_limits(robot: Robot, pieces: list[Piece], rate_hz: float = 1000.0) -> LimitReport:
+    """Resample every piece at ``rate_hz`` and measure its limits.
+
+    Position use is measured within the joint window (1 = at a limit, > 1
+    beyond it); the jerk by finite differences of the acceleration.
+    """
+    position = velocity = acceleration = jerk = 0.0
+    centre = 0.5 * (robot.lower + robot.upper)
+    half = 0.5 * (robot.upper - robot.lower)
+    for piece in pieces:
+        count = max(2, int(np.ceil(piece.duration_s * rate_hz)) + 1)
+        t = np.linspace(0.0, piece.duration_s, count)
+        q, qd, qdd = piece.evaluate(t)
+        position = max(position, float(np.max(np.abs(q - centre) / half)))
+        velocity = max(velocity, float(np.max(np.abs(qd) / robot.velocity)))
+        acceleration = max(acceleration, float(np.max(np.abs(qdd) / robot.acceleration)))
+        if count > 2 and piece.duration_s > 0:
+            dt = piece.duration_s / (count - 1)
+            jerk = max(jerk, float(np.max(np.abs(np.diff(qdd, axis=0)) / dt / robot.jerk)))
+    return LimitReport(position, velocity, acceleration, jerk)
