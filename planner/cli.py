@@ -146,6 +146,40 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
     return 0
 
 
+# --- plan ----------------------------------------------------------------
+
+
+def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
+    from planner.plan import Planner
+
+    robot = scene.robot
+    q_start = robot.q_home if args.start == "home" else _joints_arg(args.start, scene, "from")
+    goals = [args.to is not None, args.to_joints is not None, args.pick is not None]
+    if sum(goals) != 1 or (args.pick is None) != (args.place is None):
+        raise InvalidInput("plan", "give one of --to I,J, --to-joints Q..., or --pick with --place")
+    planner = Planner(scene)
+    if args.to is not None:
+        result = planner.plan_to_cell(q_start, parse_cell(args.to))
+    elif args.to_joints is not None:
+        result = planner.plan_to_joints(q_start, _joints_arg(args.to_joints, scene, "to-joints"))
+    else:
+        result = planner.pick_and_place(q_start, parse_cell(args.pick), parse_cell(args.place))
+    trajectory = result.trajectory
+    payload = trajectory.to_json()
+    payload["limits_used"] = result.limits
+    if args.json:
+        _write_json(args.json, payload)
+    if args.plot:
+        from planner.plots import plot_trajectory
+
+        plot_trajectory(robot, trajectory, args.plot)
+    if args.json != "-":
+        timing = ", ".join(f"{k} {v:.0f} ms" for k, v in trajectory.timing_ms.items())
+        print(f"motion {trajectory.duration_s:.2f} s, clearance "
+              f"{trajectory.min_clearance_m * 1e3:.1f} mm; {timing}")
+    return 0
+
+
 # --- driver / emulator (the driver package parses its own arguments) -------
 
 
@@ -196,6 +230,15 @@ def _parser() -> _Parser:
     p.add_argument("--ik-only", action="store_true", help="IK reachability only")
     p.add_argument("--png", default=None, help="write the map as a PNG")
     p.set_defaults(run=_cmd_map)
+
+    p = command("plan", "plan a collision-free, time-optimal motion")
+    p.add_argument("--from", dest="start", default="home", help="home or Q1,...,Q5 [rad]")
+    p.add_argument("--to", default=None, help="I,J: down to the cell's grasp point")
+    p.add_argument("--to-joints", default=None, help="Q1,...,Q5 [rad]")
+    p.add_argument("--pick", default=None, help="I,J: pick the totem standing here")
+    p.add_argument("--place", default=None, help="K,L: place it here, then return home")
+    p.add_argument("--plot", default=None, help="write joint plots as a PNG")
+    p.set_defaults(run=_cmd_plan)
 
     for name in DELEGATED:
         sub.add_parser(name, help=f"{name} (see armplan {name} --help)", add_help=False)

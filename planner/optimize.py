@@ -58,6 +58,9 @@ class OptimizerOptions:
     max_step_rad: float = 0.3
     weight_smooth: float = 10.0
     weight_length: float = 1.0
+    check_midpoints: bool = False
+    """Also constrain the knot midpoints (twice the constraints; FCL and the
+    re-solve loop catch what falls between knots either way)."""
     max_iter: int = 200
     tol: float = 1e-6
     goal_tol_m: float = 1e-5
@@ -98,6 +101,29 @@ class _Problem:
     bodies: list[str]
     distance_index: slice
     pair_of_row: list[tuple[str, int]] = field(default_factory=list)
+
+
+TABLE_PRUNE_M = 0.03
+"""A sphere whose lowest point over 20,000 sampled configurations stays this
+far above the table [m] gets no table constraint (the upper arm, the base):
+FCL still checks every body against the table."""
+
+
+def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> list[bool]:
+    from planner.kinematics import frames
+
+    rng = np.random.default_rng(0)
+    q = rng.uniform(robot.lower, robot.upper, size=(20_000, robot.dof))
+    chain = frames(robot, q)
+    out = []
+    for sphere in spheres:
+        if sphere.frame == 0:  # fixed to the base plate: q cannot move it
+            out.append(False)
+            continue
+        transform = chain[:, sphere.frame]
+        z = transform[:, 2, :3] @ np.array(sphere.centre_m) + transform[:, 2, 3]
+        out.append(bool(np.min(z) - sphere.radius_m - table_z_m < TABLE_PRUNE_M))
+    return out
 
 
 class TrajectoryOptimizer:
@@ -176,21 +202,24 @@ class TrajectoryOptimizer:
             # Pointing down: q2 + q3 + q4 = 0 mod 2 pi; goal[3] says which turn.
             add(q[knots][1] + q[knots][2] + q[knots][3] - goal[3], 0.0, 0.0)
 
+        near_table = _can_reach_table(robot, spheres, self.table_z_m)
         distance_start = sum(e.numel() for e in g)
         pairs: list[tuple[str, int]] = []
-        samples = list(q) + [0.5 * (q[k] + q[k + 1]) for k in range(knots)]
+        samples = list(q)
+        if opts.check_midpoints:
+            samples += [0.5 * (q[k] + q[k + 1]) for k in range(knots)]
         for config in samples[1:]:
             centres = sphere_centres(robot, config, spheres)
             for sphere, centre in zip(spheres, centres, strict=True):
                 b = bodies.index(sphere.body)
-                if sphere.body != "base":
+                if near_table[spheres.index(sphere)]:
                     add(
                         centre[2] - sphere.radius_m - self.table_z_m
                         - margin[b * objects],
                         0.0, ca.inf,
                     )
                     pairs.append((sphere.body, 0))
-                for m in range(slots):
+                for m in range(slots if sphere.frame > 0 else 0):
                     d = cylinder_distance(
                         centre, sphere.radius_m, totem_xy[2 * m : 2 * m + 2],
                         totem_rh[2 * m], totem_rh[2 * m + 1] + self.table_z_m,

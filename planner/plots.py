@@ -13,7 +13,7 @@ from matplotlib.patches import Patch, Rectangle
 from planner.scene import Scene
 from planner.workspace import CellReach, Reach
 
-__all__ = ["plot_ik_map"]
+__all__ = ["draw_grid", "plot_ik_map", "plot_trajectory"]
 
 COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.RED: "#e57373"}
 
@@ -81,5 +81,37 @@ def plot_ik_map(scene: Scene, cells: list[CellReach], path: str | Path) -> None:
         bbox_to_anchor=(0.5, -0.1),
         ncol=2,
         frameon=False,
+    )
+    _save(figure, path)
+
+
+def plot_trajectory(robot: Robot, trajectory: Trajectory, path: str | Path) -> None:
+    """Joint position, velocity and acceleration against time, with limits."""
+    figure, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    t = trajectory.t
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    rows = [
+        (trajectory.q, "position [rad]", robot.lower, robot.upper),
+        (trajectory.qd, "velocity [rad/s]", -robot.velocity, robot.velocity),
+        (trajectory.qdd, "acceleration [rad/s²]", -robot.acceleration, robot.acceleration),
+    ]
+    for ax, (values, label, lower, upper) in zip(axes, rows, strict=True):
+        for j, name in enumerate(robot.joint_names):
+            colour = colours[j % len(colours)]
+            ax.plot(t, values[:, j], color=colour, label=name, linewidth=1.2)
+            ax.axhline(upper[j], color=colour, linestyle=":", linewidth=0.8)
+            ax.axhline(lower[j], color=colour, linestyle=":", linewidth=0.8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        for segment in trajectory.segments:
+            ax.axvline(segment.t0_s, color="0.8", linewidth=0.6)
+    for event in trajectory.gripper:
+        axes[0].annotate(event.action, (event.t_s, axes[0].get_ylim()[1]), fontsize=7,
+                         ha="left", va="top")
+    axes[0].legend(ncol=5, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 1.25))
+    axes[-1].set_xlabel("time [s]  (dotted: limits, grey: segment starts)")
+    figure.suptitle(
+        f"{trajectory.duration_s:.2f} s, clearance {trajectory.min_clearance_m * 1e3:.1f} mm",
+        y=1.0,
     )
     _save(figure, path)

@@ -20,8 +20,15 @@ import numpy as np
 from planner.kinematics import frames_casadi
 from planner.model import Robot
 
-__all__ = ["SMOOTH_EPS_M", "Sphere", "arm_spheres", "attached_spheres", "sphere_centres",
-           "cylinder_distance", "smooth_max0"]
+__all__ = [
+    "SMOOTH_EPS_M",
+    "Sphere",
+    "arm_spheres",
+    "attached_spheres",
+    "cylinder_distance",
+    "smooth_max0",
+    "sphere_centres",
+]
 
 SMOOTH_EPS_M = 1e-3
 """Smoothing width of max(x, 0) [m]; the smoothed distance overestimates the

@@ -80,7 +80,7 @@ def _robot_with(tmp_path: Path, old: str, new: str) -> Path:
             "outside",
         ),
         ("tick_sign = 1", "tick_sign = 0", "joints[0].tick_sign", "+1 or -1"),
-        ("radius_m = 0.030", "radius_m = 0.0", "collision[0].radius_m", "> 0"),
+        ("radius_m = 0.019", "radius_m = 0.0", "collision[0].radius_m", "> 0"),
     ],
 )
 def test_bad_robot_file(tmp_path, old, new, key, reason):

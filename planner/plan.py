@@ -1,0 +1,390 @@
+"""The planner: IK seeds -> IPOPT transfer -> FCL verification -> timing.
+
+A *motion* is a list of parts. Transfers (free-space moves) are optimized by
+:class:`~planner.optimize.TrajectoryOptimizer`; approaches and retreats are
+straight vertical tool lines solved in closed form by the IK on the branch
+the transfer arrived on (the line fixes the configuration, so there is
+nothing left to optimize). Every part's dense geometric path is verified by
+FCL; a contact the sphere model missed raises that (body, object) margin and
+the transfer is solved again, a bounded number of rounds.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from collision.checker import CheckerOptions, CollisionChecker, WorldState
+from planner.exceptions import (
+    CollisionNotResolved,
+    GoalInCollision,
+    InvalidInput,
+    NoSolutionFound,
+    StartInCollision,
+)
+from planner.ik import solve_ik, solve_ik_batch
+from planner.kinematics import fk, tool_down_rotation
+from planner.model import validate_configuration
+from planner.optimize import GoalKind, OptimizerOptions, ProblemShape, TrajectoryOptimizer
+from planner.scene import Cell, Scene, Totem
+from planner.timing import (
+    GeometricPath,
+    Piece,
+    TimingOptions,
+    assemble,
+    check_limits,
+    hold,
+    toppra_path,
+)
+from planner.trajectory import Trajectory
+
+__all__ = ["PlanResult", "Planner", "PlannerOptions"]
+
+log = logging.getLogger(__name__)
+
+ALLOW_GRASP = frozenset({("fingers", "grasped_totem")})
+"""Contacts expected while the fingers close around (or leave) the totem."""
+ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
+"""The carried totem stands on the table at the bottom of a place."""
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Settings of the whole pipeline."""
+
+    optimizer: OptimizerOptions = field(default_factory=OptimizerOptions)
+    timing: TimingOptions = field(default_factory=TimingOptions)
+    max_seeds: int = 2
+    """IK branches tried as seeds per transfer (nearest first); best wins."""
+    max_rounds: int = 3
+    """Re-solves after FCL finds a contact the sphere model missed."""
+    check_samples: int = 120
+    """Dense samples of each part's spline for the FCL check (the checker
+    also bounds the motion between samples)."""
+    line_samples: int = 11
+    """IK points along a straight vertical approach or retreat."""
+    margin_step_m: float = 0.003
+    """Extra margin added to a pair, beyond its deficit, on each re-solve."""
+
+
+@dataclass(frozen=True)
+class _Part:
+    name: str
+    path: GeometricPath
+    world: WorldState
+    allowed: frozenset[tuple[str, str]]
+    gripper_after: str | None = None
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A planned motion and how it was found."""
+
+    trajectory: Trajectory
+    branches: list[list[float]]
+    rounds: int
+    timing_ms: dict[str, float]
+    min_clearance_m: float
+    limits: dict[str, float]
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {"ik": 0.0, "optimize": 0.0, "check": 0.0,
+                                     "parameterize": 0.0}
+
+    def add(self, stage: str, started: float) -> None:
+        self.ms[stage] += 1e3 * (time.perf_counter() - started)
+
+
+class Planner:
+    """Plans collision-free, time-optimal motions in a scene.
+
+    Args:
+        scene: The scene (robot, table, totems, margins).
+        options: Pipeline settings.
+    """
+
+    def __init__(self, scene: Scene, options: PlannerOptions | None = None) -> None:
+        self.scene = scene
+        self.robot = scene.robot
+        self.options = options or PlannerOptions()
+        self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer)
+        self.checker = CollisionChecker(scene, CheckerOptions())
+
+    # --- public motions ---------------------------------------------------
+
+    def plan_to_joints(
+        self, q_start: np.ndarray, q_goal: np.ndarray, world: WorldState | None = None
+    ) -> PlanResult:
+        """A collision-free motion from ``q_start`` to the joint goal ``q_goal``."""
+        world = world or self._world()
+        q_start = self._start(q_start, world)
+        q_goal = self._joint_goal(q_goal, world)
+        clock = _Clock()
+        part = self._transfer("transfer", q_start, q_goal, None, world, clock)
+        return self._finish([part], clock)
+
+    def plan_to_cell(
+        self, q_start: np.ndarray, cell: Cell, world: WorldState | None = None
+    ) -> PlanResult:
+        """Move above ``cell``, then straight down to its grasp point."""
+        world = world or self._world()
+        q_start = self._start(q_start, world)
+        cell = self.scene.check_cell(cell)
+        clock = _Clock()
+        grasped = world.grasped if world.grasped is not None else (
+            cell if self.scene.totem_at(cell) is not None and world.attached is None else None
+        )
+        world_here = WorldState(world.totems, grasped, world.attached)
+        parts = self._visit(q_start, cell, world_here, clock)
+        return self._finish(parts[:2], clock)
+
+    def pick_and_place(
+        self, q_start: np.ndarray, pick: Cell, place: Cell, q_end: np.ndarray | None = None
+    ) -> PlanResult:
+        """Pick the totem in ``pick``, place it in ``place``, return to ``q_end``.
+
+        start -> above pick -> down -> close -> up -> above place -> down ->
+        open -> up -> q_end (default home). The carried totem travels with
+        the gripper and then stands in its new cell.
+        """
+        scene = self.scene
+        pick, place = scene.check_cell(pick), scene.check_cell(place)
+        totem = scene.totem_at(pick)
+        if totem is None:
+            raise InvalidInput("pick", f"no totem stands in cell {pick}")
+        if scene.totem_at(place) is not None:
+            raise InvalidInput("place", f"cell {place} is already occupied")
+        if place == scene.robot_cell or pick == place:
+            raise InvalidInput("place", f"cannot place in {place}")
+        others = tuple(t for t in scene.totems if t.cell != pick)
+        q_start = self._start(q_start, WorldState(scene.totems, pick, None))
+        q_end = self.robot.q_home if q_end is None else q_end
+        clock = _Clock()
+        before = WorldState(scene.totems, pick, None)
+        carrying = WorldState(others, None, totem)
+        after = WorldState((*others, Totem(place, totem.radius_m, totem.height_m)), place, None)
+
+        to_pick, down_pick = self._visit(q_start, pick, before, clock)
+        up_pick = _Part("lift", _reverse(down_pick.path), carrying, ALLOW_SET_DOWN)
+        down_pick = _Part(down_pick.name, down_pick.path, before, ALLOW_GRASP, "close")
+        q_above_pick = up_pick.path.waypoints[-1]
+        to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
+        down_place = _Part(down_place.name, down_place.path, carrying, ALLOW_SET_DOWN, "open")
+        up_place = _Part("retreat", _reverse(down_place.path), after, ALLOW_GRASP)
+        home = self._transfer(
+            "return", up_place.path.waypoints[-1], self._joint_goal(q_end, after), None,
+            after, clock,
+        )
+        return self._finish(
+            [to_pick, down_pick, up_pick, to_place, down_place, up_place, home], clock
+        )
+
+    # --- building blocks -----------------------------------------------------
+
+    def _world(self) -> WorldState:
+        return WorldState(self.scene.totems, None, None)
+
+    def _start(self, q: np.ndarray, world: WorldState) -> np.ndarray:
+        q = validate_configuration(self.robot, q, "start")
+        self._check_in_limits(q, "start")
+        clearance = self.checker.clearance(q, world)
+        if clearance.distance_m < self.scene.clearance_m:
+            raise StartInCollision(clearance.link, clearance.obj, clearance.distance_m)
+        return q
+
+    def _joint_goal(self, q: np.ndarray, world: WorldState) -> np.ndarray:
+        q = validate_configuration(self.robot, q, "goal")
+        self._check_in_limits(q, "goal")
+        clearance = self.checker.clearance(q, world)
+        if clearance.distance_m < self.scene.clearance_m:
+            raise GoalInCollision(clearance.link, clearance.obj, clearance.distance_m)
+        return q
+
+    def _check_in_limits(self, q: np.ndarray, name: str) -> None:
+        from planner.exceptions import BeyondJointLimits
+
+        robot = self.robot
+        bad = np.nonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))[0]
+        if bad.size:
+            j = int(bad[0])
+            raise BeyondJointLimits(robot.joint_names[j], q[j], robot.lower[j], robot.upper[j])
+
+    def _visit(
+        self, q_start: np.ndarray, cell: Cell, world: WorldState, clock: _Clock
+    ) -> tuple[_Part, _Part]:
+        """Transfer to above ``cell`` and the straight descent to its grasp."""
+        scene = self.scene
+        grasp = scene.grasp_position(cell)
+        above = grasp + np.array([0.0, 0.0, scene.approach_m])
+        started = time.perf_counter()
+        # Raises OutOfReach / BeyondJointLimits naming the cause.
+        solve_ik(self.robot, grasp, q_ref=q_start)
+        branches = solve_ik(self.robot, above, q_ref=q_start)
+        clock.add("ik", started)
+        transfer = self._transfer("to " + _cell_name(cell), q_start, None, above, world, clock,
+                                  seeds=[b.q for b in branches])
+        q_above = transfer.path.waypoints[-1]
+        started = time.perf_counter()
+        line = self._vertical_line(q_above, above, grasp)
+        clock.add("ik", started)
+        allowed = ALLOW_GRASP if world.grasped == cell else frozenset()
+        if world.attached is not None:
+            allowed = ALLOW_SET_DOWN
+        descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
+        return transfer, descent
+
+    def _vertical_line(self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+        """IK along the straight tool line top -> bottom on q_above's branch."""
+        pose = fk(self.robot, q_above)
+        yaw = math.atan2(pose[1, 0], pose[0, 0])
+        s = np.linspace(0.0, 1.0, self.options.line_samples)
+        points = top[None, :] + s[:, None] * (bottom - top)[None, :]
+        rotations = tool_down_rotation(np.full(len(s), yaw))
+        batch = solve_ik_batch(self.robot, points, rotations, q_ref=q_above)
+        line = batch.q[:, 0, :]
+        if not np.all(batch.within_limits[:, 0]):
+            index = int(np.argmin(batch.within_limits[:, 0]))
+            raise NoSolutionFound(
+                f"the straight approach leaves the joint limits at {points[index].tolist()}", 1
+            )
+        jumps = np.abs(np.diff(line, axis=0)).max()
+        if jumps > 0.5:
+            raise NoSolutionFound("the straight approach changes IK branch", 1)
+        line[0] = q_above
+        return line
+
+    def _transfer(
+        self,
+        name: str,
+        q_start: np.ndarray,
+        q_goal: np.ndarray | None,
+        position_goal: np.ndarray | None,
+        world: WorldState,
+        clock: _Clock,
+        seeds: list[np.ndarray] | None = None,
+    ) -> _Part:
+        """Optimize a free-space move; verify with FCL; re-solve on contact."""
+        opts = self.options
+        knots = opts.optimizer.knots
+        totems = world.totems
+        shape = ProblemShape(
+            totem_slots=len(totems),
+            carrying=world.attached is not None,
+            goal=GoalKind.JOINTS if q_goal is not None else GoalKind.DOWN,
+            carried_radius_m=world.attached.radius_m if world.attached else 0.015,
+            carried_height_m=world.attached.height_m if world.attached else 0.065,
+        )
+        xyrh = np.array(
+            [[*self.scene.cell_center(t.cell)[:2], t.radius_m, t.height_m] for t in totems]
+        ).reshape(len(totems), 4)
+        bodies = self.optimizer.bodies(shape)
+        objects = ["table"] + [_totem_name(t, world) for t in totems]
+        margins = np.full((len(bodies), len(objects)), self.scene.clearance_m)
+        if q_goal is not None:
+            goal_configs = [q_goal]
+            goal_vector = q_goal
+        else:
+            goal_configs = list(seeds or [])
+        candidates = []
+        last_status = "no seed"
+        for q_end in goal_configs[: opts.max_seeds]:
+            if q_goal is None:
+                pitch = 2.0 * math.pi * round(float(np.sum(q_end[1:4])) / (2.0 * math.pi))
+                goal_vector = np.array([*position_goal, pitch])
+            seed = np.linspace(q_start, q_end, knots + 1)
+            local_margins = margins.copy()
+            for round_index in range(opts.max_rounds + 1):
+                started = time.perf_counter()
+                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, xyrh,
+                                                local_margins)
+                clock.add("optimize", started)
+                if not solution.success:
+                    last_status = solution.status
+                    break
+                path = GeometricPath(solution.q)
+                started = time.perf_counter()
+                check = self.checker.check_path(path.sample(opts.check_samples), world)
+                clock.add("check", started)
+                if check.collision_free:
+                    candidates.append((solution.cost, path, round_index))
+                    break
+                contact = check.first_contact
+                last_status = f"contact {contact.link}-{contact.obj}"
+                if round_index == opts.max_rounds or contact.link not in bodies \
+                        or contact.obj not in objects:
+                    candidates.append((math.inf, contact, round_index))
+                    break
+                b, o = bodies.index(contact.link), objects.index(contact.obj)
+                deficit = self.scene.clearance_m - contact.distance_m
+                local_margins[b, o] += deficit + opts.margin_step_m
+                seed = solution.q
+                log.info("%s: FCL contact %s-%s (%.1f mm), re-solving", name, contact.link,
+                         contact.obj, contact.distance_m * 1e3)
+        feasible = [c for c in candidates if math.isfinite(c[0])]
+        if feasible:
+            best = min(feasible, key=lambda c: c[0])
+            return _Part(name, best[1], world, frozenset())
+        contacts = [c for c in candidates if not math.isfinite(c[0])]
+        if contacts:
+            contact = contacts[0][1]
+            raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m, contact.s)
+        raise NoSolutionFound(f"{name}: {last_status}", min(len(goal_configs), opts.max_seeds))
+
+    def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
+        """Verify the straight parts, time every part, assemble."""
+        opts = self.options
+        minimum = math.inf
+        for part in parts:
+            started = time.perf_counter()
+            check = self.checker.check_path(
+                part.path.sample(opts.check_samples), part.world, allowed=part.allowed
+            )
+            clock.add("check", started)
+            if not check.collision_free:
+                contact = check.first_contact
+                raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
+                                           contact.s)
+            minimum = min(minimum, check.min_clearance_m)
+        started = time.perf_counter()
+        pieces: list[Piece] = []
+        for part in parts:
+            pieces.append(toppra_path(self.robot, part.path, part.name, opts.timing))
+            if part.gripper_after is not None:
+                pieces.append(hold(self.robot, part.path.waypoints[-1],
+                                   self.robot.gripper.actuation_time_s, part.gripper_after,
+                                   part.gripper_after))
+        limits = check_limits(self.robot, pieces)
+        trajectory = assemble(self.robot, pieces, opts.timing.rate_hz)
+        clock.add("parameterize", started)
+        trajectory = Trajectory(
+            **{**trajectory.__dict__, "min_clearance_m": minimum, "timing_ms": dict(clock.ms)}
+        )
+        return PlanResult(
+            trajectory=trajectory,
+            branches=[part.path.waypoints[-1].tolist() for part in parts],
+            rounds=0,
+            timing_ms=dict(clock.ms),
+            min_clearance_m=minimum,
+            limits={"position": limits.position, "velocity": limits.velocity,
+                    "acceleration": limits.acceleration, "jerk": limits.jerk},
+        )
+
+
+def _reverse(path: GeometricPath) -> GeometricPath:
+    return GeometricPath(path.waypoints[::-1])
+
+
+def _cell_name(cell: Cell) -> str:
+    return f"({cell[0]},{cell[1]})"
+
+
+def _totem_name(totem: Totem, world: WorldState) -> str:
+    if world.grasped == totem.cell:
+        return "grasped_totem"
+    return f"totem({totem.cell[0]},{totem.cell[1]})"

@@ -1,0 +1,80 @@
+"""The transfer NLP: built once per shape, reused; limits, steps, goals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.ik import solve_ik
+from planner.kinematics import fk
+from planner.optimize import GoalKind, ProblemShape, TrajectoryOptimizer
+
+
+@pytest.fixture(scope="module")
+def optimizer(scene):
+    return TrajectoryOptimizer(scene.robot, scene.table_z_m)
+
+
+def _totems(scene):
+    return np.array(
+        [[*scene.cell_center(t.cell)[:2], t.radius_m, t.height_m] for t in scene.totems]
+    )
+
+
+@pytest.mark.parametrize("cell", [(9, 9), (1, 5), (1, 1), (5, 9)])
+def test_down_goal_reached_within_limits(scene, optimizer, cell):
+    robot = scene.robot
+    shape = ProblemShape(len(scene.totems), False, GoalKind.DOWN)
+    above = scene.grasp_position(cell) + [0.0, 0.0, scene.approach_m]
+    branch = solve_ik(robot, above)[0]
+    pitch = 2 * math.pi * round(float(branch.q[1:4].sum()) / (2 * math.pi))
+    knots = optimizer.options.knots
+    margins = np.full((len(optimizer.bodies(shape)), 1 + len(scene.totems)), scene.clearance_m)
+    solution = optimizer.solve(
+        shape, robot.q_home, np.r_[above, pitch], np.linspace(robot.q_home, branch.q, knots + 1),
+        _totems(scene), margins,
+    )
+    assert solution.success, solution.status
+    q = solution.q
+    assert np.allclose(q[0], robot.q_home, atol=1e-9)
+    assert np.all(q >= robot.lower - 1e-7) and np.all(q <= robot.upper + 1e-7)
+    assert np.abs(np.diff(q, axis=0)).max() <= optimizer.options.max_step_rad + 1e-7
+    tip = fk(robot, q[-1])
+    assert np.linalg.norm(tip[:3, 3] - above) < 2e-5
+    assert tip[2, 2] == pytest.approx(-1.0, abs=1e-9)  # pointing straight down
+    assert solution.min_model_distance_m >= -1e-6
+
+
+def test_built_once_and_reused(scene):
+    optimizer = TrajectoryOptimizer(scene.robot, scene.table_z_m)
+    shape = ProblemShape(len(scene.totems), False, GoalKind.JOINTS)
+    robot = scene.robot
+    margins = np.full((len(optimizer.bodies(shape)), 1 + len(scene.totems)), scene.clearance_m)
+    goals = [np.array([0.5, 1.2, -0.6, 0.4, 0.2]), np.array([-0.8, 0.9, -0.2, 0.9, -0.4])]
+    for goal in goals:
+        seed = np.linspace(robot.q_home, goal, optimizer.options.knots + 1)
+        solution = optimizer.solve(shape, robot.q_home, goal, seed, _totems(scene), margins)
+        assert solution.success
+        assert np.allclose(solution.q[-1], goal, atol=1e-7)
+    assert optimizer.builds == 1
+
+
+def test_margin_parameter_pushes_the_path_away(scene):
+    # A totem in the straight line's way: raising its margin raises clearance.
+    robot = scene.robot
+    optimizer = TrajectoryOptimizer(robot, scene.table_z_m)
+    shape = ProblemShape(1, False, GoalKind.JOINTS)
+    start = solve_ik(robot, scene.grasp_position((9, 3)) + [0, 0, 0.01])[0].q
+    goal = solve_ik(robot, scene.grasp_position((9, 7)) + [0, 0, 0.01])[0].q
+    totem = np.array([[*scene.cell_center((9, 5))[:2], 0.015, 0.065]])
+    seed = np.linspace(start, goal, optimizer.options.knots + 1)
+    clearances = []
+    for margin in (0.005, 0.03):
+        margins = np.full((len(optimizer.bodies(shape)), 2), margin)
+        solution = optimizer.solve(shape, start, goal, seed, totem, margins)
+        assert solution.success, solution.status
+        clearances.append(solution.min_model_distance_m + margin)
+        assert solution.min_model_distance_m >= -1e-6
+    assert clearances[1] >= 0.03 - 1e-6

@@ -1,0 +1,85 @@
+"""Timing: TOPP-RA under the limits at 1 kHz, Ruckig's jerk, assembly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.timing import (
+    GeometricPath,
+    TimingOptions,
+    assemble,
+    check_limits,
+    hold,
+    ruckig_move,
+    toppra_path,
+)
+
+
+@pytest.fixture(scope="module")
+def waypoints(robot):
+    q_goal = np.array([0.7, 0.6, 0.2, 0.2, 0.3])
+    bump = 0.05 * np.sin(np.linspace(0.0, np.pi, 17))[:, None]
+    return np.linspace(robot.q_home, q_goal, 17) + bump
+
+
+def test_toppra_respects_limits_at_1khz(robot, waypoints):
+    piece = toppra_path(robot, GeometricPath(waypoints), "transfer")
+    report = check_limits(robot, [piece], rate_hz=1000.0)
+    assert report.velocity <= 1.0
+    assert report.acceleration <= 1.0
+    # Time-optimal: some joint rides its velocity or acceleration limit.
+    assert max(report.velocity, report.acceleration) > 0.9
+    q, qd, _ = piece.evaluate(np.array([0.0, piece.duration_s]))
+    assert np.allclose(q, waypoints[[0, -1]], atol=1e-9)
+    assert np.allclose(qd, 0.0, atol=1e-6)
+
+
+def test_toppra_not_slower_than_a_single_joint_bound(robot, waypoints):
+    piece = toppra_path(robot, GeometricPath(waypoints), "transfer")
+    # Lower bound: the largest joint travel at the velocity limit, ignoring
+    # acceleration; the time-optimal result sits above it and not far.
+    travel = np.abs(np.diff(waypoints, axis=0)).sum(axis=0)
+    bound = float(np.max(travel / robot.velocity))
+    assert bound < piece.duration_s < 3.0 * bound
+
+
+def test_gravity_torque_option_runs_and_is_not_faster(robot, waypoints):
+    path = GeometricPath(waypoints)
+    plain = toppra_path(robot, path, "a")
+    torque = toppra_path(robot, path, "b", TimingOptions(gravity_torque=True))
+    assert torque.duration_s >= plain.duration_s - 1e-9
+
+
+def test_ruckig_is_jerk_limited(robot):
+    q_goal = np.array([0.7, 0.6, 0.2, 0.2, 0.3])
+    piece = ruckig_move(robot, robot.q_home, q_goal, "move")
+    report = check_limits(robot, [piece], rate_hz=1000.0)
+    assert report.velocity <= 1.0 + 1e-9
+    assert report.acceleration <= 1.0 + 1e-9
+    assert report.jerk <= 1.0 + 1e-6
+    q, _, _ = piece.evaluate(np.array([piece.duration_s]))
+    assert np.allclose(q[0], q_goal, atol=1e-9)
+
+
+def test_assemble_samples_at_rate_and_keeps_events(robot, waypoints):
+    path = GeometricPath(waypoints)
+    pieces = [
+        toppra_path(robot, path, "go"),
+        hold(robot, waypoints[-1], 0.6, "close", "close"),
+        toppra_path(robot, GeometricPath(waypoints[::-1]), "back"),
+    ]
+    trajectory = assemble(robot, pieces, rate_hz=100.0)
+    assert np.all(np.diff(trajectory.t) > 0)
+    assert np.diff(trajectory.t).max() <= 0.01 + 1e-12
+    assert trajectory.duration_s == pytest.approx(sum(p.duration_s for p in pieces))
+    assert [s.name for s in trajectory.segments] == ["go", "close", "back"]
+    assert trajectory.gripper[0].action == "close"
+    assert trajectory.gripper[0].t_s == pytest.approx(pieces[0].duration_s)
+    assert np.allclose(trajectory.q[-1], waypoints[0], atol=1e-9)
+    # Round trip through JSON.
+    from planner.trajectory import Trajectory
+
+    again = Trajectory.from_json(trajectory.to_json())
+    assert np.array_equal(again.q, trajectory.q)
+    assert again.gripper == trajectory.gripper
