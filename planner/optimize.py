@@ -141,6 +141,7 @@ class TrajectoryOptimizer:
         self.options = options or OptimizerOptions()
         self._problems: dict[ProblemShape, _Problem] = {}
         self.builds = 0
+        self.solves = 0
 
     def bodies(self, shape: ProblemShape) -> list[str]:
         """Names of the bodies whose margins are parameters, in order."""
@@ -290,6 +291,7 @@ class TrajectoryOptimizer:
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
         started = time.perf_counter()
+        self.solves += 1
         result = problem.solver(
             x0=np.clip(seed.ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
             lbg=problem.lbg, ubg=problem.ubg,

@@ -41,10 +41,15 @@ from planner.timing import (
     toppra_path,
 )
 from planner.trajectory import Trajectory
+from planner.workspace import Reach, ik_map
 
 __all__ = ["PlanResult", "Planner", "PlannerOptions"]
 
 log = logging.getLogger(__name__)
+
+RAISE_SLACK_M = 1e-4
+"""Added to a yellow cell's smallest raise, so its IK is inside the limits
+by more than rounding [m]."""
 
 ALLOW_GRASP = frozenset({("fingers", "grasped_totem")})
 """Contacts expected while the fingers close around (or leave) the totem."""
@@ -115,6 +120,18 @@ class Planner:
         self.options = options or PlannerOptions()
         self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer)
         self.checker = CollisionChecker(scene, CheckerOptions())
+        self._reach = {c.cell: c for c in ik_map(scene)}
+
+    def grasp_point(self, cell: Cell) -> np.ndarray:
+        """The cell's grasp point [m], raised for a yellow cell as the map says.
+
+        Raises:
+            CellOutOfGrid, OutOfReach, BeyondJointLimits: The cell is red.
+        """
+        reach = self._reach[self.scene.check_cell(cell)]
+        if reach.status is Reach.YELLOW:
+            return self.scene.grasp_position(cell, reach.raise_m + RAISE_SLACK_M)
+        return self.scene.grasp_position(cell)
 
     # --- public motions ---------------------------------------------------
 
@@ -220,15 +237,26 @@ class Planner:
     ) -> tuple[_Part, _Part]:
         """Transfer to above ``cell`` and the straight descent to its grasp."""
         scene = self.scene
-        grasp = scene.grasp_position(cell)
+        grasp = self.grasp_point(cell)
         above = grasp + np.array([0.0, 0.0, scene.approach_m])
         started = time.perf_counter()
         # Raises OutOfReach / BeyondJointLimits naming the cause.
         solve_ik(self.robot, grasp, q_ref=q_start)
-        branches = solve_ik(self.robot, above, q_ref=q_start)
+        seeds = []
+        for branch in solve_ik(self.robot, above, q_ref=q_start):
+            # Only a branch that stays within the limits all the way down.
+            try:
+                self._vertical_line(branch.q, above, grasp)
+            except NoSolutionFound:
+                continue
+            seeds.append(branch.q)
         clock.add("ik", started)
+        if not seeds:
+            raise NoSolutionFound(
+                f"no IK branch goes straight down into {cell} within the joint limits", 0
+            )
         transfer = self._transfer("to " + _cell_name(cell), q_start, None, above, world, clock,
-                                  seeds=[b.q for b in branches])
+                                  seeds=seeds)
         q_above = transfer.path.waypoints[-1]
         started = time.perf_counter()
         line = self._vertical_line(q_above, above, grasp)
@@ -239,7 +267,9 @@ class Planner:
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
         return transfer, descent
 
-    def _vertical_line(self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+    def _vertical_line(
+        self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray
+    ) -> np.ndarray:
         """IK along the straight tool line top -> bottom on q_above's branch."""
         pose = fk(self.robot, q_above)
         yaw = math.atan2(pose[1, 0], pose[0, 0])
@@ -350,7 +380,8 @@ class Planner:
                 contact = check.first_contact
                 raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
                                            contact.s)
-            minimum = min(minimum, check.min_clearance_m)
+            if check.min_clearance is not None:
+                minimum = min(minimum, check.min_clearance.distance_m)
         started = time.perf_counter()
         pieces: list[Piece] = []
         for part in parts:

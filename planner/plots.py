@@ -10,7 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Patch, Rectangle
 
+from planner.model import Robot
 from planner.scene import Scene
+from planner.trajectory import Trajectory
 from planner.workspace import CellReach, Reach
 
 __all__ = ["draw_grid", "plot_ik_map", "plot_trajectory"]

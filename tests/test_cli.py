@@ -87,3 +87,44 @@ def test_map_ik_only_writes_json_and_png(tmp_path):
     png = (tmp_path / "m.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "36 green, 8 yellow, 37 red" in result.stdout
+
+
+def test_plan_pick_place_json_and_plot(tmp_path):
+    out, plot = tmp_path / "plan.json", tmp_path / "plan.png"
+    result = run("plan", "--pick", "2,2", "--place", "9,9", "--json", str(out),
+                 "--plot", str(plot))
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(out.read_text())
+    assert payload["version"] == 1
+    assert len(payload["joint_names"]) == 5
+    n = len(payload["t"])
+    assert len(payload["q"]) == len(payload["qd"]) == len(payload["qdd"]) == n
+    assert [g["action"] for g in payload["gripper"]] == ["close", "open"]
+    assert payload["min_clearance_m"] >= 0.005
+    assert set(payload["timing_ms"]) == {"ik", "optimize", "check", "parameterize"}
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    ("args", "code"),
+    [
+        (("plan", "--to", "6,5", "--json"), "beyond_joint_limits"),
+        (("plan", "--to", "0,5", "--json"), "cell_out_of_grid"),
+        (("plan", "--to-joints", "0,1,nan,0,0", "--json"), "invalid_input"),
+        (("plan", "--from", "0,0,0,0", "--to", "9,9", "--json"), "invalid_input"),
+        (("plan", "--pick", "3,3", "--place", "9,9", "--json"), "invalid_input"),
+        (("plan", "--json"), "invalid_input"),
+    ],
+)
+def test_plan_errors(args, code):
+    result = run(*args)
+    assert result.returncode == 2, result.stdout
+    assert "Traceback" not in result.stderr
+    assert json.loads(result.stdout)["error"]["code"] == code
+
+
+def test_plan_to_cell_stdout_json():
+    result = run("plan", "--to", "9,9", "--json")
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(result.stdout)
+    assert payload["segments"][-1]["name"] == "down to (9,9)"

@@ -1,0 +1,95 @@
+"""Benchmark: planning time per stage and motion duration against the lab
+report's method (IK + quintic joint interpolation) at the same limits.
+
+Not a test: ``python bench/bench_plan.py [--json F]``. Home -> every
+reachable cell, and pick -> place pairs; median and p95 per stage.
+The report's motion is timed as its quintic blend would have to be to stay
+under the same velocity and acceleration limits (the quintic's peak
+velocity is 15/8 of the mean, its peak acceleration 10/sqrt(3) x/T^2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from collision.checker import WorldState
+from planner.ik import solve_ik
+from planner.plan import Planner
+from planner.scene import load_scene
+from planner.workspace import Reach
+from scenes import DEFAULT_SCENE
+
+
+def quintic_duration(robot, q_from, q_to) -> float:
+    """Shortest duration of a quintic blend under the velocity/acc limits."""
+    travel = np.abs(q_to - q_from)
+    t_velocity = 15.0 / 8.0 * travel / robot.velocity
+    t_acceleration = np.sqrt(10.0 / math.sqrt(3.0) * travel / robot.acceleration)
+    return float(np.max(np.maximum(t_velocity, t_acceleration)))
+
+
+def _stats(values) -> dict[str, float]:
+    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", default=None)
+    parser.add_argument("--pairs", type=int, default=12)
+    args = parser.parse_args()
+    scene = load_scene(DEFAULT_SCENE)
+    robot = scene.robot
+    planner = Planner(scene)
+    planner.plan_to_cell(robot.q_home, (9, 9))  # build the NLP once, outside the timing
+    cells = [c.cell for c in planner._reach.values() if c.status is not Reach.RED]
+    stages: dict[str, list[float]] = {"ik": [], "optimize": [], "check": [], "parameterize": [],
+                                      "total": []}
+    ratio, collisions = [], 0
+    world = WorldState(scene.totems, None, None)
+    for cell in cells:
+        started = time.perf_counter()
+        result = planner.plan_to_cell(robot.q_home, cell)
+        stages["total"].append(1e3 * (time.perf_counter() - started))
+        for key, value in result.timing_ms.items():
+            stages[key].append(value)
+        q_goal = solve_ik(robot, planner.grasp_point(cell), q_ref=robot.q_home)[0].q
+        tau = np.linspace(0.0, 1.0, 51)
+        quintic = robot.q_home + (10 * tau**3 - 15 * tau**4 + 6 * tau**5)[:, None] * (
+            q_goal - robot.q_home)
+        if not planner.checker.check_path(quintic, world).collision_free:
+            collisions += 1
+        ratio.append(result.trajectory.duration_s / quintic_duration(robot, robot.q_home, q_goal))
+    rng = np.random.default_rng(0)
+    free = [c for c in cells if scene.totem_at(c) is None and c != (2, 2)]
+    pair_ms = []
+    for place in rng.choice(len(free), size=min(args.pairs, len(free)), replace=False):
+        started = time.perf_counter()
+        planner.pick_and_place(robot.q_home, (2, 2), free[int(place)])
+        pair_ms.append(1e3 * (time.perf_counter() - started))
+    report = {
+        "cells": len(cells),
+        "stage_ms": {k: _stats(v) for k, v in stages.items()},
+        "pick_place_ms": _stats(pair_ms),
+        "duration_ratio_planner_over_quintic": _stats(ratio),
+        "quintic_cells_in_collision": collisions,
+    }
+    print(f"home -> {len(cells)} reachable cells")
+    for key, value in report["stage_ms"].items():
+        print(f"  {key:13s} median {value['median']:7.1f} ms   p95 {value['p95']:7.1f} ms")
+    print(f"pick (2,2) -> place, {len(pair_ms)} pairs: median "
+          f"{report['pick_place_ms']['median']:.0f} ms, p95 {report['pick_place_ms']['p95']:.0f} ms")
+    r = report["duration_ratio_planner_over_quintic"]
+    print(f"motion duration planner / quintic at the same limits: median {r['median']:.2f}")
+    print(f"quintic (report's method) paths in collision: {collisions} of {len(cells)}")
+    if args.json:
+        with open(args.json, "w") as stream:
+            json.dump(report, stream, indent=1)
+
+
+if __name__ == "__main__":
+    main()

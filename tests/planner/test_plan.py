@@ -1,0 +1,188 @@
+"""The planner end to end: every reachable cell, a regression scene against
+the lab report's method, pick-and-place, and failures that come fast."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from collision.checker import WorldState
+from planner.exceptions import (
+    BeyondJointLimits,
+    CellOutOfGrid,
+    GoalInCollision,
+    InvalidInput,
+    OutOfReach,
+    StartInCollision,
+)
+from planner.ik import solve_ik
+from planner.kinematics import fk
+from planner.plan import Planner
+from planner.scene import load_scene
+from planner.workspace import Reach
+
+DATA = Path(__file__).parents[1] / "data"
+
+
+@pytest.fixture(scope="module")
+def planner(scene):
+    return Planner(scene)
+
+
+def _reachable(planner):
+    return [c.cell for c in planner._reach.values() if c.status is not Reach.RED]
+
+
+def _resampled(trajectory, rate_hz=1000.0):
+    """Linear resampling of positions at 1 kHz (velocities from the plan's
+    own samples are checked separately)."""
+    t = np.arange(0.0, trajectory.duration_s, 1.0 / rate_hz)
+    return np.stack([np.interp(t, trajectory.t, trajectory.q[:, j])
+                     for j in range(trajectory.dof)], axis=1)
+
+
+def test_every_reachable_cell_from_home(scene, planner):
+    robot = scene.robot
+    cells = _reachable(planner)
+    assert len(cells) == 44
+    for cell in cells:
+        result = planner.plan_to_cell(robot.q_home, cell)
+        trajectory = result.trajectory
+        tip = fk(robot, trajectory.q[-1])
+        target = planner.grasp_point(cell)
+        assert np.linalg.norm(tip[:3, 3] - target) < 0.5e-3, cell
+        axis_error = math.degrees(math.acos(min(1.0, -tip[2, 2])))
+        assert axis_error < 0.5, cell
+        # Limits measured on the 1 kHz resampling of every timed piece.
+        assert result.limits["position"] <= 1.0 + 1e-9, cell
+        assert result.limits["velocity"] <= 1.0, cell
+        assert result.limits["acceleration"] <= 1.0, cell
+        assert np.all(np.abs(trajectory.qd) <= robot.velocity + 1e-9)
+        # FCL clearance, checked again on the executed samples.
+        world = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
+        dense = _resampled(trajectory, 200.0)
+        allowed = {("fingers", "grasped_totem")}
+        check = planner.checker.check_path(dense, world, allowed=allowed)
+        assert check.collision_free, (cell, check.first_contact)
+        assert trajectory.min_clearance_m >= scene.clearance_m
+    # One NLP per problem shape, reused for every cell.
+    assert planner.optimizer.builds == 1
+
+
+def _quintic(q_from, q_to, steps=51):
+    """The lab report's trajectory: jtraj's quintic blend in joint space."""
+    tau = np.linspace(0.0, 1.0, steps)
+    blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    return q_from + blend[:, None] * (q_to - q_from)
+
+
+def test_regression_scene_quintic_hits_planner_does_not():
+    scene = load_scene(DATA / "totem_in_the_way.toml")
+    planner = Planner(scene)
+    robot = scene.robot
+    q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
+    q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
+    world = WorldState(scene.totems, None, None)
+    baseline = planner.checker.check_path(_quintic(q_from, q_to), world)
+    assert not baseline.collision_free
+    assert baseline.min_clearance.distance_m < 0.0  # a real contact, not a near miss
+    assert baseline.min_clearance.obj == "totem(9,5)"
+    result = planner.plan_to_joints(q_from, q_to)
+    check = planner.checker.check_path(_resampled(result.trajectory, 200.0), world)
+    assert check.collision_free, check.first_contact
+    assert check.min_clearance.distance_m >= scene.clearance_m
+    assert np.allclose(result.trajectory.q[-1], q_to, atol=1e-7)
+
+
+@pytest.mark.parametrize(("scene_file", "pick", "place"),
+                         [("busy_table.toml", (2, 2), (9, 9)),
+                          ("busy_table.toml", (2, 2), (1, 8))])
+def test_pick_and_place_carried_totem_never_touches(scene_file, pick, place):
+    scene = load_scene(DATA / scene_file)
+    planner = Planner(scene)
+    robot = scene.robot
+    result = planner.pick_and_place(robot.q_home, pick, place)
+    trajectory = result.trajectory
+    names = [s.name for s in trajectory.segments]
+    assert names == [f"to ({pick[0]},{pick[1]})", f"down to ({pick[0]},{pick[1]})", "close",
+                     "lift", f"to ({place[0]},{place[1]})", f"down to ({place[0]},{place[1]})",
+                     "open", "retreat", "return"]
+    assert [e.action for e in trajectory.gripper] == ["close", "open"]
+    totem = scene.totem_at(pick)
+    others = tuple(t for t in scene.totems if t.cell != pick)
+    carrying = WorldState(others, None, totem)
+    segments = {s.name: s for s in trajectory.segments}
+    carried = [segments["lift"], segments[f"to ({place[0]},{place[1]})"],
+               segments[f"down to ({place[0]},{place[1]})"]]
+    for segment in carried:
+        inside = (trajectory.t >= segment.t0_s) & (trajectory.t <= segment.t1_s)
+        q = trajectory.q[inside]
+        # The carried totem against the other totems, everywhere.
+        check = planner.checker.check_path(q, carrying, allowed={("grasped_totem", "table")})
+        assert check.collision_free, (segment.name, check.first_contact)
+    transfer = segments[f"to ({place[0]},{place[1]})"]
+    inside = (trajectory.t >= transfer.t0_s) & (trajectory.t <= transfer.t1_s)
+    check = planner.checker.check_path(trajectory.q[inside], carrying)
+    assert check.collision_free  # in the transfer it also keeps off the table
+    assert np.allclose(trajectory.q[-1], robot.q_home, atol=1e-7)
+    assert result.limits["velocity"] <= 1.0 and result.limits["acceleration"] <= 1.0
+
+
+def test_unreachable_goal_fails_before_optimizing(scene):
+    planner = Planner(scene)
+    with pytest.raises(BeyondJointLimits):
+        planner.plan_to_cell(scene.robot.q_home, (6, 5))
+    with pytest.raises(CellOutOfGrid):
+        planner.plan_to_cell(scene.robot.q_home, (10, 5))
+    assert planner.optimizer.solves == 0
+
+
+def test_goal_in_collision(scene):
+    planner = Planner(scene)
+    # Tool tip 1 cm below the table.
+    q_goal = solve_ik(scene.robot, np.array([0.2, 0.0, -0.01]))[0].q
+    with pytest.raises(GoalInCollision) as info:
+        planner.plan_to_joints(scene.robot.q_home, q_goal)
+    assert info.value.obj == "table"
+    assert planner.optimizer.solves == 0
+
+
+def test_start_in_collision(scene):
+    planner = Planner(scene)
+    q_start = solve_ik(scene.robot, np.array([0.2, 0.0, -0.01]))[0].q
+    with pytest.raises(StartInCollision) as info:
+        planner.plan_to_cell(q_start, (9, 9))
+    assert info.value.obj == "table"
+    assert planner.optimizer.solves == 0
+
+
+def test_bad_requests(scene):
+    planner = Planner(scene)
+    home = scene.robot.q_home
+    with pytest.raises(InvalidInput):
+        planner.plan_to_joints(home, [0.0, math.nan, 0.0, 0.0, 0.0])
+    with pytest.raises(InvalidInput):
+        planner.plan_to_joints(home, [0.0, 1.0])
+    with pytest.raises(BeyondJointLimits):
+        planner.plan_to_joints(home, [3.0, 1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(InvalidInput, match="no totem"):
+        planner.pick_and_place(home, (3, 3), (9, 9))
+    with pytest.raises(InvalidInput, match="occupied"):
+        planner.pick_and_place(home, (2, 2), (2, 2))
+    assert planner.optimizer.solves == 0
+
+
+def test_out_of_reach_cell_in_a_larger_grid(tmp_path, scene):
+    text = (DATA / "busy_table.toml").read_text()
+    text = text.replace("rows = 9", "rows = 15").replace(
+        'robot = "../../scenes/mx28_arm.toml"', f'robot = "{scene.robot.source}"')
+    path = tmp_path / "wide.toml"
+    path.write_text(text)
+    planner = Planner(load_scene(path))
+    with pytest.raises(OutOfReach) as info:
+        planner.plan_to_cell(scene.robot.q_home, (15, 5))
+    assert info.value.wrist_distance > info.value.reach_max
+    assert planner.optimizer.solves == 0
