@@ -80,9 +80,11 @@ def main() -> None:
     }
     print(f"home -> {len(cells)} reachable cells")
     for key, value in report["stage_ms"].items():
-        print(f"  {key:13s} median {value['median']:7.1f} ms   p95 {value['p95']:7.1f} ms")
-    print(f"pick (2,2) -> place, {len(pair_ms)} pairs: median "
-          f"{report['pick_place_ms']['median']:.0f} ms, p95 {report['pick_place_ms']['p95']:.0f} ms")
+        median, p95 = value["median"], value["p95"]
+        print(f"  {key:13s} median {median:7.1f} ms   p95 {p95:7.1f} ms")
+    pairs = report["pick_place_ms"]
+    print(f"pick (2,2) -> place, {len(pair_ms)} pairs: median {pairs['median']:.0f} ms, "
+          f"p95 {pairs['p95']:.0f} ms")
     r = report["duration_ratio_planner_over_quintic"]
     print(f"motion duration planner / quintic at the same limits: median {r['median']:.2f}")
     print(f"quintic (report's method) paths in collision: {collisions} of {len(cells)}")
