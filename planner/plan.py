@@ -208,19 +208,24 @@ class Planner:
         return WorldState(self.scene.totems, None, None)
 
     def _start(self, q: np.ndarray, world: WorldState) -> np.ndarray:
-        q = validate_configuration(self.robot, q, "start")
-        self._check_in_limits(q, "start")
-        clearance = self.checker.clearance(q, world)
-        if clearance.distance_m < self.scene.clearance_m:
-            raise StartInCollision(clearance.link, clearance.obj, clearance.distance_m)
-        return q
+        return self._free_configuration(q, world, "start", StartInCollision)
 
     def _joint_goal(self, q: np.ndarray, world: WorldState) -> np.ndarray:
-        q = validate_configuration(self.robot, q, "goal")
-        self._check_in_limits(q, "goal")
+        return self._free_configuration(q, world, "goal", GoalInCollision)
+
+    def _free_configuration(
+        self,
+        q: np.ndarray,
+        world: WorldState,
+        name: str,
+        error: type[StartInCollision] | type[GoalInCollision],
+    ) -> np.ndarray:
+        """A well-formed configuration within the limits and clear of the world."""
+        q = validate_configuration(self.robot, q, name)
+        self._check_in_limits(q, name)
         clearance = self.checker.clearance(q, world)
         if clearance.distance_m < self.scene.clearance_m:
-            raise GoalInCollision(clearance.link, clearance.obj, clearance.distance_m)
+            raise error(clearance.link, clearance.obj, clearance.distance_m)
         return q
 
     def _check_in_limits(self, q: np.ndarray, name: str) -> None:
