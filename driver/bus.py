@@ -1,0 +1,496 @@
+"""The servo bus on dynamixel-sdk: one port, six MX-28 on Protocol 1.0.
+
+Per control cycle the bus sends exactly one GroupSyncWrite (goal position and
+moving speed of every servo, no reply) and one GroupBulkRead (present
+position, speed, load, voltage and temperature of every servo: one request,
+six status packets). Angles are converted with the robot file's calibration;
+goals outside a servo's tick range are refused before anything is sent.
+
+dynamixel-sdk is not thread-safe: a :class:`Bus` belongs to the thread that
+opened it, and refuses calls from any other.
+
+SDK facts this module depends on (dynamixel-sdk 4.1.0):
+
+* ``GroupBulkRead.txPacket`` calls ``bulkReadTx(port, param, length, False)``
+  but ``Protocol1PacketHandler.bulkReadTx`` takes no ``fast_option``: a
+  TypeError before any byte is sent. :class:`Protocol1BulkRead` is the one
+  place this is worked around; it also keeps each servo's error byte, which
+  ``GroupBulkRead.rxPacket`` throws away.
+* Every reply timeout is ``bytes * tx_time + 2 * LATENCY_TIMER + 2`` [ms],
+  with ``LATENCY_TIMER`` read from ``dynamixel_sdk.port_handler`` at each
+  call (16 ms by default: 34 ms lost per missing reply). Assigning
+  ``dynamixel_sdk.LATENCY_TIMER`` changes nothing; see
+  :func:`set_latency_timer`.
+* An exception inside the SDK (a vanished port) leaves ``port.is_using``
+  True, after which every call returns COMM_PORT_BUSY; the port is
+  reopened from scratch instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import termios
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import dynamixel_sdk
+import dynamixel_sdk.port_handler
+import numpy as np
+import serial
+from dynamixel_sdk import robotis_def
+
+from driver.control_table import (
+    LOAD_UNIT,
+    MX28,
+    SPEED_UNIT_RAD_S,
+    VOLTAGE_UNIT_V,
+    Register,
+    decode_signed_magnitude,
+)
+from driver.exceptions import (
+    CommError,
+    ModelMismatch,
+    PortUnavailable,
+    ServoError,
+    TickLimitExceeded,
+)
+from driver.protocol1 import error_names
+from planner.model import Robot
+
+__all__ = [
+    "Bus",
+    "BusOptions",
+    "BusReadout",
+    "Protocol1BulkRead",
+    "ServoReading",
+    "ServoSpec",
+    "comm_name",
+    "set_latency_timer",
+]
+
+log = logging.getLogger(__name__)
+
+STATE_ADDRESS = MX28.present_position.address
+STATE_LENGTH = MX28.present_temperature.address + 1 - STATE_ADDRESS
+"""Bulk read span: present position (36) to present temperature (43), 8 bytes."""
+GOAL_ADDRESS = MX28.goal_position.address
+GOAL_LENGTH = 4
+"""Sync write span: goal position (30-31) and moving speed (32-33)."""
+
+_COMM_NAMES = {
+    value: name
+    for name, value in vars(robotis_def).items()
+    if name.startswith("COMM_") and isinstance(value, int)
+}
+
+
+def comm_name(code: int) -> str:
+    """The SDK's name of a COMM result code (``-3001`` -> ``COMM_RX_TIMEOUT``)."""
+    return _COMM_NAMES.get(code, f"COMM_{code}")
+
+
+def set_latency_timer(ms: float) -> None:
+    """Set the SDK's reply-timeout latency term [ms] (process-wide).
+
+    The SDK reads the module global ``dynamixel_sdk.port_handler.LATENCY_TIMER``
+    inside ``PortHandler.setPacketTimeout``; the copy made by
+    ``from .port_handler import *`` in ``dynamixel_sdk/__init__`` is never read.
+    """
+    dynamixel_sdk.port_handler.LATENCY_TIMER = ms
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """Settings of the bus.
+
+    Attributes:
+        latency_timer_ms: The SDK's LATENCY_TIMER [ms] (SDK default 16).
+        return_delay_time: Return Delay Time written at setup [2 us units].
+        write_angle_limits: Write each servo's CW/CCW angle limits to its
+            tick range at setup (EEPROM, only where they differ), so the
+            servo itself refuses goals beyond it.
+        setup_speed_rad_s: Moving speed cap while torque comes on [rad/s].
+        read_block_s: pyserial read timeout under the SDK [s]. The SDK opens
+            the port with ``timeout=0`` and spins on ``read()`` while it waits
+            for a status packet, burning a core and, on a loaded machine,
+            starving the other end; a short blocking read waits in
+            ``select()`` instead. A timeout is then seen at most this late.
+    """
+
+    latency_timer_ms: float = 2.0
+    return_delay_time: int = 0
+    write_angle_limits: bool = True
+    setup_speed_rad_s: float = 0.5
+    read_block_s: float = 0.001
+
+
+@dataclass(frozen=True)
+class ServoSpec:
+    """One servo on the bus: its ID, what it drives and its tick range."""
+
+    servo_id: int
+    name: str
+    tick_min: int
+    tick_max: int
+
+
+@dataclass(frozen=True)
+class ServoReading:
+    """One servo's state from a bulk read, in the servo's own frame.
+
+    Attributes:
+        servo_id: Servo ID.
+        position_tick: Present position [tick].
+        speed_rad_s: Present speed [rad/s], positive toward increasing ticks.
+        load: Present load [fraction of max torque], positive toward
+            increasing ticks.
+        voltage_v: Present voltage [V].
+        temperature_c: Present temperature [deg C].
+        error_bits: Error byte of its status packet.
+    """
+
+    servo_id: int
+    position_tick: int
+    speed_rad_s: float
+    load: float
+    voltage_v: float
+    temperature_c: float
+    error_bits: int
+
+    @property
+    def errors(self) -> tuple[str, ...]:
+        return error_names(self.error_bits)
+
+
+@dataclass(frozen=True)
+class BusReadout:
+    """Every servo's reading from one bulk read, in bus order.
+
+    Attributes:
+        t_s: Monotonic time when the read completed [s].
+        servos: One reading per servo.
+    """
+
+    t_s: float
+    servos: tuple[ServoReading, ...]
+
+    def by_id(self, servo_id: int) -> ServoReading:
+        for reading in self.servos:
+            if reading.servo_id == servo_id:
+                return reading
+        raise KeyError(servo_id)
+
+
+class Protocol1BulkRead(dynamixel_sdk.GroupBulkRead):
+    """``GroupBulkRead`` fixed for Protocol 1.0 on dynamixel-sdk 4.1.0.
+
+    The one place the SDK's bulk-read defect is worked around: ``txPacket``
+    calls ``bulkReadTx`` with the three arguments Protocol 1.0 takes, and
+    ``rxPacket`` keeps each servo's error byte (:attr:`errors`) and the ID of
+    the first servo that failed to answer (:attr:`failed_id`).
+    """
+
+    def __init__(self, port: dynamixel_sdk.PortHandler, ph: object) -> None:
+        super().__init__(port, ph)
+        self.errors: dict[int, int] = {}
+        self.failed_id: int | None = None
+
+    def txPacket(self) -> int:  # noqa: N802 (the SDK's name)
+        if not self.data_dict:
+            return robotis_def.COMM_NOT_AVAILABLE
+        if self.is_param_changed or not self.param:
+            self.makeParam()
+        # Protocol 1.0: 3 parameter bytes per servo (length, ID, address)
+        return int(self.ph.bulkReadTx(self.port, self.param, len(self.data_dict) * 3))
+
+    def rxPacket(self) -> int:  # noqa: N802 (the SDK's name)
+        self.last_result = False
+        self.failed_id = None
+        self.errors = {}
+        for dxl_id, entry in self.data_dict.items():
+            length = entry[2]
+            data, result, error = self.ph.readRx(self.port, dxl_id, length)
+            if result == robotis_def.COMM_SUCCESS and len(data) < length:
+                result = robotis_def.COMM_RX_CORRUPT  # an error status without data
+            if result != robotis_def.COMM_SUCCESS:
+                self.failed_id = dxl_id
+                return int(result)
+            entry[0] = data
+            self.errors[dxl_id] = error
+        self.last_result = True
+        return robotis_def.COMM_SUCCESS
+
+
+def servo_specs(robot: Robot) -> tuple[ServoSpec, ...]:
+    """The joints' servos in joint order, then the gripper's."""
+    gripper = robot.gripper
+    return (
+        *(ServoSpec(j.servo_id, j.name, j.tick_min, j.tick_max) for j in robot.joints),
+        ServoSpec(
+            gripper.servo_id,
+            "gripper",
+            min(gripper.open_tick, gripper.closed_tick),
+            max(gripper.open_tick, gripper.closed_tick),
+        ),
+    )
+
+
+def speed_units(speed_rad_s: float) -> int:
+    """Moving Speed register value for a speed cap [rad/s]: 1..1023, never 0
+    (0 would mean no cap at all)."""
+    if not math.isfinite(speed_rad_s):
+        return 1023
+    return max(1, min(1023, round(abs(speed_rad_s) / SPEED_UNIT_RAD_S)))
+
+
+class Bus:
+    """Six MX-28 on one Protocol 1.0 port.
+
+    Args:
+        robot: Calibration and tick ranges.
+        port: Device path (``/dev/ttyUSB0``, a pty, a symlink).
+        options: Bus settings.
+    """
+
+    def __init__(self, robot: Robot, port: str, options: BusOptions | None = None) -> None:
+        self.robot = robot
+        self.port_path = port
+        self.options = options or BusOptions()
+        self.servos = servo_specs(robot)
+        self._ids = [s.servo_id for s in self.servos]
+        self._port: dynamixel_sdk.PortHandler | None = None
+        self._ph = dynamixel_sdk.PacketHandler(1.0)
+        self._sync: dynamixel_sdk.GroupSyncWrite | None = None
+        self._bulk: Protocol1BulkRead | None = None
+        self._owner: int | None = None
+
+    # -- port ------------------------------------------------------------
+
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None
+
+    def open(self) -> None:
+        """Open the port at the robot file's baud rate (1 Mbps).
+
+        Raises:
+            PortUnavailable: No such device, or it cannot be configured.
+        """
+        self.close()
+        set_latency_timer(self.options.latency_timer_ms)
+        port = dynamixel_sdk.PortHandler(self.port_path)
+        port.baudrate = self.robot.servo.baud_rate
+        try:
+            ok = port.openPort()
+        except (serial.SerialException, OSError, termios.error, ValueError) as error:
+            raise PortUnavailable(self.port_path, str(error)) from None
+        if not ok:
+            raise PortUnavailable(self.port_path, f"baud rate {port.baudrate} not supported")
+        port.ser.timeout = self.options.read_block_s
+        self._port = port
+        self._owner = threading.get_ident()
+        self._sync = dynamixel_sdk.GroupSyncWrite(port, self._ph, GOAL_ADDRESS, GOAL_LENGTH)
+        self._bulk = Protocol1BulkRead(port, self._ph)
+        for servo_id in self._ids:
+            self._bulk.addParam(servo_id, STATE_ADDRESS, STATE_LENGTH)
+        log.info("opened %s at %d bps", self.port_path, port.baudrate)
+
+    def close(self) -> None:
+        """Close the port (idempotent; never raises)."""
+        port, self._port = self._port, None
+        self._sync = self._bulk = None
+        if port is not None and port.ser is not None:
+            with contextlib.suppress(Exception):
+                port.closePort()
+
+    @contextlib.contextmanager
+    def _io(self, operation: str) -> Iterator[dynamixel_sdk.PortHandler]:
+        """Run SDK calls; a failing device closes the port and raises
+        :class:`PortUnavailable`."""
+        if self._port is None:
+            raise PortUnavailable(self.port_path, "not open")
+        if threading.get_ident() != self._owner:
+            raise RuntimeError("a Bus is used only by the thread that opened it")
+        try:
+            yield self._port
+        except (serial.SerialException, OSError, termios.error) as error:
+            self.close()
+            raise PortUnavailable(self.port_path, f"{operation}: {error}") from None
+
+    def _groups(self) -> tuple[dynamixel_sdk.GroupSyncWrite, Protocol1BulkRead]:
+        if self._sync is None or self._bulk is None:
+            raise PortUnavailable(self.port_path, "not open")
+        return self._sync, self._bulk
+
+    def _check(self, operation: str, servo_id: int | None, result: int, error: int) -> None:
+        if result != robotis_def.COMM_SUCCESS:
+            raise CommError(servo_id, result, comm_name(result), operation)
+        if error and servo_id is not None:
+            raise ServoError(servo_id, error, error_names(error), operation)
+
+    # -- single servos ----------------------------------------------------
+
+    def ping(self, servo_id: int) -> int:
+        """PING (and the SDK's READ of the model number).
+
+        Returns:
+            The model number.
+        """
+        with self._io("ping") as port:
+            model, result, error = self._ph.ping(port, servo_id)
+        self._check("ping", servo_id, result, error)
+        return int(model)
+
+    def read(self, servo_id: int, register: Register) -> int:
+        """READ one register."""
+        with self._io(f"read {register.name}") as port:
+            data, result, error = self._ph.readTxRx(port, servo_id, register.address, register.size)
+        self._check(f"read {register.name}", servo_id, result, error)
+        if len(data) < register.size:
+            raise CommError(servo_id, robotis_def.COMM_RX_CORRUPT, "COMM_RX_CORRUPT", "read")
+        return int.from_bytes(bytes(data[: register.size]), "little")
+
+    def write(self, servo_id: int, register: Register, value: int) -> None:
+        """WRITE one register and wait for the status packet."""
+        data = list(int(value).to_bytes(register.size, "little"))
+        with self._io(f"write {register.name}") as port:
+            result, error = self._ph.writeTxRx(
+                port, servo_id, register.address, register.size, data
+            )
+        self._check(f"write {register.name}", servo_id, result, error)
+
+    def set_torque(self, enabled: bool, servo_ids: Sequence[int] | None = None) -> None:
+        """Torque Enable on some (default: all) servos, one WRITE each."""
+        for servo_id in self._ids if servo_ids is None else servo_ids:
+            self.write(servo_id, MX28.torque_enable, int(enabled))
+
+    def setup(self) -> BusReadout:
+        """Take the bus: ping and check every servo, configure it, torque on.
+
+        For each servo: model number (MX-28 = 29), Return Delay Time, Status
+        Return Level 2, angle limits = tick range (if enabled), goal = the
+        present position clamped to the range (so nothing jumps), a slow
+        moving speed, then Torque Enable. EEPROM is written only where it
+        differs.
+
+        Returns:
+            A first bulk read.
+
+        Raises:
+            CommError, ServoError, ModelMismatch, PortUnavailable.
+        """
+        expected = self.robot.servo.model_number
+        for spec in self.servos:
+            model = self.ping(spec.servo_id)
+            if model != expected:
+                raise ModelMismatch(spec.servo_id, model, expected)
+        for spec in self.servos:
+            self._write_if_different(
+                spec.servo_id, MX28.return_delay_time, self.options.return_delay_time
+            )
+            self._write_if_different(spec.servo_id, MX28.status_return_level, 2)
+            if self.options.write_angle_limits:
+                self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
+                self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
+            present = self.read(spec.servo_id, MX28.present_position)
+            goal = min(spec.tick_max, max(spec.tick_min, present))
+            if goal != present:
+                log.warning(
+                    "%s (servo %d) at %d ticks, outside [%d, %d]: goal %d",
+                    spec.name,
+                    spec.servo_id,
+                    present,
+                    spec.tick_min,
+                    spec.tick_max,
+                    goal,
+                )
+            speed = speed_units(self.options.setup_speed_rad_s)
+            self.write(spec.servo_id, MX28.moving_speed, speed)
+            self.write(spec.servo_id, MX28.goal_position, goal)
+        self.set_torque(True)
+        log.info("bus %s: %d servos ready", self.port_path, len(self.servos))
+        return self.read_state()
+
+    def _write_if_different(self, servo_id: int, register: Register, value: int) -> None:
+        if self.read(servo_id, register) != value:
+            log.info("servo %d: %s := %d", servo_id, register.name, value)
+            self.write(servo_id, register, value)
+
+    # -- the cycle ---------------------------------------------------------
+
+    def write_goals(self, goal_ticks: Sequence[int], speed_rad_s: Sequence[float]) -> None:
+        """One SYNC_WRITE of goal position and moving speed to every servo.
+
+        Args:
+            goal_ticks: One goal per servo in bus order [tick].
+            speed_rad_s: One speed cap per servo [rad/s] (0 is sent as the
+                smallest cap, never as "no cap").
+
+        Raises:
+            TickLimitExceeded: A goal is outside its servo's range; nothing sent.
+            PortUnavailable: The port failed.
+        """
+        if len(goal_ticks) != len(self.servos) or len(speed_rad_s) != len(self.servos):
+            raise ValueError(f"need {len(self.servos)} goals and speeds")
+        for spec, tick in zip(self.servos, goal_ticks, strict=True):
+            if not spec.tick_min <= tick <= spec.tick_max:
+                raise TickLimitExceeded(
+                    spec.servo_id, tick, spec.tick_min, spec.tick_max, spec.name
+                )
+        with self._io("sync write"):
+            sync = self._groups()[0]
+            sync.clearParam()
+            for spec, tick, speed in zip(self.servos, goal_ticks, speed_rad_s, strict=True):
+                units = speed_units(speed)
+                sync.addParam(spec.servo_id, [tick & 0xFF, tick >> 8, units & 0xFF, units >> 8])
+            result = sync.txPacket()
+        if result != robotis_def.COMM_SUCCESS:
+            raise CommError(None, result, comm_name(result), "sync_write")
+
+    def read_state(self) -> BusReadout:
+        """One BULK_READ of present position, speed, load, voltage, temperature.
+
+        Returns:
+            Every servo's reading (error bits included, not raised).
+
+        Raises:
+            CommError: The first servo that did not answer (or garbled).
+            PortUnavailable: The port failed.
+        """
+        with self._io("bulk read"):
+            bulk = self._groups()[1]
+            result = bulk.txRxPacket()
+        if result != robotis_def.COMM_SUCCESS:
+            raise CommError(bulk.failed_id, result, comm_name(result), "bulk_read")
+        readings = []
+        for spec in self.servos:
+            data = bytes(bulk.data_dict[spec.servo_id][0])
+            readings.append(
+                ServoReading(
+                    servo_id=spec.servo_id,
+                    position_tick=data[0] | data[1] << 8,
+                    speed_rad_s=decode_signed_magnitude(data[2] | data[3] << 8) * SPEED_UNIT_RAD_S,
+                    load=decode_signed_magnitude(data[4] | data[5] << 8) * LOAD_UNIT,
+                    voltage_v=data[6] * VOLTAGE_UNIT_V,
+                    temperature_c=float(data[7]),
+                    error_bits=bulk.errors.get(spec.servo_id, 0),
+                )
+            )
+        return BusReadout(time.monotonic(), tuple(readings))
+
+    # -- units -------------------------------------------------------------
+
+    def joint_positions(self, readout: BusReadout) -> np.ndarray:
+        """Joint angles from a readout, shape (dof,) [rad]."""
+        ticks = [readout.by_id(j.servo_id).position_tick for j in self.robot.joints]
+        return self.robot.from_ticks(np.array(ticks))
+
+    def joint_velocities(self, readout: BusReadout) -> np.ndarray:
+        """Joint velocities from a readout, shape (dof,) [rad/s]."""
+        return np.array(
+            [j.tick_sign * readout.by_id(j.servo_id).speed_rad_s for j in self.robot.joints]
+        )

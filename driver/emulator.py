@@ -1,0 +1,561 @@
+"""MX-28 Protocol 1.0 servos on a pseudo-terminal, for the real SDK to talk to.
+
+:class:`PtyEmulator` opens a pty in raw mode, frames what the driver writes
+to the slave side and answers through :class:`~driver.bus_model.BusModel`.
+It runs in a thread (``start()``) or in the calling thread (``run()``).
+:class:`EmulatorProcess` runs one in a child process so that its timing does
+not share a GIL with the driver under test; both have the same control API
+(counters, fault injection, the port vanishing and coming back).
+
+Wire time is emulated: at 1 Mbps a byte takes 10 us, the bus is half duplex,
+and a reply leaves after the servo's return delay, so cycle times measured
+through the pty are close to a real bus's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import logging
+import os
+import queue
+import select
+import subprocess
+import sys
+import threading
+import time
+import tty
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from driver.bus_model import BusModel
+from driver.protocol1 import PacketParser
+from driver.servo_model import MotionModel
+
+__all__ = ["EmulatorConfig", "EmulatorControl", "EmulatorProcess", "PtyEmulator"]
+
+log = logging.getLogger(__name__)
+
+PARTIAL_PACKET_TIMEOUT_S = 0.05
+"""A packet still incomplete after this long is dropped, as a servo does."""
+
+_PORT_CALLS = ("vanish", "reappear")
+_MODEL_CALLS_WITH_TIME = ("registers", "state", "move_to")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """What to emulate.
+
+    Attributes:
+        positions: Servo ID -> present position at power-on [tick].
+        link: A symlink kept pointing at the current pty (like a udev rule
+            for /dev/ttyUSB0); it disappears when the port vanishes.
+        baud_rate: Wire speed used for the emulated wire time [bit/s].
+        wire_time: Delay replies by the time their bytes take on the wire.
+        baud_code: Baud Rate register of every servo.
+        motion: Physical constants of the servos.
+        adapter_latency_s: Extra delay before a reply reaches the host [s],
+            as a USB-serial adapter adds (FTDI: its latency timer, 16 ms by
+            default, 1 ms as usually set for Dynamixel buses). 0 in tests.
+    """
+
+    positions: Mapping[int, int] = field(default_factory=lambda: {i: 2048 for i in range(1, 7)})
+    link: str | None = None
+    baud_rate: int = 1_000_000
+    wire_time: bool = True
+    baud_code: int = 1
+    motion: MotionModel = field(default_factory=MotionModel)
+    adapter_latency_s: float = 0.0
+
+
+class EmulatorControl:
+    """Control API shared by the in-thread and the child-process emulator."""
+
+    path: str
+    """Device path to open: the link when there is one, else the pty slave."""
+
+    def _call(self, name: str, *args: Any) -> Any:
+        raise NotImplementedError
+
+    def counts(self) -> dict[str, int]:
+        """Packets seen by instruction (``ping``, ``read``, ``write``,
+        ``reg_write``, ``action``, ``reset``, ``sync_write``, ``bulk_read``,
+        ``unknown``, ``bad_checksum``) and totals (``packets``, ``replies``,
+        ``bytes_in``, ``bytes_out``)."""
+        return dict(self._call("counts"))
+
+    def reset_counts(self) -> None:
+        """Zero the counters and the instruction log."""
+        self._call("reset_counts")
+
+    def instruction_log(self) -> list[tuple[float, str, int]]:
+        """Recent instructions as (monotonic time [s], name, ID)."""
+        return [tuple(x) for x in self._call("instruction_log")]  # type: ignore[misc]
+
+    def registers(self, servo_id: int) -> dict[str, int]:
+        """All named registers of a servo, as it would report them now."""
+        return dict(self._call("registers", servo_id))
+
+    def state(self, servo_id: int) -> dict[str, Any]:
+        """Registers plus continuous position/velocity and injected faults."""
+        return dict(self._call("state", servo_id))
+
+    def move_to(self, servo_id: int, tick: float) -> None:
+        """Push a horn to another position."""
+        self._call("move_to", servo_id, tick)
+
+    def poke(self, servo_id: int, register_name: str, value: int) -> None:
+        """Set any register, read-only ones included."""
+        self._call("poke", servo_id, register_name, value)
+
+    def set_silent(self, servo_id: int, silent: bool = True) -> None:
+        """Fault: the servo stops answering (and hearing) anything."""
+        self._call("set_silent", servo_id, silent)
+
+    def corrupt_replies(self, servo_id: int, count: int = 1) -> None:
+        """Fault: the next ``count`` replies (-1: all) get a wrong checksum."""
+        self._call("corrupt_replies", servo_id, count)
+
+    def set_overload(self, servo_id: int, overload: bool = True) -> None:
+        """Fault: overload error bit (the servo's shutdown cuts its torque)."""
+        self._call("set_overload", servo_id, overload)
+
+    def set_temperature(self, servo_id: int, celsius: float) -> None:
+        """Present temperature; above the limit (80 C) sets the overheat bit."""
+        self._call("set_temperature", servo_id, celsius)
+
+    def set_voltage(self, servo_id: int, volts: float) -> None:
+        """Supply voltage; outside the limits sets the input voltage bit."""
+        self._call("set_voltage", servo_id, volts)
+
+    def clear_faults(self, servo_ids: list[int] | None = None) -> None:
+        """Remove injected faults (every servo when None)."""
+        self._call("clear_faults", servo_ids)
+
+    def vanish(self) -> None:
+        """The port disappears: the pty is closed and the link removed."""
+        self._call("vanish")
+
+    def reappear(self) -> str:
+        """The port comes back on a new pty; returns its slave path."""
+        return str(self._call("reappear"))
+
+
+class PtyEmulator(EmulatorControl):
+    """The emulated bus behind a pty.
+
+    Args:
+        config: What to emulate.
+        clock: Monotonic clock [s].
+    """
+
+    def __init__(
+        self, config: EmulatorConfig | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.config = config or EmulatorConfig()
+        self._clock = clock
+        self.model = BusModel(
+            self.config.positions, clock(), self.config.baud_code, self.config.motion
+        )
+        self._lock = threading.RLock()
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.pts_path = ""
+        self._parser = PacketParser()
+        self._last_rx_s = 0.0
+        self._wire_free_s = 0.0
+        self._byte_s = 10.0 / self.config.baud_rate
+        self._wake_r, self._wake_w = os.pipe()
+        self._requests: queue.Queue[tuple[str, tuple[Any, ...], queue.Queue[Any]]] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._loop_thread_id: int | None = None
+        self._running = False
+        self._open_pty()
+
+    @property
+    def path(self) -> str:  # type: ignore[override]
+        return self.config.link or self.pts_path
+
+    # -- pty ------------------------------------------------------------
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        # raw: no echo, no line discipline, 8 bits through
+        tty.setraw(slave)
+        tty.setraw(master)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.pts_path = os.ttyname(slave)
+        self._parser.clear()
+        if self.config.link:
+            link = Path(self.config.link)
+            tmp = link.with_name(link.name + ".new")
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            tmp.symlink_to(self.pts_path)
+            tmp.replace(link)
+        log.info(
+            "emulator on %s%s",
+            self.pts_path,
+            f" (link {self.config.link})" if self.config.link else "",
+        )
+
+    def _close_pty(self) -> None:
+        if self.config.link:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.config.link)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._master = self._slave = None
+
+    def _vanish(self) -> None:
+        if self._master is not None:
+            log.info("emulator: port %s vanishes", self.pts_path)
+            self._close_pty()
+
+    def _reappear(self) -> str:
+        if self._master is None:
+            self._open_pty()
+        return self.pts_path
+
+    # -- control --------------------------------------------------------
+
+    def _call(self, name: str, *args: Any) -> Any:
+        in_loop = threading.get_ident() == self._loop_thread_id
+        if name in _PORT_CALLS and self._running and not in_loop:
+            reply: queue.Queue[Any] = queue.Queue()
+            self._requests.put((name, args, reply))
+            os.write(self._wake_w, b"x")
+            outcome, value = reply.get(timeout=5.0)
+            if outcome == "error":
+                raise value
+            return value
+        with self._lock:
+            if name in _PORT_CALLS:
+                return getattr(self, f"_{name}")(*args)
+            if name in _MODEL_CALLS_WITH_TIME:
+                return getattr(self.model, name)(*args, self._clock())
+            return getattr(self.model, name)(*args)
+
+    # -- serving --------------------------------------------------------
+
+    def start(self) -> PtyEmulator:
+        """Serve in a daemon thread; returns self."""
+        self._running = True
+        self._thread = threading.Thread(target=self._serve, name="mx28-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop serving and close the pty (idempotent)."""
+        self._running = False
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._thread = None
+        self._close_pty()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._wake_r = self._wake_w = -1
+
+    def __enter__(self) -> PtyEmulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _serve(self) -> None:
+        self._running = True
+        self.run()
+
+    def request_stop(self) -> None:
+        """Ask :meth:`run` to return (safe from a signal handler)."""
+        self._running = False
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+
+    def run(self, control: _JsonLines | None = None) -> None:
+        """Answer packets until :meth:`stop` (or until ``control`` closes).
+
+        Args:
+            control: Control calls as JSON lines (see :class:`EmulatorProcess`).
+        """
+        self._running = True
+        self._loop_thread_id = threading.get_ident()
+        try:
+            while self._running:
+                fds: list[int] = [self._wake_r]
+                if self._master is not None:
+                    fds.append(self._master)
+                if control is not None:
+                    fds.append(control.fileno())
+                ready, _, _ = select.select(fds, [], [], 0.1)
+                if self._wake_r in ready:
+                    with contextlib.suppress(BlockingIOError):
+                        os.read(self._wake_r, 64)
+                    self._serve_requests()
+                if self._master is not None and self._master in ready:
+                    self._receive()
+                if (
+                    control is not None
+                    and control.fileno() in ready
+                    and not self._serve_control(control)
+                ):
+                    break
+        finally:
+            self._loop_thread_id = None
+
+    def _serve_requests(self) -> None:
+        while True:
+            try:
+                name, args, reply = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                reply.put(("ok", self._call(name, *args)))
+            except Exception as error:  # handed back to the caller's thread
+                reply.put(("error", error))
+
+    def _serve_control(self, control: _JsonLines) -> bool:
+        messages = control.receive()
+        if messages is None:
+            return False  # the parent is gone
+        for message in messages:
+            name, args = message["call"], message.get("args", [])
+            if name == "stop":
+                control.send({"ok": None})
+                return False
+            try:
+                control.send({"ok": self._call(name, *args)})
+            except Exception as error:  # reported to the parent, which raises
+                control.send({"error": f"{type(error).__name__}: {error}"})
+        return True
+
+    def _receive(self) -> None:
+        if self._master is None:
+            return
+        try:
+            data = os.read(self._master, 4096)
+        except BlockingIOError:
+            return
+        except OSError:  # EIO: nobody holds the slave (we do; so rarely)
+            return
+        now = self._clock()
+        if self._parser.pending and now - self._last_rx_s > PARTIAL_PACKET_TIMEOUT_S:
+            self._parser.clear()
+        self._last_rx_s = now
+        for packet in self._parser.feed(data):
+            # the packet has fully arrived once its bytes have crossed the wire
+            end_rx = max(now, self._wire_free_s) + packet.size * self._byte_s
+            with self._lock:
+                replies = self.model.handle(packet, end_rx if self.config.wire_time else now)
+            t = end_rx
+            for reply, delay_s in replies:
+                t += delay_s + len(reply) * self._byte_s
+                if self.config.wire_time:
+                    _sleep_until(t + self.config.adapter_latency_s, self._clock)
+                self._write(reply)
+            self._wire_free_s = t
+
+    def _write(self, data: bytes) -> None:
+        if self._master is None:
+            return
+        view = memoryview(data)
+        deadline = self._clock() + 0.5
+        while view and self._clock() < deadline:
+            try:
+                written = os.write(self._master, view)
+            except BlockingIOError:
+                time.sleep(0.0005)  # nobody is reading: the driver lags
+                continue
+            except OSError:
+                return
+            view = view[written:]
+
+
+def _sleep_until(deadline_s: float, clock: Callable[[], float]) -> None:
+    """Sleep coarsely, then spin the last fraction of a millisecond."""
+    while True:
+        left = deadline_s - clock()
+        if left <= 0.0:
+            return
+        if left > 0.0006:
+            time.sleep(left - 0.0004)
+
+
+class _JsonLines:
+    """One JSON object per line: reads from a file descriptor, writes to a stream."""
+
+    def __init__(self, fd_in: int, stream_out: Any) -> None:
+        self._fd = fd_in
+        self._out = stream_out
+        self._buffer = b""
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def receive(self) -> list[dict[str, Any]] | None:
+        """Whole messages read so far (None at end of file)."""
+        data = os.read(self._fd, 65536)
+        if not data:
+            return None
+        self._buffer += data
+        *lines, self._buffer = self._buffer.split(b"\n")
+        return [json.loads(line) for line in lines if line.strip()]
+
+    def send(self, message: dict[str, Any]) -> None:
+        self._out.write(json.dumps(message).encode() + b"\n")
+        self._out.flush()
+
+
+def config_to_json(config: EmulatorConfig) -> str:
+    """The config as JSON (for the child process's command line)."""
+    return json.dumps(
+        {
+            "positions": {str(k): int(v) for k, v in config.positions.items()},
+            "link": config.link,
+            "baud_rate": config.baud_rate,
+            "wire_time": config.wire_time,
+            "baud_code": config.baud_code,
+            "motion": dataclasses.asdict(config.motion),
+            "adapter_latency_s": config.adapter_latency_s,
+        }
+    )
+
+
+def config_from_json(text: str) -> EmulatorConfig:
+    """Inverse of :func:`config_to_json`."""
+    data = json.loads(text)
+    return EmulatorConfig(
+        positions={int(k): int(v) for k, v in data["positions"].items()},
+        link=data["link"],
+        baud_rate=int(data["baud_rate"]),
+        wire_time=bool(data["wire_time"]),
+        baud_code=int(data["baud_code"]),
+        motion=MotionModel(**data["motion"]),
+        adapter_latency_s=float(data["adapter_latency_s"]),
+    )
+
+
+class EmulatorProcess(EmulatorControl):
+    """A :class:`PtyEmulator` in a child Python process.
+
+    The child is ``python -m driver.emulator --control``; control calls go
+    over its stdin/stdout as JSON lines, its log goes to stderr.
+
+    Args:
+        config: What to emulate.
+        start_timeout_s: Time allowed for the child to open its pty.
+        call_timeout_s: Time allowed for one control call.
+    """
+
+    def __init__(
+        self,
+        config: EmulatorConfig | None = None,
+        start_timeout_s: float = 20.0,
+        call_timeout_s: float = 10.0,
+    ) -> None:
+        self.config = config or EmulatorConfig()
+        self._call_timeout_s = call_timeout_s
+        self._lock = threading.Lock()
+        package_root = str(Path(__file__).resolve().parent.parent)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (package_root, env.get("PYTHONPATH", "")) if p
+        )
+        self._process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "driver.emulator",
+                "--control",
+                "--config",
+                config_to_json(self.config),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+        ready = self._read_line(start_timeout_s)
+        if ready is None or "ready" not in ready:
+            self._process.kill()
+            self._process.wait(timeout=5.0)
+            raise TimeoutError("the emulator process did not start")
+        self.path, self.pts_path = ready["ready"], ready["pts"]
+
+    @property
+    def pid(self) -> int:
+        return self._process.pid
+
+    def _read_line(self, timeout_s: float) -> dict[str, Any] | None:
+        assert self._process.stdout is not None
+        ready, _, _ = select.select([self._process.stdout], [], [], timeout_s)
+        if not ready:
+            return None
+        line = self._process.stdout.readline()
+        return json.loads(line) if line else None
+
+    def _call(self, name: str, *args: Any) -> Any:
+        assert self._process.stdin is not None
+        with self._lock:
+            self._process.stdin.write(
+                json.dumps({"call": name, "args": list(args)}).encode() + b"\n"
+            )
+            self._process.stdin.flush()
+            reply = self._read_line(self._call_timeout_s)
+        if reply is None:
+            raise TimeoutError(f"emulator did not answer {name}")
+        if "error" in reply:
+            raise RuntimeError(f"emulator {name}: {reply['error']}")
+        if name == "reappear":
+            self.pts_path = reply["ok"]
+        return reply["ok"]
+
+    def stop(self) -> None:
+        """Stop the child (idempotent)."""
+        if self._process.poll() is None:
+            with contextlib.suppress(OSError, TimeoutError, ValueError, RuntimeError):
+                self._call("stop")
+            try:
+                self._process.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait(timeout=5.0)
+        for stream in (self._process.stdin, self._process.stdout):
+            if stream is not None:
+                with contextlib.suppress(OSError):
+                    stream.close()
+
+    def __enter__(self) -> EmulatorProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _child_main(argv: list[str]) -> int:
+    """``python -m driver.emulator --control --config JSON`` (for EmulatorProcess)."""
+    if argv[:2] != ["--control", "--config"] or len(argv) != 3:
+        sys.stderr.write("usage: python -m driver.emulator --control --config JSON\n")
+        return 2
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    emulator = PtyEmulator(config_from_json(argv[2]))
+    control = _JsonLines(sys.stdin.fileno(), sys.stdout.buffer)
+    control.send({"ready": emulator.path, "pts": emulator.pts_path})
+    try:
+        emulator.run(control)
+    finally:
+        emulator.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(sys.argv[1:]))
