@@ -1,0 +1,68 @@
+"""Key expressions of the armplan protocol, under one prefix.
+
+Default prefix ``armplan/<robot name>``. Queryables: ``plan``, ``ik``,
+``map`` (planner), ``execute`` (driver). Topics: ``stop`` (driver
+subscribes), ``state`` (driver publishes at 50 Hz), ``status`` (driver
+publishes on change and at 1 Hz). Liveliness tokens: ``alive/planner`` and
+``alive/driver``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["Keys"]
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions for one robot."""
+
+    prefix: str
+
+    @classmethod
+    def for_robot(cls, robot_name: str, prefix: str | None = None) -> Keys:
+        return cls(prefix or f"armplan/{robot_name}")
+
+    def _key(self, name: str) -> str:
+        return f"{self.prefix}/{name}"
+
+    @property
+    def plan(self) -> str:
+        return self._key("plan")
+
+    @property
+    def ik(self) -> str:
+        return self._key("ik")
+
+    @property
+    def map(self) -> str:
+        return self._key("map")
+
+    @property
+    def execute(self) -> str:
+        return self._key("execute")
+
+    @property
+    def stop(self) -> str:
+        return self._key("stop")
+
+    @property
+    def state(self) -> str:
+        return self._key("state")
+
+    @property
+    def status(self) -> str:
+        return self._key("status")
+
+    @property
+    def alive_planner(self) -> str:
+        return self._key("alive/planner")
+
+    @property
+    def alive_driver(self) -> str:
+        return self._key("alive/driver")
+
+    @property
+    def alive_any(self) -> str:
+        return self._key("alive/**")

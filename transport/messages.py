@@ -1,0 +1,266 @@
+"""The armplan protocol's JSON messages: schemas, parsing, error replies.
+
+Every message is a JSON object with ``"version": 1``, sent with the
+``application/json`` encoding. The schemas below are the single source of
+truth: requests are validated against them (jsonschema), and
+``armplan schemas`` exports them to ``docs/schemas/`` for clients in any
+language. Errors travel as Zenoh error replies whose payload is
+``{"version": 1, "error": {"code", "message", "detail"}}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import jsonschema
+
+from planner.exceptions import ArmplanError, InvalidInput
+
+__all__ = [
+    "MAX_REQUEST_BYTES",
+    "SCHEMAS",
+    "VERSION",
+    "MalformedRequest",
+    "RequestTooLarge",
+    "ServiceBusy",
+    "UnsupportedVersion",
+    "dumps",
+    "error_payload",
+    "parse_request",
+]
+
+VERSION = 1
+MAX_REQUEST_BYTES = 1 << 20
+"""Largest accepted request [bytes]: a 60 s trajectory at 100 Hz fits."""
+
+
+class MalformedRequest(InvalidInput):
+    """Not JSON, or not of the message's schema."""
+
+    code = "malformed_request"
+
+
+class RequestTooLarge(InvalidInput):
+    code = "request_too_large"
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        super().__init__("payload", f"{size} bytes is over the {MAX_REQUEST_BYTES} byte limit")
+
+    def detail(self) -> dict[str, Any]:
+        return {"size": self.size, "limit": MAX_REQUEST_BYTES}
+
+
+class UnsupportedVersion(InvalidInput):
+    code = "unsupported_version"
+
+    def __init__(self, version: Any) -> None:
+        self.version = version
+        super().__init__("version", f"{version!r} is not supported; this service speaks 1")
+
+    def detail(self) -> dict[str, Any]:
+        return {"version": self.version, "supported": [VERSION]}
+
+
+class ServiceBusy(ArmplanError):
+    """Every planning slot is taken: try again later."""
+
+    code = "busy"
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        super().__init__(f"busy: {limit} requests are already being planned")
+
+    def detail(self) -> dict[str, Any]:
+        return {"limit": self.limit}
+
+
+def _only(present: list[str], absent: list[str]) -> dict[str, Any]:
+    """Schema: every key of ``present`` and none of ``absent``."""
+    return {"required": present, "not": {"anyOf": [{"required": [k]} for k in absent]}}
+
+
+_CELL = {"type": "array", "items": {"type": "integer"}, "minItems": 2, "maxItems": 2}
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+_JOINTS = {**_NUMBERS, "minItems": 1, "maxItems": 16}
+_VERSION = {"const": VERSION}
+_ERROR = {
+    "type": "object",
+    "required": ["version", "error"],
+    "properties": {
+        "version": _VERSION,
+        "error": {
+            "type": "object",
+            "required": ["code", "message"],
+            "properties": {
+                "code": {"type": "string"},
+                "message": {"type": "string"},
+                "detail": {"type": "object"},
+            },
+        },
+    },
+}
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "plan_request": {
+        "title": "plan request",
+        "description": "Plan from a start to a cell, a joint goal, or a pick and place. "
+        "With execute = true the planner sends the result to the driver.",
+        "type": "object",
+        "required": ["version"],
+        "additionalProperties": False,
+        "properties": {
+            "version": _VERSION,
+            "id": {"type": "string", "maxLength": 128},
+            "from": {"oneOf": [{"enum": ["home", "current"]}, _JOINTS]},
+            "to_cell": _CELL,
+            "to_joints": _JOINTS,
+            "pick": _CELL,
+            "place": _CELL,
+            "execute": {"type": "boolean"},
+        },
+        "oneOf": [
+            _only(["to_cell"], ["to_joints", "pick", "place"]),
+            _only(["to_joints"], ["to_cell", "pick", "place"]),
+            _only(["pick", "place"], ["to_cell", "to_joints"]),
+        ],
+    },
+    "ik_request": {
+        "title": "ik request",
+        "description": "Every IK branch for a pointing-down tool at a position (yaw "
+        "optional) or at a cell's grasp point.",
+        "type": "object",
+        "required": ["version"],
+        "additionalProperties": False,
+        "properties": {
+            "version": _VERSION,
+            "position": {**_NUMBERS, "minItems": 3, "maxItems": 3},
+            "yaw": {"type": "number"},
+            "cell": _CELL,
+        },
+        "oneOf": [{"required": ["position"]}, {"required": ["cell"]}],
+    },
+    "map_request": {
+        "title": "map request",
+        "description": "The IK-only workspace map of the service's scene.",
+        "type": "object",
+        "required": ["version"],
+        "additionalProperties": False,
+        "properties": {"version": _VERSION},
+    },
+    "trajectory": {
+        "title": "trajectory",
+        "description": "A timed joint trajectory, SI units; the execute request and "
+        "the plan reply's trajectory.",
+        "type": "object",
+        "required": ["joint_names", "t", "q", "qd", "qdd"],
+        "properties": {
+            "version": _VERSION,
+            "joint_names": {"type": "array", "items": {"type": "string"}, "minItems": 1},
+            "t": {**_NUMBERS, "minItems": 2, "description": "[s], strictly increasing"},
+            "q": {"type": "array", "items": _JOINTS, "description": "[rad]"},
+            "qd": {"type": "array", "items": _JOINTS, "description": "[rad/s]"},
+            "qdd": {"type": "array", "items": _JOINTS, "description": "[rad/s^2]"},
+            "gripper": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "required": ["t", "action"],
+                    "properties": {"t": {"type": "number"},
+                                   "action": {"enum": ["open", "close"]}},
+                },
+            },
+            "segments": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "required": ["name", "t0", "t1"],
+                    "properties": {"name": {"type": "string"}, "t0": {"type": "number"},
+                                   "t1": {"type": "number"}},
+                },
+            },
+            "min_clearance_m": {"type": ["number", "null"]},
+            "timing_ms": {"type": "object", "additionalProperties": {"type": "number"}},
+        },
+    },
+    "plan_reply": {
+        "title": "plan reply",
+        "type": "object",
+        "required": ["version", "trajectory"],
+        "properties": {
+            "version": _VERSION,
+            "id": {"type": "string"},
+            "trajectory": {"$ref": "trajectory.json"},
+            "execution": {
+                "type": "object",
+                "description": "Present when execute was requested: the driver's answer.",
+            },
+        },
+    },
+    "state": {
+        "title": "driver state",
+        "description": "Published by the driver at 50 Hz on <prefix>/state.",
+        "type": "object",
+        "required": ["version", "status"],
+        "properties": {"version": _VERSION, "status": {"enum": ["idle", "executing", "fault"]}},
+    },
+    "error": _ERROR,
+}
+
+_VALIDATORS = {
+    name: jsonschema.Draft202012Validator(schema)
+    for name, schema in SCHEMAS.items()
+    if name != "plan_reply"
+}
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
+    """Decode and validate a request of ``kind`` (a key of SCHEMAS).
+
+    Raises:
+        RequestTooLarge, MalformedRequest, UnsupportedVersion.
+    """
+    data = payload or b""
+    if len(data) > MAX_REQUEST_BYTES:
+        raise RequestTooLarge(len(data))
+    try:
+        message = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as error:
+        raise MalformedRequest("payload", f"not JSON: {error}") from None
+    if isinstance(message, dict) and "version" in message and message["version"] != VERSION:
+        raise UnsupportedVersion(message["version"])
+    error = jsonschema.exceptions.best_match(_VALIDATORS[kind].iter_errors(message))
+    if error is not None:
+        where = "/".join(str(p) for p in error.absolute_path) or kind
+        raise MalformedRequest(where, error.message[:300])
+    return message
+
+
+def dumps(message: dict[str, Any]) -> bytes:
+    """Encode a reply (finite numbers only: inf becomes null)."""
+    return json.dumps(_finite(message), separators=(",", ":")).encode()
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def error_payload(error: BaseException) -> bytes:
+    """The error reply for any exception (internal ones say so, no traceback)."""
+    if isinstance(error, ArmplanError):
+        body = {"code": error.code, "message": str(error), "detail": error.detail()}
+    else:
+        body = {"code": "internal", "message": f"{type(error).__name__}: {error}", "detail": {}}
+    return dumps({"version": VERSION, "error": body})

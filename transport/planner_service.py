@@ -1,0 +1,292 @@
+"""The planner service: ``plan``, ``ik`` and ``map`` queryables over Zenoh.
+
+Requests are parsed and validated on Zenoh's thread and answered at once
+when malformed; valid ones take a slot of a bounded pool (``busy`` beyond
+it, never an unbounded queue) and are planned by worker threads, each with
+its own :class:`~planner.plan.Planner` (the NLPs are built once per worker
+and reused). A request may start ``"from": "current"``, the driver's latest
+published state; with ``"execute": true`` the planner sends the trajectory
+to the driver's ``execute`` queryable and reports its answer. No request
+can stop the service: every exception becomes an error reply.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from planner.exceptions import ArmplanError, InvalidInput
+from planner.model import validate_configuration
+from planner.scene import Scene
+from transport.keys import Keys
+from transport.messages import (
+    VERSION,
+    ServiceBusy,
+    dumps,
+    error_payload,
+    parse_request,
+)
+
+__all__ = ["DriverUnavailable", "PlannerService", "ServiceOptions", "StaleState"]
+
+log = logging.getLogger(__name__)
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class StaleState(ArmplanError):
+    """``from: current`` without a recent driver state."""
+
+    code = "no_current_state"
+
+    def __init__(self, age_s: float | None) -> None:
+        self.age_s = age_s
+        what = "no driver state received" if age_s is None else f"state is {age_s:.2f} s old"
+        super().__init__(f"cannot start from the current state: {what}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"age_s": self.age_s}
+
+
+class DriverUnavailable(ArmplanError):
+    """The driver did not answer an execute request."""
+
+    code = "driver_unavailable"
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"driver unavailable: {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason}
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    """Settings of the planner service."""
+
+    workers: int = 2
+    """Planning threads (each with its own planner and NLPs)."""
+    max_in_flight: int = 8
+    """Requests planned or waiting at once; more are answered ``busy``."""
+    state_max_age_s: float = 0.5
+    execute_timeout_s: float = 5.0
+
+
+class PlannerService:
+    """Serves planning over a Zenoh session.
+
+    Args:
+        scene: The scene it plans in.
+        session: An open Zenoh session (see :mod:`transport.config`).
+        keys: The key expressions (default prefix ``armplan/<robot>``).
+        options: Settings.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        session: zenoh.Session,
+        keys: Keys | None = None,
+        options: ServiceOptions | None = None,
+    ) -> None:
+        self.scene = scene
+        self.session = session
+        self.keys = keys or Keys.for_robot(scene.robot.name)
+        self.options = options or ServiceOptions()
+        self._pool = ThreadPoolExecutor(self.options.workers, thread_name_prefix="plan")
+        self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
+        self._local = threading.local()
+        self._state_lock = threading.Lock()
+        self._state: tuple[float, dict[str, Any]] | None = None
+        self.driver_alive = False
+        self.counters = {"requests": 0, "replies": 0, "errors": 0, "busy": 0}
+        self._counter_lock = threading.Lock()
+        self._declared: list[Any] = []
+
+    # --- lifecycle ------------------------------------------------------------
+
+    def start(self) -> PlannerService:
+        keys, session = self.keys, self.session
+        self._declared = [
+            session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
+            session.declare_queryable(keys.ik, self._on_query("ik_request", self._ik)),
+            session.declare_queryable(keys.map, self._on_query("map_request", self._map)),
+            session.declare_subscriber(keys.state, self._on_state),
+            session.liveliness().declare_subscriber(
+                keys.alive_driver, self._on_driver_liveliness, history=True
+            ),
+            session.liveliness().declare_token(keys.alive_planner),
+        ]
+        log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
+        return self
+
+    def close(self) -> None:
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with the session
+                log.debug("undeclare failed", exc_info=True)
+        self._declared = []
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    # --- Zenoh callbacks (Zenoh's threads: quick, never raise) -------------------
+
+    def _count(self, name: str) -> None:
+        with self._counter_lock:
+            self.counters[name] += 1
+
+    def _on_query(self, kind: str, handler):  # type: ignore[no-untyped-def]
+        def on_query(query: zenoh.Query) -> None:
+            self._count("requests")
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                request = parse_request(kind, payload)
+                if not self._slots.acquire(blocking=False):
+                    self._count("busy")
+                    raise ServiceBusy(self.options.max_in_flight)
+            except Exception as error:
+                self._reply_error(query, error)
+                return
+            try:
+                self._pool.submit(self._run, query, handler, request)
+            except RuntimeError as error:  # pool shut down: the service is closing
+                self._slots.release()
+                self._reply_error(query, error)
+
+        return on_query
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            state = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if isinstance(state, dict):
+            with self._state_lock:
+                self._state = (time.monotonic(), state)
+
+    def _on_driver_liveliness(self, sample: zenoh.Sample) -> None:
+        self.driver_alive = sample.kind == zenoh.SampleKind.PUT
+        log.warning("driver %s", "alive" if self.driver_alive else "gone")
+
+    # --- work (pool threads) ---------------------------------------------------------
+
+    def _run(self, query: zenoh.Query, handler, request: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
+        try:
+            reply = handler(request)
+            query.reply(query.key_expr, dumps({"version": VERSION, **reply}), encoding=JSON)
+            self._count("replies")
+        except Exception as error:
+            if not isinstance(error, ArmplanError):
+                log.exception("request failed")
+            self._reply_error(query, error)
+        finally:
+            self._slots.release()
+
+    def _reply_error(self, query: zenoh.Query, error: BaseException) -> None:
+        self._count("errors")
+        try:
+            query.reply_err(error_payload(error), encoding=JSON)
+        except Exception:
+            log.debug("could not send the error reply", exc_info=True)
+
+    def _planner(self):  # type: ignore[no-untyped-def]
+        planner = getattr(self._local, "planner", None)
+        if planner is None:
+            from planner.plan import Planner
+
+            planner = self._local.planner = Planner(self.scene)
+        return planner
+
+    def current_q(self) -> np.ndarray:
+        """The driver's latest joint positions [rad].
+
+        Raises:
+            StaleState: None received, or older than the option allows.
+        """
+        with self._state_lock:
+            state = self._state
+        if state is None:
+            raise StaleState(None)
+        age = time.monotonic() - state[0]
+        if age > self.options.state_max_age_s:
+            raise StaleState(age)
+        return validate_configuration(self.scene.robot, state[1].get("q_rad"), "current")
+
+    def _start(self, request: dict[str, Any]) -> np.ndarray:
+        start = request.get("from", "home")
+        if start == "home":
+            return self.scene.robot.q_home
+        if start == "current":
+            return self.current_q()
+        return validate_configuration(self.scene.robot, start, "from")
+
+    def _plan(self, request: dict[str, Any]) -> dict[str, Any]:
+        planner = self._planner()
+        q_start = self._start(request)
+        if "to_cell" in request:
+            result = planner.plan_to_cell(q_start, tuple(request["to_cell"]))
+        elif "to_joints" in request:
+            q_goal = validate_configuration(self.scene.robot, request["to_joints"], "to_joints")
+            result = planner.plan_to_joints(q_start, q_goal)
+        else:
+            result = planner.pick_and_place(
+                q_start, tuple(request["pick"]), tuple(request["place"])
+            )
+        reply: dict[str, Any] = {"trajectory": result.trajectory.to_json()}
+        if "id" in request:
+            reply["id"] = request["id"]
+        if request.get("execute"):
+            reply["execution"] = self._execute(reply["trajectory"])
+        return reply
+
+    def _execute(self, trajectory: dict[str, Any]) -> dict[str, Any]:
+        """Send a trajectory to the driver; its answer, or why there is none."""
+        try:
+            replies = self.session.get(
+                self.keys.execute,
+                payload=dumps(trajectory),
+                encoding=JSON,
+                timeout=self.options.execute_timeout_s,
+            )
+            for reply in replies:
+                if reply.ok is not None:
+                    return json.loads(reply.ok.payload.to_bytes())
+                return json.loads(reply.err.payload.to_bytes())
+        except Exception as error:
+            return json.loads(error_payload(DriverUnavailable(str(error))))
+        return json.loads(error_payload(DriverUnavailable("no reply to execute")))
+
+    def _ik(self, request: dict[str, Any]) -> dict[str, Any]:
+        from planner.ik import solve_ik
+        from planner.kinematics import tool_down_rotation
+
+        scene = self.scene
+        if "cell" in request:
+            if "yaw" in request:
+                raise InvalidInput("yaw", "give a yaw with a position, not with a cell")
+            position = scene.grasp_position(scene.check_cell(tuple(request["cell"])))
+        else:
+            position = np.array(request["position"], dtype=float)
+        rotation = tool_down_rotation(request["yaw"]) if "yaw" in request else None
+        solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
+        return {
+            "position": position.tolist(),
+            "solutions": [s.q.tolist() for s in solutions],
+            "within_limits": [s.within_limits for s in solutions],
+        }
+
+    def _map(self, request: dict[str, Any]) -> dict[str, Any]:
+        from planner.workspace import ik_map, ik_map_to_json
+
+        payload = ik_map_to_json(self.scene, ik_map(self.scene))
+        payload.pop("version", None)
+        return payload
