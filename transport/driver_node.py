@@ -1,0 +1,123 @@
+"""The driver's side of the protocol: ``execute``, ``stop``, ``state``, ``status``.
+
+Binds a :class:`driver.executor.Executor` to a Zenoh session. An accepted
+trajectory is held whole by the executor, so it is finished even if the
+planner (or any client) goes away mid-motion; only ``stop`` or a fault ends
+it early. State is published at 50 Hz, status on every change and at 1 Hz.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import zenoh
+
+from planner.trajectory import Trajectory
+from transport.keys import Keys
+from transport.messages import VERSION, dumps, error_payload, parse_request
+
+__all__ = ["DriverNode"]
+
+log = logging.getLogger(__name__)
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class DriverNode:
+    """Serves an executor over Zenoh.
+
+    Args:
+        executor: A started :class:`driver.executor.Executor`.
+        session: An open Zenoh session.
+        keys: Key expressions (default ``armplan/<robot name>``).
+        state_rate_hz: Rate of the ``state`` topic.
+    """
+
+    def __init__(
+        self,
+        executor: Any,
+        session: zenoh.Session,
+        keys: Keys | None = None,
+        state_rate_hz: float = 50.0,
+    ) -> None:
+        self.executor = executor
+        self.session = session
+        self.keys = keys or Keys.for_robot(executor.robot.name)
+        self.period_s = 1.0 / state_rate_hz
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._declared: list[Any] = []
+        self.counters = {"execute": 0, "accepted": 0, "rejected": 0, "stop": 0}
+
+    def start(self) -> DriverNode:
+        keys, session = self.keys, self.session
+        self._state_pub = session.declare_publisher(keys.state, encoding=JSON)
+        self._status_pub = session.declare_publisher(keys.status, encoding=JSON)
+        self._declared = [
+            session.declare_queryable(keys.execute, self._on_execute),
+            session.declare_subscriber(keys.stop, self._on_stop),
+            self._state_pub,
+            self._status_pub,
+            session.liveliness().declare_token(keys.alive_driver),
+        ]
+        self._thread = threading.Thread(target=self._publish_loop, name="state-pub", daemon=True)
+        self._thread.start()
+        log.info("driver node on %s", keys.prefix)
+        return self
+
+    def close(self) -> None:
+        self._closing.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._declared = []
+
+    def _on_execute(self, query: zenoh.Query) -> None:
+        self.counters["execute"] += 1
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            data = parse_request("trajectory", payload)
+            accepted = self.executor.execute(Trajectory.from_json(data))
+            self.counters["accepted"] += 1
+            reply = {
+                "version": VERSION,
+                "accepted": True,
+                "trajectory_id": accepted.trajectory_id,
+                "duration_s": accepted.duration_s,
+                "expected_s": accepted.expected_s,
+            }
+            query.reply(query.key_expr, dumps(reply), encoding=JSON)
+        except Exception as error:
+            self.counters["rejected"] += 1
+            log.info("execute rejected: %s", error)
+            try:
+                query.reply_err(error_payload(error), encoding=JSON)
+            except Exception:
+                log.debug("could not send the rejection", exc_info=True)
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        del sample  # any message on stop means stop
+        self.counters["stop"] += 1
+        self.executor.stop()
+
+    def _publish_loop(self) -> None:
+        last_status, ticks = None, 0
+        status_every = max(1, round(1.0 / self.period_s))
+        while not self._closing.wait(self.period_s):
+            try:
+                state = self.executor.state().to_json()
+                self._state_pub.put(dumps({"version": VERSION, **state}))
+                status = {"version": VERSION, "status": state["status"],
+                          "fault": state.get("fault"), "trajectory_id": state.get("trajectory_id")}
+                if status != last_status or ticks % status_every == 0:
+                    self._status_pub.put(dumps(status))
+                    last_status = status
+                ticks += 1
+            except Exception:
+                log.exception("state publication failed")
