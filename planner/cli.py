@@ -180,6 +180,49 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
     return 0
 
 
+# --- serve ---------------------------------------------------------------
+
+
+def _session_settings(args: argparse.Namespace, listen: list[str], connect: list[str]):  # type: ignore[no-untyped-def]
+    from transport.config import SessionSettings
+
+    return SessionSettings(
+        listen=args.listen or ([] if args.zenoh_config else listen),
+        connect=args.connect or ([] if args.zenoh_config else connect),
+        config_file=args.zenoh_config,
+    )
+
+
+def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
+    import signal
+    import threading
+
+    from transport.config import DEFAULT_PLANNER_ENDPOINT, open_session
+    from transport.keys import Keys
+    from transport.planner_service import PlannerService, ServiceOptions
+
+    session = open_session(_session_settings(args, [DEFAULT_PLANNER_ENDPOINT], []))
+    service = PlannerService(
+        scene, session, Keys.for_robot(scene.robot.name, args.prefix),
+        ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
+    ).start()
+    done = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: done.set())
+    print(f"armplan serve: {service.keys.prefix}/{{plan,ik,map}} ready", flush=True)
+    done.wait()
+    service.close()
+    session.close()
+    return 0
+
+
+def _zenoh_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
+    p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
+    p.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
+
+
 # --- driver / emulator (the driver package parses its own arguments) -------
 
 
@@ -239,6 +282,12 @@ def _parser() -> _Parser:
     p.add_argument("--place", default=None, help="K,L: place it here, then return home")
     p.add_argument("--plot", default=None, help="write joint plots as a PNG")
     p.set_defaults(run=_cmd_plan)
+
+    p = command("serve", "the planner service over Zenoh (loopback by default)")
+    _zenoh_options(p)
+    p.add_argument("--workers", type=int, default=2, help="planning threads")
+    p.add_argument("--max-in-flight", type=int, default=8, help="busy beyond this")
+    p.set_defaults(run=_cmd_serve)
 
     for name in DELEGATED:
         sub.add_parser(name, help=f"{name} (see armplan {name} --help)", add_help=False)
