@@ -1,0 +1,102 @@
+"""Message parsing: schemas, typed rejections, and fuzzed payloads."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+
+import jsonschema
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.exceptions import ArmplanError
+from transport.messages import (
+    MAX_REQUEST_BYTES,
+    SCHEMAS,
+    MalformedRequest,
+    RequestTooLarge,
+    UnsupportedVersion,
+    error_payload,
+    parse_request,
+)
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"version": 1, "to_cell": [9, 9]},
+        {"version": 1, "from": "current", "to_joints": [0, 1, 0, 0, 0]},
+        {"version": 1, "from": [0, 1, 0, 0, 0], "pick": [2, 2], "place": [9, 9],
+         "execute": True, "id": "job-1"},
+    ],
+)
+def test_valid_plan_requests(body):
+    assert parse_request("plan_request", json.dumps(body).encode()) == body
+
+
+@pytest.mark.parametrize(
+    ("payload", "error"),
+    [
+        (b"", MalformedRequest),
+        (b"not json", MalformedRequest),
+        (b"[1, 2]", MalformedRequest),
+        (b'{"version": 1}', MalformedRequest),
+        (b'{"version": 2, "to_cell": [1, 1]}', UnsupportedVersion),
+        (b'{"version": "1", "to_cell": [1, 1]}', UnsupportedVersion),
+        (b'{"to_cell": [1, 1]}', MalformedRequest),
+        (b'{"version": 1, "to_cell": [1, 1], "pick": [2, 2], "place": [3, 3]}',
+         MalformedRequest),
+        (b'{"version": 1, "to_cell": [1, 1], "to_joints": [0, 0, 0, 0, 0]}', MalformedRequest),
+        (b'{"version": 1, "pick": [2, 2]}', MalformedRequest),
+        (b'{"version": 1, "to_cell": [1]}', MalformedRequest),
+        (b'{"version": 1, "to_cell": [1.5, 2]}', MalformedRequest),
+        (b'{"version": 1, "to_joints": [NaN, 0, 0, 0, 0]}', MalformedRequest),
+        (b'{"version": 1, "to_joints": [Infinity, 0, 0, 0, 0]}', MalformedRequest),
+        (b'{"version": 1, "to_cell": [1, 1], "speed": 3}', MalformedRequest),
+        (b'{"version": 1, "from": "elsewhere", "to_cell": [1, 1]}', MalformedRequest),
+        (b"\xff\xfe", MalformedRequest),
+        (b" " * (MAX_REQUEST_BYTES + 1), RequestTooLarge),
+    ],
+)
+def test_rejections_are_typed(payload, error):
+    with pytest.raises(error) as info:
+        parse_request("plan_request", payload)
+    reply = json.loads(error_payload(info.value))
+    assert reply["version"] == 1
+    assert reply["error"]["code"] == info.value.code
+    assert reply["error"]["message"]
+    jsonschema.validate(reply, SCHEMAS["error"])
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
+    lambda children: st.lists(children, max_size=4)
+    | st.dictionaries(st.sampled_from(["version", "to_cell", "to_joints", "pick", "place",
+                                       "from", "execute", "id", "x"]), children, max_size=5),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(["plan_request", "ik_request", "map_request", "trajectory"]), json_values)
+def test_fuzzed_json_is_accepted_or_rejected_typed(kind, value):
+    payload = json.dumps(value).encode()
+    try:
+        message = parse_request(kind, payload)
+    except ArmplanError as error:
+        assert error.code in {"malformed_request", "unsupported_version"}
+    else:
+        jsonschema.validate(message, SCHEMAS[kind])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=200))
+def test_fuzzed_bytes_never_crash(payload):
+    with contextlib.suppress(ArmplanError):
+        parse_request("plan_request", payload)
+
+
+def test_error_for_an_internal_exception_has_no_traceback():
+    reply = json.loads(error_payload(RuntimeError("boom")))
+    assert reply["error"] == {"code": "internal", "message": "RuntimeError: boom", "detail": {}}
