@@ -236,6 +236,7 @@ def _delegate(module: str, function: str) -> Callable[[list[str]], int]:
 
 
 DELEGATED = {
+    "demo": _delegate("transport.demo", "main"),
     "driver": _delegate("driver.cli", "main_driver"),
     "emulator": _delegate("driver.cli", "main_emulator"),
 }

@@ -141,18 +141,28 @@ def _check_targets(
         )
     if not np.all(np.isfinite(rotation)):
         raise InvalidInput("rotation", "must be finite (no NaN or inf)")
-    gram = np.einsum("nji,njk->nik", rotation, rotation) - np.eye(3)
-    if np.any(np.abs(gram) > constants.ROTATION_TOL) or np.any(
-        np.linalg.det(rotation) < 0.0
-    ):
+    gram = np.matmul(rotation.transpose(0, 2, 1), rotation)
+    gram -= np.eye(3)
+    c0, c1, c2 = rotation[:, :, 0], rotation[:, :, 1], rotation[:, :, 2]
+    det = (
+        c2[:, 0] * (c0[:, 1] * c1[:, 2] - c0[:, 2] * c1[:, 1])
+        + c2[:, 1] * (c0[:, 2] * c1[:, 0] - c0[:, 0] * c1[:, 2])
+        + c2[:, 2] * (c0[:, 0] * c1[:, 1] - c0[:, 1] * c1[:, 0])
+    )
+    if np.abs(gram).max(initial=0.0) > constants.ROTATION_TOL or np.any(det < 0.0):
         raise InvalidInput("rotation", "must be a proper rotation matrix")
     return position, rotation
 
 
 def _wrap_into(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Shift each angle by a multiple of 2 pi to the nearest of its window."""
-    middle = 0.5 * (lower + upper)
-    return q - TWO_PI * np.round((q - middle) / TWO_PI)
+    """Shift each angle by a multiple of 2 pi to the nearest of its window
+    (in place: this runs on every branch of every target)."""
+    turns = q - 0.5 * (lower + upper)
+    turns *= 1.0 / TWO_PI
+    np.rint(turns, out=turns)
+    turns *= TWO_PI
+    q -= turns
+    return q
 
 
 def solve_ik_batch(
@@ -261,10 +271,12 @@ def solve_ik_batch(
     reachable_branch = np.tile(np.repeat(reach_ok, 2, axis=1), (1, q.shape[1] // 4))
     reachable = reachable_branch & in_plane[:, None]
     tol = constants.IK_LIMIT_TOL_RAD
-    inside = np.all((q >= lower - tol) & (q <= upper + tol), axis=-1)
+    inside = ((q >= lower - tol) & (q <= upper + tol)).all(axis=-1)
     within = reachable & inside
 
-    distance = np.sum((q - q_ref[:, None, :]) ** 2, axis=-1)
+    delta = q - q_ref[:, None, :]
+    delta *= delta
+    distance = delta.sum(axis=-1)
     key = distance + 1e3 * (~within) + 1e6 * (~reachable)
     order = np.argsort(key, axis=1, kind="stable")
     take = np.take_along_axis

@@ -15,7 +15,7 @@ from planner.scene import Scene
 from planner.trajectory import Trajectory
 from planner.workspace import CellReach, Reach
 
-__all__ = ["draw_grid", "plot_ik_map", "plot_trajectory"]
+__all__ = ["draw_grid", "plot_ik_map", "plot_tracking", "plot_trajectory"]
 
 COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.RED: "#e57373"}
 
@@ -116,4 +116,27 @@ def plot_trajectory(robot: Robot, trajectory: Trajectory, path: str | Path) -> N
         f"{trajectory.duration_s:.2f} s, clearance {trajectory.min_clearance_m * 1e3:.1f} mm",
         y=1.0,
     )
+    _save(figure, path)
+
+
+def plot_tracking(
+    robot: Robot, trajectory: Trajectory, progress_s, q_present, path: str | Path  # type: ignore[no-untyped-def]
+) -> None:
+    """Planned against present joint positions, and their difference."""
+    import numpy as np
+
+    figure, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for j, name in enumerate(robot.joint_names):
+        colour = colours[j % len(colours)]
+        planned = np.interp(progress_s, trajectory.t, trajectory.q[:, j])
+        top.plot(trajectory.t, trajectory.q[:, j], color=colour, linewidth=1.0, label=name)
+        top.plot(progress_s, q_present[:, j], color=colour, linestyle="--", linewidth=1.0)
+        bottom.plot(progress_s, q_present[:, j] - planned, color=colour, linewidth=1.0)
+    top.set_ylabel("q [rad] (solid plan, dashed servos)")
+    bottom.set_ylabel("present − plan [rad]")
+    bottom.set_xlabel("time along the trajectory [s]")
+    top.legend(ncol=5, fontsize=7)
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
     _save(figure, path)
