@@ -180,6 +180,17 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
     return 0
 
 
+# --- urdf ----------------------------------------------------------------
+
+
+def _cmd_urdf(args: argparse.Namespace, scene: Scene) -> int:
+    from planner.urdf import to_srdf, to_urdf
+
+    text = to_srdf(scene.robot) if args.srdf else to_urdf(scene.robot)
+    sys.stdout.write(text)
+    return 0
+
+
 # --- serve ---------------------------------------------------------------
 
 
@@ -283,6 +294,10 @@ def _parser() -> _Parser:
     p.add_argument("--place", default=None, help="K,L: place it here, then return home")
     p.add_argument("--plot", default=None, help="write joint plots as a PNG")
     p.set_defaults(run=_cmd_plan)
+
+    p = command("urdf", "print the arm's URDF (or SRDF) to stdout")
+    p.add_argument("--srdf", action="store_true", help="the SRDF instead")
+    p.set_defaults(run=_cmd_urdf)
 
     p = command("serve", "the planner service over Zenoh (loopback by default)")
     _zenoh_options(p)
