@@ -191,6 +191,22 @@ def _cmd_urdf(args: argparse.Namespace, scene: Scene) -> int:
     return 0
 
 
+# --- schemas ---------------------------------------------------------------
+
+
+def _cmd_schemas(args: argparse.Namespace, scene: Scene) -> int:
+    from transport.messages import SCHEMAS
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, schema in SCHEMAS.items():
+        document = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+                    "$id": f"{name}.json", **schema}
+        (out / f"{name}.json").write_text(json.dumps(document, indent=1) + "\n")
+    print(f"wrote {len(SCHEMAS)} schemas to {out}/")
+    return 0
+
+
 # --- serve ---------------------------------------------------------------
 
 
@@ -298,6 +314,10 @@ def _parser() -> _Parser:
     p = command("urdf", "print the arm's URDF (or SRDF) to stdout")
     p.add_argument("--srdf", action="store_true", help="the SRDF instead")
     p.set_defaults(run=_cmd_urdf)
+
+    p = command("schemas", "export the message JSON Schemas")
+    p.add_argument("--out", default="docs/schemas", help="directory")
+    p.set_defaults(run=_cmd_schemas)
 
     p = command("serve", "the planner service over Zenoh (loopback by default)")
     _zenoh_options(p)
