@@ -240,7 +240,7 @@ def _run_pool(tasks: list[Task], workers: int, bar: _Progress) -> list[dict[str,
     # forkserver: safe when the caller has threads (a Dask client, a GUI),
     # and each worker still starts from a process with planner imported.
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["planner.batch"])
+    context.set_forkserver_preload(["planner.batch", "toppra"])
     refs = list(dict.fromkeys(t.scene for t in tasks))
     out: list[dict[str, Any] | None] = [None] * len(tasks)
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,

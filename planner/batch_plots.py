@@ -72,6 +72,11 @@ def _time_grid(
     return image
 
 
+def _label(axes: plt.Axes, i: int, j: int, text: str, dark: bool) -> None:
+    axes.text(i, j, text, ha="center", va="center", fontsize=6.5,
+              color="white" if dark else "black", zorder=3)
+
+
 def _range(values: list[float]) -> tuple[float, float]:
     if not values:
         return 0.0, 1.0
@@ -87,7 +92,7 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
     from home to each cell [s], labelled with the plan's minimum clearance.
     """
     entries = result["cells"]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(13, 6.6))
+    figure, (left, right) = plt.subplots(1, 2, figsize=(13, 6.8), layout="constrained")
     draw_grid(left, scene, [_cell_reach(e) for e in entries])
     planned: dict[tuple[int, int], float | None] = {}
     for entry in entries:
@@ -121,9 +126,7 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
             label = f"{plan['duration_s']:.2f}"
             if clearance is not None:
                 label += f"\n{clearance * 1e3:.0f} mm"
-            colour = "white" if plan["duration_s"] > middle else "black"
-            right.text(i, j, label, ha="center", va="center", fontsize=6.5, color=colour,
-                       zorder=3)
+            _label(right, i, j, label, plan["duration_s"] > middle)
         elif entry["status"] != Reach.RED.value:
             _cross(right, i, j)
     i, j = scene.robot_cell
@@ -131,7 +134,7 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
     for totem in scene.totems:
         right.add_patch(plt.Circle((totem.cell[0] + 0.33, totem.cell[1] + 0.33), 0.1,
                                    color="#263238", zorder=4))
-    figure.colorbar(image, ax=right, shrink=0.8, label="motion time from home [s]")
+    figure.colorbar(image, ax=right, shrink=0.75, label="motion time from home [s]")
     right.set_title("motion time [s] and minimum clearance [mm]")
     summary = result["summary"]
     reachable = summary["green"]["cells"] + summary["yellow"]["cells"]
@@ -159,9 +162,9 @@ def plot_pairs(result: dict[str, Any], path: str | Path) -> None:
     cmap = plt.get_cmap("viridis_r")
     panels = len(picks) if 0 < len(picks) <= PER_PICK_PANELS else 0
     width = max(8.0, 0.16 * len(places) + 2.5)
-    height = max(2.0, 0.3 * len(picks) + 1.6)
-    figure = plt.figure(figsize=(width, height + (4.2 if panels else 0.0)))
-    rows = [height, 4.2] if panels else [height]
+    height = max(1.6, 0.3 * len(picks) + 1.3)
+    figure = plt.figure(figsize=(width, height + (4.6 if panels else 0.0)), layout="constrained")
+    rows = [height, 4.6] if panels else [height]
     spec = figure.add_gridspec(len(rows), max(panels, 1), height_ratios=rows)
     axes = figure.add_subplot(spec[0, :])
     axes.add_patch(Rectangle((-0.5, -0.5), len(places), len(picks), facecolor=NO_PLAN,
@@ -190,11 +193,14 @@ def plot_pairs(result: dict[str, Any], path: str | Path) -> None:
         values = {tuple(place): (None if math.isnan(matrix[index, c]) else matrix[index, c])
                   for c, place in enumerate(places)}
         _time_grid(panel, grid["rows"], grid["cols"], values, cmap, low, high)  # type: ignore[arg-type]
-        for place in places:
+        for c, place in enumerate(places):
             pair = status[(pick, tuple(place))]
-            if not pair["success"] and pair["place_status"] != "red":
+            if pair["success"]:
+                _label(panel, place[0], place[1], f"{matrix[index, c]:.1f}",
+                       matrix[index, c] > 0.5 * (low + high))
+            elif pair["place_status"] != "red":
                 _cross(panel, place[0], place[1], 0.25)
         panel.plot(*grid["robot_cell"], marker="s", markersize=10, color="#37474f", zorder=3)
         panel.plot(*pick, marker="o", markersize=10, color="#263238", zorder=3)
-        panel.set_title(f"from pick {pick[0]},{pick[1]}", fontsize=9)
+        panel.set_title(f"pick {pick[0]},{pick[1]} (●) → place: motion [s]", fontsize=9)
     _save(figure, path)
