@@ -34,8 +34,9 @@ import math
 import termios
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler
@@ -73,6 +74,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 STATE_ADDRESS = MX28.present_position.address
 STATE_LENGTH = MX28.present_temperature.address + 1 - STATE_ADDRESS
@@ -114,6 +117,9 @@ class BusOptions:
             tick range at setup (EEPROM, only where they differ), so the
             servo itself refuses goals beyond it.
         setup_speed_rad_s: Moving speed cap while torque comes on [rad/s].
+        setup_attempts: Tries of each transaction during :meth:`Bus.setup`
+            before a missing or garbled reply fails it (one late reply on a
+            busy bus or machine should not).
         read_block_s: pyserial read timeout under the SDK [s]. The SDK opens
             the port with ``timeout=0`` and spins on ``read()`` while it waits
             for a status packet, burning a core and, on a loaded machine,
@@ -125,6 +131,7 @@ class BusOptions:
     return_delay_time: int = 0
     write_angle_limits: bool = True
     setup_speed_rad_s: float = 0.5
+    setup_attempts: int = 3
     read_block_s: float = 0.001
 
 
@@ -385,7 +392,7 @@ class Bus:
         """
         expected = self.robot.servo.model_number
         for spec in self.servos:
-            model = self.ping(spec.servo_id)
+            model = self._again(self.ping, spec.servo_id)
             if model != expected:
                 raise ModelMismatch(spec.servo_id, model, expected)
         for spec in self.servos:
@@ -396,7 +403,7 @@ class Bus:
             if self.options.write_angle_limits:
                 self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
-            present = self.read(spec.servo_id, MX28.present_position)
+            present = self._again(self.read, spec.servo_id, MX28.present_position)
             goal = min(spec.tick_max, max(spec.tick_min, present))
             if goal != present:
                 log.warning(
@@ -409,16 +416,28 @@ class Bus:
                     goal,
                 )
             speed = speed_units(self.options.setup_speed_rad_s)
-            self.write(spec.servo_id, MX28.moving_speed, speed)
-            self.write(spec.servo_id, MX28.goal_position, goal)
-        self.set_torque(True)
+            self._again(self.write, spec.servo_id, MX28.moving_speed, speed)
+            self._again(self.write, spec.servo_id, MX28.goal_position, goal)
+        for spec in self.servos:
+            self._again(self.write, spec.servo_id, MX28.torque_enable, 1)
         log.info("bus %s: %d servos ready", self.port_path, len(self.servos))
-        return self.read_state()
+        return self._again(self.read_state)
+
+    def _again(self, call: Callable[..., T], *args: Any) -> T:
+        """``call(*args)``, tried again on a missing or garbled reply (reads
+        and writes of one register are idempotent)."""
+        attempts = max(1, self.options.setup_attempts)
+        for attempt in range(1, attempts):
+            try:
+                return call(*args)
+            except CommError as error:
+                log.debug("retry %d of %s: %s", attempt, error.operation, error)
+        return call(*args)
 
     def _write_if_different(self, servo_id: int, register: Register, value: int) -> None:
-        if self.read(servo_id, register) != value:
+        if self._again(self.read, servo_id, register) != value:
             log.info("servo %d: %s := %d", servo_id, register.name, value)
-            self.write(servo_id, register, value)
+            self._again(self.write, servo_id, register, value)
 
     # -- the cycle ---------------------------------------------------------
 

@@ -186,11 +186,12 @@ class KinematicLimitExceeded(TrajectoryRejected):
     """A velocity or acceleration beyond the joint's limit (with tolerance).
 
     Attributes:
-        quantity: ``velocity``, ``acceleration`` or ``implied_velocity``
-            (the position step between samples over their time step).
+        quantity: ``velocity``, ``acceleration``, ``implied_velocity``
+            (the position step between samples over their time step) or
+            ``jerk`` (the acceleration step over the time step).
         joint: Joint name.
         sample: Sample index.
-        value: Magnitude [rad/s or rad/s^2].
+        value: Magnitude [rad/s, rad/s^2 or rad/s^3].
         limit: Allowed magnitude, tolerance included.
     """
 

@@ -1,0 +1,587 @@
+"""The executor: owns the bus thread, streams trajectories, handles faults.
+
+One thread owns the :class:`~driver.bus.Bus` (dynamixel-sdk is not
+thread-safe) and runs a fixed-rate loop (100 Hz by default). Every cycle is
+one GroupBulkRead (present state of every servo); while the arm is commanded
+it is followed by one GroupSyncWrite (goal position and moving speed of
+every servo). An idle arm is only read: its servos hold their last goal.
+
+Other threads call :meth:`Executor.execute` (validate, then hand over, or
+raise: nothing reaches the bus for a rejected trajectory),
+:meth:`Executor.stop` (jerk-limited stop) and :meth:`Executor.state`
+(a snapshot). A fault (servo error bits, repeated missing or garbled
+replies, the port lost) brakes the arm if the bus still carries writes,
+turns torque off on the servos that reported overload, overheating or bad
+voltage (the others keep holding: the arm would fall), and reports which
+servo and why. The executor retries the bus a few times a second and
+returns to idle once every servo answers cleanly; it never resumes the
+interrupted trajectory.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from driver.bus import Bus, BusOptions, BusReadout, servo_specs
+from driver.exceptions import (
+    BusError,
+    CommError,
+    DriverNotReady,
+    PortUnavailable,
+    ServoError,
+    TickLimitExceeded,
+)
+from driver.state import CommandSample, DriverState, Fault, ServoState, Status
+from driver.tracking import Tracker, TrackingError
+from driver.validation import CheckedTrajectory, ValidationOptions, validate_trajectory
+from planner.model import Robot
+from planner.trajectory import Trajectory
+
+__all__ = ["Accepted", "Executor", "ExecutorOptions"]
+
+log = logging.getLogger(__name__)
+
+_TORQUE_OFF_ERRORS = ("input_voltage", "overheating", "overload")
+"""Error bits after which a servo's torque is turned off (the firmware's
+default Shutdown byte, 36, already does it for overheating and overload)."""
+
+
+@dataclass(frozen=True)
+class ExecutorOptions:
+    """Settings of the executor.
+
+    Attributes:
+        rate_hz: Control rate [Hz].
+        validation: Tolerances of the trajectory checks.
+        bus: Bus settings.
+        max_comm_failures: Consecutive failed bulk reads that make a fault
+            (one late reply on a loaded machine is not one).
+        retry_period_s: Time between attempts to get the bus back [s].
+        speed_factor: Moving speed sent with each goal, as a multiple of
+            the commanded joint speed (caps how fast a servo may chase).
+        speed_floor_rad_s: Moving speed added to it [rad/s] (a cap of 0
+            would mean none at all to the servo).
+        lookahead_s: Tracking lookahead [s] (see :mod:`driver.tracking`).
+        record: Keep every commanded state (for tests and diagnostics).
+        torque_off_on_close: Turn torque off when the executor closes.
+    """
+
+    rate_hz: float = 100.0
+    validation: ValidationOptions = field(default_factory=ValidationOptions)
+    bus: BusOptions = field(default_factory=BusOptions)
+    max_comm_failures: int = 3
+    retry_period_s: float = 0.25
+    speed_factor: float = 1.5
+    speed_floor_rad_s: float = 0.2
+    lookahead_s: float = 0.05
+    record: bool = False
+    torque_off_on_close: bool = False
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """A trajectory taken for execution.
+
+    Attributes:
+        trajectory_id: Its number (also in :class:`DriverState`).
+        duration_s: Its motion time [s].
+        expected_s: Motion plus gripper actuation [s].
+    """
+
+    trajectory_id: int
+    duration_s: float
+    expected_s: float
+
+
+class _Mode(Enum):
+    IDLE = "idle"
+    EXECUTING = "executing"
+    STOPPING = "stopping"
+    FAULT_BRAKING = "fault_braking"
+    FAULT = "fault"
+    CONNECTING = "connecting"
+
+
+@dataclass
+class _Run:
+    """The trajectory being executed and where in it the executor is.
+
+    Attributes:
+        t_s: Trajectory time the last command stands for [s].
+        next_event: Index of the next gripper event.
+        hold_cycles: Cycles left standing still for the gripper.
+        approaching: Still moving to the first sample's state.
+    """
+
+    trajectory_id: int
+    plan: CheckedTrajectory
+    t_s: float = 0.0
+    next_event: int = 0
+    hold_cycles: int = 0
+    approaching: bool = True
+
+
+class Executor:
+    """Streams trajectories to the servo bus from a thread of its own.
+
+    Args:
+        robot: The robot file's model.
+        port: Serial device of the bus.
+        options: Settings.
+    """
+
+    def __init__(self, robot: Robot, port: str, options: ExecutorOptions | None = None) -> None:
+        self.robot = robot
+        self.port = port
+        self.options = options or ExecutorOptions()
+        self.dt_s = 1.0 / self.options.rate_hz
+        self._specs = servo_specs(robot)
+        self._tracker = Tracker(
+            robot,
+            self.dt_s,
+            1.0 + self.options.validation.limit_tolerance,
+            self.options.lookahead_s,
+        )
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._wake = threading.Event()
+        self._closing = False
+        self._thread: threading.Thread | None = None
+        self._ids = itertools.count(1)
+        # shared with callers, under _lock
+        self._pending: _Run | None = None
+        self._stop_requested = False
+        self._accepted_id: int | None = None
+        self._state = DriverState.empty(robot)
+        # owned by the bus thread
+        self._mode = _Mode.CONNECTING
+        self._run: _Run | None = None
+        self._gripper_tick = robot.gripper.open_tick
+        self._gripper_speed_rad_s = 1.0
+        self._fault: Fault | None = None
+        self._last_fault: Fault | None = None
+        self._failures = 0
+        self._cycle = 0
+        self._command_cycles = 0
+        self._overruns = 0
+        self._comm_errors = 0
+        self._next_retry_s = 0.0
+        self._readout: BusReadout | None = None
+        self._taken_id: int | None = None
+        self._log: collections.deque[CommandSample] = collections.deque(maxlen=200_000)
+
+    # -- the caller's side ----------------------------------------------------
+
+    def start(self, timeout_s: float = 5.0) -> DriverState:
+        """Start the bus thread; wait for the first attempt to take the bus.
+
+        Returns:
+            The state after that attempt (``idle``, or ``fault`` with the
+            reason; the thread keeps retrying either way).
+        """
+        if self._thread is not None:
+            return self.state()
+        self._thread = threading.Thread(target=self._loop, name="servo-bus", daemon=True)
+        self._thread.start()
+        return self.wait_for(lambda s: s.status is not Status.CONNECTING, timeout_s)
+
+    def close(self) -> None:
+        """Stop the thread and close the port (the servos hold their goals)."""
+        with self._lock:
+            self._closing = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def __enter__(self) -> Executor:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def state(self) -> DriverState:
+        """The latest snapshot (updated every cycle)."""
+        with self._lock:
+            return self._state
+
+    def wait_for(self, predicate, timeout_s: float) -> DriverState:  # type: ignore[no-untyped-def]
+        """Block until ``predicate(state)`` holds or ``timeout_s`` passes.
+
+        Returns:
+            The state at that moment (check it: a timeout does not raise).
+        """
+        with self._changed:
+            self._changed.wait_for(lambda: predicate(self._state), timeout_s)
+            return self._state
+
+    def wait_idle(self, timeout_s: float) -> DriverState:
+        """Block until the last accepted trajectory (and any stop) is over:
+        the arm idle or in fault. Returns the state (check it)."""
+        return self.wait_for(
+            lambda s: (
+                s.status in (Status.IDLE, Status.FAULT)
+                and s.last_trajectory_id == self._accepted_id
+                and not self._stop_requested
+            ),
+            timeout_s,
+        )
+
+    def execute(self, trajectory: Trajectory) -> Accepted:
+        """Validate a trajectory and start it (taking over from any motion).
+
+        Returns:
+            What was accepted.
+
+        Raises:
+            TrajectoryRejected: A subclass naming the problem; nothing moved.
+            DriverNotReady: The bus is not up (or the executor is closed).
+        """
+        with self._lock:
+            state = self._state
+            if self._closing or self._thread is None:
+                raise DriverNotReady("closed", "the executor is not running")
+        if state.status in (Status.FAULT, Status.CONNECTING):
+            reason = state.fault.message if state.fault else "no bus yet"
+            raise DriverNotReady(state.status.value, reason)
+        q_now = (
+            np.array(state.q_cmd_rad)
+            if state.status in (Status.EXECUTING, Status.STOPPING)
+            else np.array(state.q_rad)
+        )
+        plan = validate_trajectory(self.robot, trajectory, q_now, self.options.validation)
+        hold_s = len(plan.gripper) * self._hold_cycles() * self.dt_s
+        with self._lock:
+            run = _Run(next(self._ids), plan)
+            self._pending = run
+            self._accepted_id = run.trajectory_id
+            self._stop_requested = False
+        log.info("trajectory %d accepted: %.3f s", run.trajectory_id, plan.duration_s)
+        return Accepted(run.trajectory_id, plan.duration_s, plan.duration_s + hold_s)
+
+    def stop(self) -> None:
+        """Bring the arm to rest within the jerk limit (no-op when idle)."""
+        with self._lock:
+            self._pending = None
+            self._stop_requested = True
+
+    def command_log(self) -> list[CommandSample]:
+        """Every commanded state since start (with ``record=True``)."""
+        with self._lock:
+            return list(self._log)
+
+    # -- the bus thread -----------------------------------------------------
+
+    def _hold_cycles(self) -> int:
+        return max(1, math.ceil(self.robot.gripper.actuation_time_s / self.dt_s))
+
+    def _loop(self) -> None:
+        bus = Bus(self.robot, self.port, self.options.bus)
+        next_s = time.monotonic()
+        try:
+            while True:
+                with self._lock:
+                    if self._closing:
+                        break
+                if self._mode in (_Mode.CONNECTING, _Mode.FAULT):
+                    if time.monotonic() >= self._next_retry_s:
+                        self._recover(bus)
+                        self._next_retry_s = time.monotonic() + self.options.retry_period_s
+                    self._publish()
+                    self._wake.wait(min(self.options.retry_period_s, 0.05))
+                    next_s = time.monotonic()
+                    continue
+                self._cycle_once(bus)
+                next_s += self.dt_s
+                late = time.monotonic() - next_s
+                if late > self.dt_s:
+                    self._overruns += 1
+                    next_s = time.monotonic()
+                elif late < 0.0:
+                    self._wake.wait(-late)
+        finally:
+            if self.options.torque_off_on_close and bus.is_open:
+                try:
+                    bus.set_torque(False)
+                except BusError as error:
+                    log.warning("torque off on close failed: %s", error)
+            bus.close()
+            log.info("bus thread stopped")
+
+    def _recover(self, bus: Bus) -> None:
+        """Open the port if needed, set the servos up, go idle."""
+        self._drop_pending()
+        try:
+            if not bus.is_open:
+                bus.open()
+            if self._mode is _Mode.FAULT:
+                self._readout = bus.read_state()  # fresh telemetry, and a probe
+            readout = bus.setup()
+        except BusError as error:
+            if self._mode is _Mode.CONNECTING and self._fault is None:
+                self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
+            log.debug("bus not back: %s", error)
+            return
+        self._readout = readout
+        self._tracker.reset(bus.joint_positions(readout))
+        self._gripper_tick = readout.by_id(self.robot.gripper.servo_id).position_tick
+        self._gripper_tick = min(
+            max(self._gripper_tick, self._specs[-1].tick_min), self._specs[-1].tick_max
+        )
+        self._failures = 0
+        if self._fault is not None:
+            log.info("recovered from %s", self._fault.message)
+        self._fault = None
+        self._run = None
+        self._mode = _Mode.IDLE
+
+    def _cycle_once(self, bus: Bus) -> None:
+        self._cycle += 1
+        self._take_commands()
+        try:
+            readout = bus.read_state()
+        except PortUnavailable as error:
+            self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
+            return
+        except CommError as error:
+            self._comm_errors += 1
+            self._failures += 1
+            if (
+                self._failures >= self.options.max_comm_failures
+                and self._mode is not _Mode.FAULT_BRAKING
+            ):
+                self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=True)
+        else:
+            self._failures = 0
+            self._readout = readout
+            bad = [r for r in readout.servos if r.error_bits]
+            if bad and self._mode is not _Mode.FAULT_BRAKING:
+                first = bad[0]
+                error = ServoError(first.servo_id, first.error_bits, first.errors, "bulk_read")
+                self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=True)
+        if self._mode in (_Mode.EXECUTING, _Mode.STOPPING, _Mode.FAULT_BRAKING):
+            self._command(bus)
+        self._publish()
+
+    def _take_commands(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, None
+            stop, self._stop_requested = self._stop_requested, False
+        if self._mode not in (_Mode.IDLE, _Mode.EXECUTING, _Mode.STOPPING):
+            return
+        if pending is not None:
+            self._start_run(pending)
+        elif stop and self._mode is _Mode.EXECUTING:
+            self._mode = _Mode.STOPPING
+
+    def _start_run(self, run: _Run) -> None:
+        """Take a trajectory over (from rest or from any motion)."""
+        self._run = run
+        self._taken_id = run.trajectory_id
+        self._mode = _Mode.EXECUTING
+
+    def _command(self, bus: Bus) -> None:
+        """Compute this cycle's goals and send them (one sync write)."""
+        try:
+            done = self._advance_run() if self._mode is _Mode.EXECUTING else self._tracker.brake()
+        except TrackingError as error:  # no way found: stand still, report
+            log.error("tracking failed: %s", error)
+            self._tracker.halt()
+            self._enter_fault(bus, Fault.tracking(str(error)), brake=False)
+            return
+        q = np.clip(self._tracker.q, self.robot.lower, self.robot.upper)
+        ticks = [int(t) for t in self.robot.to_ticks(q)]
+        speeds = [
+            self.options.speed_factor * abs(v) + self.options.speed_floor_rad_s
+            for v in self._tracker.qd
+        ]
+        try:
+            bus.write_goals([*ticks, self._gripper_tick], [*speeds, self._gripper_speed_rad_s])
+        except (BusError, TickLimitExceeded) as error:
+            self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
+            return
+        self._command_cycles += 1
+        if self.options.record:
+            run = self._run
+            with self._lock:
+                self._log.append(
+                    CommandSample(
+                        cycle=self._cycle,
+                        t_s=time.monotonic(),
+                        mode=self._mode.value,
+                        trajectory_id=None if run is None else run.trajectory_id,
+                        t_traj_s=None if run is None else run.t_s,
+                        q=self._tracker.q.copy(),
+                        qd=self._tracker.qd.copy(),
+                        qdd=self._tracker.qdd.copy(),
+                        goal_ticks=tuple(ticks),
+                        gripper_tick=self._gripper_tick,
+                        present_ticks=(
+                            ()
+                            if self._readout is None
+                            else tuple(r.position_tick for r in self._readout.servos)
+                        ),
+                    )
+                )
+        if done:
+            self._finish_motion(bus)
+
+    def _advance_run(self) -> bool:
+        """One cycle along the trajectory; True once it is finished."""
+        run = self._run
+        tracker = self._tracker
+        if run is None:
+            return tracker.brake()
+        plan = run.plan
+        if run.approaching:
+            # join the first sample's state first; the clock waits meanwhile
+            run.approaching = not tracker.reach(plan.q[0], plan.qd[0], plan.qdd[0])
+            return False
+        if run.hold_cycles > 0:
+            run.hold_cycles -= 1
+            self._track_at(run, run.t_s, rest=True)
+            return False
+        t_next = min(run.t_s + self.dt_s, plan.duration_s)
+        event_t = (
+            plan.gripper[run.next_event].t_s if run.next_event < len(plan.gripper) else math.inf
+        )
+        if event_t <= t_next:
+            # stand at the event's sample while the gripper moves
+            run.t_s = event_t
+            run.next_event += 1
+            self._actuate_gripper(plan.gripper[run.next_event - 1].action)
+            run.hold_cycles = self._hold_cycles() - 1
+            self._track_at(run, event_t, rest=True)
+            return False
+        t_target = min(run.t_s + tracker.lookahead_s, event_t, plan.duration_s)
+        run.t_s = t_next
+        reached = self._track_at(run, t_target, rest=t_target >= min(event_t, plan.duration_s))
+        return bool(t_next >= plan.duration_s and reached)
+
+    def _track_at(self, run: _Run, t_s: float, rest: bool) -> bool:
+        """Track the trajectory's state at ``t_s`` (at rest: zero derivatives)."""
+        q, qd, qdd = run.plan.sample(t_s)
+        if rest:
+            qd, qdd = np.zeros_like(q), np.zeros_like(q)
+        return self._tracker.track(q, qd, qdd)
+
+    def _actuate_gripper(self, action: str) -> None:
+        gripper = self.robot.gripper
+        self._gripper_tick = gripper.open_tick if action == "open" else gripper.closed_tick
+        span_rad = abs(gripper.open_tick - gripper.closed_tick) * self.robot.rad_per_tick
+        # a little faster than the span over the actuation time: the servo
+        # accelerates and settles within it
+        self._gripper_speed_rad_s = 1.5 * span_rad / max(gripper.actuation_time_s, 0.05)
+        log.info("gripper %s", action)
+
+    def _finish_motion(self, bus: Bus) -> None:
+        if self._mode is _Mode.FAULT_BRAKING:
+            self._torque_off_faulted(bus)
+            self._mode = _Mode.FAULT
+            self._next_retry_s = time.monotonic() + self.options.retry_period_s
+            return
+        if self._mode is _Mode.EXECUTING and self._run is not None:
+            log.info("trajectory %d done", self._run.trajectory_id)
+        elif self._mode is _Mode.STOPPING:
+            log.info("stopped")
+        self._mode = _Mode.IDLE
+
+    def _enter_fault(self, bus: Bus, fault: Fault, brake: bool) -> None:
+        """Stop streaming the trajectory; brake if writes still reach the bus.
+
+        The first fault is the one reported; a second one while braking
+        (the port going too) only ends the braking.
+        """
+        if self._mode in (_Mode.FAULT_BRAKING, _Mode.FAULT):
+            log.error("fault while in fault: %s", fault.message)
+        else:
+            log.error("fault: %s", fault.message)
+            self._fault = fault
+            self._last_fault = fault
+        self._run = None
+        self._drop_pending()
+        if brake and bus.is_open and not self._tracker.at_rest and self._mode is not _Mode.FAULT:
+            self._mode = _Mode.FAULT_BRAKING
+            return
+        self._tracker.qd[:] = 0.0
+        self._tracker.qdd[:] = 0.0
+        if bus.is_open:
+            self._torque_off_faulted(bus)
+        self._mode = _Mode.FAULT
+        self._next_retry_s = time.monotonic() + self.options.retry_period_s
+
+    def _drop_pending(self) -> None:
+        """A trajectory accepted but not started is dropped (and so marked)."""
+        with self._lock:
+            if self._pending is not None:
+                self._taken_id = self._pending.trajectory_id
+                self._pending = None
+
+    def _torque_off_faulted(self, bus: Bus) -> None:
+        fault = self._fault
+        if fault is None or fault.servo_id is None:
+            return
+        if not any(e in _TORQUE_OFF_ERRORS for e in fault.errors):
+            return
+        try:
+            bus.set_torque(False, [fault.servo_id])
+            log.warning("torque off on servo %d (%s)", fault.servo_id, ", ".join(fault.errors))
+        except BusError as error:  # its shutdown logic has done it already
+            log.warning("torque off on servo %d failed: %s", fault.servo_id, error)
+
+    def _joint_name(self, servo_id: int | None) -> str | None:
+        for spec in self._specs:
+            if spec.servo_id == servo_id:
+                return spec.name
+        return None
+
+    def _publish(self) -> None:
+        status = {
+            _Mode.IDLE: Status.IDLE,
+            _Mode.EXECUTING: Status.EXECUTING,
+            _Mode.STOPPING: Status.STOPPING,
+            _Mode.FAULT_BRAKING: Status.FAULT,
+            _Mode.FAULT: Status.FAULT,
+            _Mode.CONNECTING: Status.CONNECTING,
+        }[self._mode]
+        readout = self._readout
+        servos: tuple[ServoState, ...] = ()
+        q = qd = ()
+        if readout is not None:
+            servos = tuple(ServoState.from_reading(self.robot, r) for r in readout.servos)
+            q = tuple(s.position_rad for s in servos[: self.robot.dof])
+            qd = tuple(s.velocity_rad_s for s in servos[: self.robot.dof])
+        run = self._run
+        state = DriverState(
+            status=status,
+            t_s=readout.t_s if readout is not None else 0.0,
+            cycle=self._cycle,
+            command_cycles=self._command_cycles,
+            q_rad=q,
+            qd_rad_s=qd,
+            q_cmd_rad=tuple(float(v) for v in self._tracker.q),
+            qd_cmd_rad_s=tuple(float(v) for v in self._tracker.qd),
+            servos=servos,
+            gripper_tick=self._gripper_tick,
+            trajectory_id=None if run is None else run.trajectory_id,
+            last_trajectory_id=self._taken_id,
+            progress_s=None if run is None else run.t_s,
+            duration_s=None if run is None else run.plan.duration_s,
+            fault=self._fault,
+            last_fault=self._last_fault,
+            overruns=self._overruns,
+            comm_errors=self._comm_errors,
+        )
+        with self._changed:
+            self._state = state
+            self._changed.notify_all()

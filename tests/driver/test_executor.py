@@ -1,0 +1,341 @@
+"""The executor end to end: real SDK, emulator in its own process, a pty.
+
+Tracking tolerance stated here: during motion at up to 1.9 rad/s the
+emulated present positions stay within TRACKING_TOLERANCE_TICKS (40 ticks,
+3.5 deg) of the plan at the same trajectory time, and within
+FINAL_TOLERANCE_TICKS once the trajectory has ended. The gap is a lag: the
+servo's proportional lag, the hold of each goal for a period and the wire;
+fitted over a run it is LAG_S or less (about 18 ms measured; 23 to 31 ticks
+at the peak speed on a loaded 2-core machine).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from driver.emulator import EmulatorProcess
+from driver.exceptions import (
+    DriverNotReady,
+    JointLimitExceeded,
+    NonFiniteValue,
+    StartTooFar,
+    TimeNotIncreasing,
+    TrajectoryRejected,
+    TrajectoryShapeError,
+)
+from driver.executor import Executor, ExecutorOptions
+from driver.moves import chain, point_to_point
+from driver.state import Status
+from driver.validation import validate_trajectory
+from planner.model import Robot
+from planner.trajectory import Trajectory
+
+pytestmark = pytest.mark.timeout(40)
+
+TRACKING_TOLERANCE_TICKS = 40
+FINAL_TOLERANCE_TICKS = 1
+LAG_S = 0.025
+WRITES = ("write", "reg_write", "action", "sync_write", "reset")
+
+GOAL_OFFSET = np.array([0.9, -0.5, 0.6, 0.4, -1.2])
+
+
+@pytest.fixture
+def executor(robot: Robot, emulator: EmulatorProcess):
+    executor = Executor(robot, emulator.path, ExecutorOptions(record=True))
+    try:
+        state = executor.start()
+        assert state.status is Status.IDLE, state.fault
+        yield executor
+    finally:
+        executor.close()
+
+
+def _wait(executor: Executor, predicate, timeout_s: float = 10.0):
+    state = executor.wait_for(predicate, timeout_s)
+    assert predicate(state), state
+    return state
+
+
+def test_trajectory_is_followed_within_the_tick_tolerance(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    goal = robot.q_home + GOAL_OFFSET
+    trajectory = point_to_point(robot, robot.q_home, goal)
+    plan = validate_trajectory(robot, trajectory, robot.q_home)
+    accepted = executor.execute(trajectory)
+    state = executor.wait_idle(accepted.expected_s + 5.0)
+    assert state.status is Status.IDLE and state.last_trajectory_id == accepted.trajectory_id
+    rows = [c for c in executor.command_log() if c.trajectory_id == accepted.trajectory_id]
+    gaps, speeds = [], []  # [tick], [tick/s] in the servos' frame
+    sign = np.array([j.tick_sign for j in robot.joints])
+    for row in rows:
+        if row.t_traj_s and row.t_traj_s > 0:
+            q, qd, _ = plan.sample(row.t_traj_s)
+            gaps.append(np.array(row.present_ticks[:5]) - robot.to_ticks(q))
+            speeds.append(sign * qd / robot.rad_per_tick)
+    gap, speed = np.array(gaps), np.array(speeds)
+    assert len(gap) > 100
+    assert np.max(np.abs(gap)) <= TRACKING_TOLERANCE_TICKS
+    assert np.max(np.abs(gap)) >= 5  # the lag is real: the test can tell
+    lag_s = -float(np.sum(gap * speed) / np.sum(speed * speed))
+    assert 0.0 < lag_s <= LAG_S
+    time.sleep(0.3)
+    final = np.array([emulator.registers(j.servo_id)["present_position"] for j in robot.joints])
+    assert np.max(np.abs(final - robot.to_ticks(goal))) <= FINAL_TOLERANCE_TICKS
+    # commanded states never leave the limits
+    qd = np.array([r.qd for r in rows])
+    assert np.max(np.abs(qd) / robot.velocity) <= 1.02 + 1e-9
+
+
+def test_exactly_one_sync_write_and_one_bulk_read_per_cycle(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    emulator.reset_counts()
+    before = executor.state()
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET / 2)
+    accepted = executor.execute(trajectory)
+    executor.wait_idle(accepted.expected_s + 5.0)
+    executor.close()
+    after = executor.state()
+    counts = emulator.counts()
+    cycles = after.cycle - before.cycle
+    commands = after.command_cycles - before.command_cycles
+    assert commands >= accepted.duration_s / 0.01
+    assert counts["sync_write"] == commands
+    assert abs(counts["bulk_read"] - cycles) <= 1  # the last reset may fall mid-cycle
+    assert counts["read"] == counts["write"] == counts["ping"] == 0
+    log = [name for _, name, _ in emulator.instruction_log()]
+    writes = [i for i, name in enumerate(log) if name == "sync_write"]
+    assert all(log[i - 1] == "bulk_read" for i in writes if i > 0)
+    assert all(log[i + 1] == "bulk_read" for i in writes if i + 1 < len(log))
+
+
+def _rejected_cases(robot: Robot) -> dict[str, tuple[Trajectory, type[TrajectoryRejected]]]:
+    base = point_to_point(robot, robot.q_home, robot.q_home + np.array([0.4, 0.2, 0, 0, 0]))
+    q_nan = base.q.copy()
+    q_nan[5, 1] = np.nan
+    t_back = base.t.copy()
+    t_back[10] = t_back[9] - 0.001
+    q_out = base.q.copy()
+    q_out[:, 2] = np.linspace(-0.5236, -2.2, len(base.t))
+    return {
+        "out of limits": (
+            Trajectory(base.joint_names, base.t, q_out, base.qd, base.qdd),
+            JointLimitExceeded,
+        ),
+        "NaN": (Trajectory(base.joint_names, base.t, q_nan, base.qd, base.qdd), NonFiniteValue),
+        "jump at start": (
+            Trajectory(base.joint_names, base.t, base.q + 0.2, base.qd, base.qdd),
+            StartTooFar,
+        ),
+        "time backwards": (
+            Trajectory(base.joint_names, t_back, base.q, base.qd, base.qdd),
+            TimeNotIncreasing,
+        ),
+        "wrong joint count": (
+            Trajectory(
+                base.joint_names[:3], base.t, base.q[:, :3], base.qd[:, :3], base.qdd[:, :3]
+            ),
+            TrajectoryShapeError,
+        ),
+    }
+
+
+@pytest.mark.parametrize(
+    "case", ["out of limits", "NaN", "jump at start", "time backwards", "wrong joint count"]
+)
+def test_rejected_trajectories_reach_nothing_on_the_bus(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor, case: str
+) -> None:
+    trajectory, error_type = _rejected_cases(robot)[case]
+    goals = [emulator.registers(i)["goal_position"] for i in range(1, 7)]
+    before = emulator.counts()
+    with pytest.raises(error_type):
+        executor.execute(trajectory)
+    time.sleep(0.1)  # ten cycles: had it been taken, it would have moved
+    after = emulator.counts()
+    assert {k: after[k] - before[k] for k in WRITES} == dict.fromkeys(WRITES, 0)
+    assert after["bulk_read"] > before["bulk_read"]  # the bus was live all along
+    assert [emulator.registers(i)["goal_position"] for i in range(1, 7)] == goals
+    assert executor.state().status is Status.IDLE
+
+
+def test_stop_brings_the_arm_to_rest_within_the_jerk_limit(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    accepted = executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.5)
+    executor.stop()
+    state = executor.wait_idle(5.0)
+    assert state.status is Status.IDLE
+    rows = [r for r in executor.command_log() if r.mode in ("executing", "stopping")]
+    stopping = [i for i, r in enumerate(rows) if r.mode == "stopping"]
+    assert stopping, "no braking cycles"
+    window = rows[stopping[0] - 1 :]
+    qdd = np.array([r.qdd for r in window])
+    qd = np.array([r.qd for r in window])
+    jerk = np.abs(np.diff(qdd, axis=0)) / 0.01
+    assert np.max(jerk / robot.jerk) <= 1.0 + 1e-6
+    assert np.max(np.abs(qdd) / robot.acceleration) <= 1.02 + 1e-6
+    assert np.all(qd[-1] == 0.0)
+    assert np.max(np.abs(qd[0])) > 1.0  # it was moving fast when stopped
+    assert len(stopping) * 0.01 < 0.6  # v/a + a/j for 2 rad/s: well under
+    assert rows[-1].trajectory_id == accepted.trajectory_id
+    q_stop = rows[-1].q
+    assert np.max(np.abs(q_stop - trajectory.q[-1])) > 0.1  # it did not finish the move
+    time.sleep(0.3)
+    for joint in robot.joints:
+        assert emulator.registers(joint.servo_id)["moving"] == 0
+
+
+def test_a_new_trajectory_takes_over_smoothly(robot: Robot, executor: Executor) -> None:
+    first = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(first)
+    state = _wait(executor, lambda s: (s.progress_s or 0.0) > 0.4)
+    q_now = np.array(state.q_cmd_rad)
+    second_goal = robot.q_home + np.array([-0.5, 0.3, -0.3, 0.2, 0.6])
+    second = point_to_point(robot, q_now, second_goal)
+    accepted = executor.execute(second)
+    state = executor.wait_idle(accepted.expected_s + 5.0)
+    assert state.status is Status.IDLE
+    rows = [r for r in executor.command_log() if r.trajectory_id is not None]
+    switch = next(i for i, r in enumerate(rows) if r.trajectory_id == accepted.trajectory_id)
+    qd = np.array([r.qd for r in rows])
+    qdd = np.array([r.qdd for r in rows])
+    # continuous through the switch: no step beyond what the limits allow
+    assert np.max(np.abs(np.diff(qd, axis=0)) / (robot.acceleration * 1.02 * 0.01)) <= 1.0 + 1e-6
+    assert np.max(np.abs(np.diff(qdd, axis=0)) / (robot.jerk * 0.01)) <= 1.0 + 1e-6
+    assert np.max(np.abs(qd[switch - 1])) > 0.5  # it was moving at the switch
+    np.testing.assert_allclose(rows[-1].q, second_goal, atol=1e-9)
+
+
+def test_gripper_closes_while_the_arm_holds_still(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    middle = robot.q_home + np.array([0.3, 0, 0, 0, 0])
+    trajectory = chain(robot, [robot.q_home, middle, robot.q_home], gripper={1: "close"})
+    accepted = executor.execute(trajectory)
+    assert accepted.expected_s == pytest.approx(accepted.duration_s + 0.6)
+    executor.wait_idle(accepted.expected_s + 5.0)
+    rows = [r for r in executor.command_log() if r.trajectory_id == accepted.trajectory_id]
+    holding = [r for r in rows if r.gripper_tick == robot.gripper.closed_tick]
+    event_t = trajectory.gripper[0].t_s
+    still = [r for r in holding if r.t_traj_s == pytest.approx(event_t)]
+    assert len(still) == 60  # 0.6 s at 100 Hz
+    spread = np.ptp(np.array([r.goal_ticks for r in still]), axis=0)
+    assert np.max(spread) <= 1  # the joints hold still meanwhile
+    gripper_ticks = [r.present_ticks[5] for r in still]
+    assert gripper_ticks[0] > 400 and gripper_ticks[-1] <= 3  # it closed within the hold
+    assert emulator.registers(robot.gripper.servo_id)["goal_position"] == robot.gripper.closed_tick
+
+
+def test_servo_that_stops_answering_mid_trajectory(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.3)
+    emulator.set_silent(3)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None
+    assert (state.fault.cause, state.fault.servo_id, state.fault.joint) == ("no_reply", 3, "elbow")
+    assert state.fault.comm_code == -3001
+    with pytest.raises(DriverNotReady):
+        executor.execute(trajectory)
+    time.sleep(0.8)  # braking ends; then nothing but recovery attempts
+    goals = [emulator.registers(i)["goal_position"] for i in (1, 2, 4, 5)]
+    counts = emulator.counts()["sync_write"]
+    time.sleep(0.3)
+    assert emulator.counts()["sync_write"] == counts
+    assert [emulator.registers(i)["goal_position"] for i in (1, 2, 4, 5)] == goals
+    assert executor.state().status is Status.FAULT
+    emulator.set_silent(3, False)
+    state = _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+    assert state.fault is None and state.last_fault is not None and state.last_fault.servo_id == 3
+    # and it works again
+    back = point_to_point(robot, np.array(state.q_rad), robot.q_home)
+    accepted = executor.execute(back)
+    state = executor.wait_idle(accepted.expected_s + 5.0)
+    assert state.status is Status.IDLE
+
+
+def test_overload_stops_and_turns_that_servo_off(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.3)
+    emulator.set_overload(2)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None
+    assert (state.fault.cause, state.fault.servo_id, state.fault.joint) == (
+        "servo_error",
+        2,
+        "shoulder",
+    )
+    assert state.fault.errors == ("overload",)
+    time.sleep(0.8)
+    torque = {i: emulator.registers(i)["torque_enable"] for i in range(1, 7)}
+    assert torque == {1: 1, 2: 0, 3: 1, 4: 1, 5: 1, 6: 1}  # the others keep the arm up
+    assert json.dumps(executor.state().to_json())  # the report is plain JSON
+    emulator.clear_faults()
+    state = _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+    assert emulator.registers(2)["torque_enable"] == 1
+    assert state.last_fault is not None and state.last_fault.errors == ("overload",)
+
+
+def test_port_that_vanishes_and_comes_back(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.3)
+    emulator.vanish()
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None
+    assert state.fault.cause == "port_lost" and state.fault.servo_id is None
+    assert emulator.path in state.fault.message
+    time.sleep(0.6)  # retries fail while it is gone
+    assert executor.state().status is Status.FAULT
+    emulator.reappear()  # a new pty, the same symlink
+    state = _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+    assert state.last_fault is not None and state.last_fault.cause == "port_lost"
+    back = point_to_point(robot, np.array(state.q_rad), robot.q_home)
+    accepted = executor.execute(back)
+    state = executor.wait_idle(accepted.expected_s + 5.0)
+    assert state.status is Status.IDLE
+
+
+def test_one_garbled_reply_is_tolerated_many_are_a_fault(
+    emulator: EmulatorProcess, executor: Executor
+) -> None:
+    emulator.corrupt_replies(4, 1)
+    time.sleep(0.2)
+    state = executor.state()
+    assert state.status is Status.IDLE and state.comm_errors == 1
+    emulator.corrupt_replies(4, -1)
+    state = _wait(executor, lambda s: s.status is Status.FAULT, 5.0)
+    assert state.fault is not None and (state.fault.cause, state.fault.servo_id) == (
+        "corrupt_reply",
+        4,
+    )
+    emulator.clear_faults()
+    _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+
+
+def test_driver_without_a_bus_reports_it(robot: Robot, tmp_path) -> None:
+    executor = Executor(robot, str(tmp_path / "no-such-port"))
+    try:
+        state = executor.start()
+        assert state.status is Status.FAULT and state.fault is not None
+        assert state.fault.cause == "port_lost" and "no-such-port" in state.fault.message
+        with pytest.raises(DriverNotReady):
+            executor.execute(point_to_point(robot, robot.q_home, robot.q_home))
+    finally:
+        executor.close()
