@@ -43,6 +43,8 @@ __all__ = [
     "plan_map",
     "plan_pairs",
     "run_task",
+    "scene_ref",
+    "summary_line",
     "sweep",
 ]
 
@@ -512,3 +514,25 @@ def deterministic(result: dict[str, Any]) -> dict[str, Any]:
     """``result`` without its wall-clock parts (every ``"timing"`` key)."""
     return {k: deterministic(v) if isinstance(v, dict) else v
             for k, v in result.items() if k != "timing"}
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    """One line a person reads: what was planned, how long it took."""
+    if result["kind"] == "sweep":
+        parts = [summary_line({**part, "timing": None})
+                 for scene in result["scenes"].values() for part in scene.values()]
+        timing = result["timing"]
+    else:
+        timing = result["timing"]
+        summary = result["summary"]
+        if result["kind"] == "map":
+            parts = [f"{result['scene']} map: " + ", ".join(
+                f"{s.value} {summary[s.value]['cells']} ({summary[s.value]['planned']} planned)"
+                for s in Reach)]
+        else:
+            parts = [f"{result['scene']} pairs: {summary['planned']} of "
+                     f"{summary['pairs']} planned"]
+    if timing:
+        workers = timing["scheduler"] or f"{timing['workers']} worker(s)"
+        parts.append(f"{timing['wall_s']:.1f} s on {workers}")
+    return "; ".join(parts)

@@ -4,6 +4,7 @@ pick→place matrix. Both read the JSON form that :mod:`planner.batch` returns."
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from planner.plots import COLOURS, draw_grid
 from planner.scene import Scene
 from planner.workspace import CellReach, Reach
 
-__all__ = ["plot_map", "plot_pairs"]
+__all__ = ["plot_map", "plot_pairs", "plot_sweep"]
 
 NO_PLAN = "#cfd8dc"
 """Cells with no motion: red, the robot's, occupied."""
@@ -204,3 +205,22 @@ def plot_pairs(result: dict[str, Any], path: str | Path) -> None:
         panel.plot(*pick, marker="o", markersize=10, color="#263238", zorder=3)
         panel.set_title(f"pick {pick[0]},{pick[1]} (●) → place: motion [s]", fontsize=9)
     _save(figure, path)
+
+
+def plot_sweep(result: dict[str, Any], scenes: Sequence[Scene], path: str | Path) -> list[Path]:
+    """Every figure of a sweep: ``STEM-SCENE.png`` (map), ``STEM-SCENE-pairs.png``.
+
+    Returns:
+        The files written, in scene order.
+    """
+    path = Path(path)
+    by_name = {scene.name: scene for scene in scenes}
+    written = []
+    for name, parts in result["scenes"].items():
+        if "map" in parts:
+            written.append(path.with_name(f"{path.stem}-{name}{path.suffix or '.png'}"))
+            plot_map(parts["map"], by_name[name], written[-1])
+        if "pairs" in parts:
+            written.append(path.with_name(f"{path.stem}-{name}-pairs{path.suffix or '.png'}"))
+            plot_pairs(parts["pairs"], written[-1])
+    return written

@@ -20,9 +20,10 @@ from planner.batch import (
     plan_pairs,
     run_task,
     scene_ref,
+    summary_line,
     sweep,
 )
-from planner.batch_plots import plot_map, plot_pairs
+from planner.batch_plots import plot_map, plot_pairs, plot_sweep
 from planner.exceptions import ConfigError, InvalidInput
 from planner.kinematics import fk
 from planner.plan import RAISE_SLACK_M
@@ -124,6 +125,7 @@ def test_pairs_matrix_and_fast_red_failures(small_pairs):
             assert value == entry.get("duration_s")
     assert result["summary"] == {"pairs": 18, "planned": 12,
                                  "failures": {"out_of_reach": 6}}
+    assert summary_line(result).startswith("batch_small pairs: 12 of 18 planned; ")
 
 
 @pytest.mark.timeout(180)
@@ -156,9 +158,13 @@ def test_pairs_reject_bad_cells():
 
 
 @pytest.mark.timeout(120)
-def test_sweep_keys_results_by_scene_and_matches_single_maps():
+def test_sweep_keys_results_by_scene_and_matches_single_maps(tmp_path):
     result = sweep([SMALL_B, SMALL], workers=1, progress=False)
     assert list(result["scenes"]) == ["batch_small", "batch_small_b"]
+    assert summary_line(result).startswith("batch_small map: green 8 (8 planned)")
+    written = plot_sweep(result, [load_scene(SMALL), load_scene(SMALL_B)], tmp_path / "s.png")
+    assert [p.name for p in written] == ["s-batch_small.png", "s-batch_small_b.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
     for path in (SMALL, SMALL_B):
         alone = plan_map(path, workers=1, progress=False)
         in_sweep = result["scenes"][load_scene(path).name]["map"]
