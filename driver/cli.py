@@ -1,0 +1,282 @@
+"""``armplan driver`` and ``armplan emulator``: the servo bus from the shell.
+
+``armplan driver --port /dev/ttyUSB0`` (or ``--sim``, which starts the
+emulator itself) takes the bus and serves it over Zenoh (the transport
+package's driver node: ``execute``, ``stop``, ``state``; loopback endpoints
+by default) until SIGINT or SIGTERM. With ``--run traj.json`` it executes
+one trajectory file (the format of ``armplan plan --json``) and exits.
+``armplan emulator`` runs the emulated servos alone and prints the pty.
+
+Errors are one line on stderr and a non-zero exit status: 2 for a bad
+argument, file or trajectory, 1 for a bus that fails, 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from driver.emulator import EmulatorConfig, EmulatorProcess, PtyEmulator
+from driver.executor import Executor, ExecutorOptions
+from driver.state import DriverState, Status
+from planner.exceptions import ArmplanError, InvalidInput
+from planner.model import Robot, load_robot
+from planner.trajectory import Trajectory
+from scenes import DEFAULT_ROBOT
+
+__all__ = ["main_driver", "main_emulator"]
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of printing usage and exiting."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise _UsageError(message)
+
+
+class _BusFailed(Exception):
+    pass
+
+
+def _fail(prog: str, message: str, status: int) -> int:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return status
+
+
+@contextmanager
+def _until_signal() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM (handlers restored afterwards)."""
+    done = threading.Event()
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    on_main = threading.current_thread() is threading.main_thread()
+    if on_main:
+        for signum in previous:
+            signal.signal(signum, lambda *_: done.set())
+    try:
+        yield done
+    finally:
+        if on_main:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+
+def home_positions(robot: Robot) -> dict[int, int]:
+    """Servo ID -> tick with the arm at home and the gripper open."""
+    ticks = robot.to_ticks(robot.q_home)
+    positions = {j.servo_id: int(t) for j, t in zip(robot.joints, ticks, strict=True)}
+    positions[robot.gripper.servo_id] = robot.gripper.open_tick
+    return positions
+
+
+# --- armplan driver ------------------------------------------------------------
+
+
+def _driver_parser() -> _Parser:
+    parser = _Parser(
+        prog="armplan driver", description="Own the servo bus and stream trajectories."
+    )
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", help="serial device of the bus (e.g. /dev/ttyUSB0)")
+    where.add_argument("--sim", action="store_true", help="start the MX-28 emulator and use it")
+    parser.add_argument(
+        "--run", metavar="TRAJ.json", help="execute this trajectory file, then exit"
+    )
+    parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
+    parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate")
+    parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
+    parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
+    parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
+    return parser
+
+
+def _load_trajectory(path: str) -> Trajectory:
+    try:
+        data: Any = json.loads(Path(path).read_text())
+    except OSError as error:
+        raise InvalidInput("--run", f"cannot read {path}: {error.strerror}") from None
+    except json.JSONDecodeError as error:
+        raise InvalidInput("--run", f"{path} is not JSON: {error}") from None
+    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
+        data = data["trajectory"]  # a planner reply holding the trajectory
+    return Trajectory.from_json(data)
+
+
+def _run_file(executor: Executor, trajectory: Trajectory, done: threading.Event) -> int:
+    robot = executor.robot
+    accepted = executor.execute(trajectory)
+    started = time.monotonic()
+    deadline = started + accepted.expected_s + 10.0
+    state = executor.state()
+    while time.monotonic() < deadline and not done.is_set():
+        state = executor.wait_idle(0.1)
+        if state.status in (Status.IDLE, Status.FAULT) and (
+            state.last_trajectory_id == accepted.trajectory_id
+        ):
+            break
+    if done.is_set():
+        executor.stop()
+        executor.wait_idle(2.0)
+        return _fail("armplan driver", "interrupted: the arm was stopped", EXIT_INTERRUPTED)
+    if state.status is Status.FAULT and state.fault is not None:
+        raise _BusFailed(f"fault during trajectory {accepted.trajectory_id}: {state.fault.message}")
+    if state.status is not Status.IDLE:
+        raise _BusFailed(f"trajectory {accepted.trajectory_id} did not finish in time")
+    gap = robot.to_ticks(np.array(state.q_rad)) - robot.to_ticks(trajectory.q[-1])
+    print(
+        f"trajectory {accepted.trajectory_id} done in {time.monotonic() - started:.2f} s "
+        f"(motion {accepted.duration_s:.2f} s, with gripper {accepted.expected_s:.2f} s), "
+        f"{state.command_cycles} command cycles, final gap {int(np.max(np.abs(gap)))} ticks",
+        flush=True,
+    )
+    return EXIT_OK
+
+
+def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) -> int:
+    # the transport edge, loaded only when serving
+    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
+    from transport.driver_node import DriverNode
+    from transport.keys import Keys
+
+    settings = SessionSettings(
+        listen=args.listen or ([] if args.zenoh_config else [DEFAULT_DRIVER_ENDPOINT]),
+        connect=args.connect,
+        config_file=args.zenoh_config,
+    )
+    session = open_session(settings)
+    try:
+        node = DriverNode(executor, session, Keys.for_robot(executor.robot.name, args.prefix))
+        node.start()
+        print(f"armplan driver: {node.keys.prefix}/execute ready on {executor.port}", flush=True)
+        last: DriverState | None = None
+        while not done.wait(0.5):
+            state = executor.state()
+            if last is None or state.status is not last.status:
+                log.info("status %s", state.status.value)
+            last = state
+        node.close()
+    finally:
+        session.close()
+    return EXIT_OK
+
+
+def main_driver(argv: list[str]) -> int:
+    """``armplan driver (--port DEV | --sim) [--run TRAJ.json] [--robot FILE]
+    [--rate HZ] [Zenoh options]``; returns the exit status."""
+    prog = "armplan driver"
+    try:
+        args = _driver_parser().parse_args(argv)
+    except _UsageError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    if not 1.0 <= args.rate <= 1000.0:
+        return _fail(prog, f"--rate must be within 1..1000 Hz, got {args.rate}", EXIT_USAGE)
+    emulator: EmulatorProcess | None = None
+    executor: Executor | None = None
+    try:
+        robot = load_robot(args.robot)
+        trajectory = _load_trajectory(args.run) if args.run else None
+        with _until_signal() as done:
+            if args.sim:
+                emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
+                log.info("emulator on %s", emulator.path)
+            port = emulator.path if emulator is not None else args.port
+            executor = Executor(robot, port, ExecutorOptions(rate_hz=args.rate))
+            state = executor.start()
+            if state.status is not Status.IDLE:
+                reason = state.fault.message if state.fault else state.status.value
+                raise _BusFailed(f"cannot take the bus on {port}: {reason}")
+            if trajectory is not None:
+                return _run_file(executor, trajectory, done)
+            return _serve(args, executor, done)
+    except ArmplanError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    except _BusFailed as error:
+        return _fail(prog, str(error), EXIT_FAILURE)
+    except (TimeoutError, OSError) as error:
+        return _fail(prog, str(error), EXIT_FAILURE)
+    except KeyboardInterrupt:
+        return _fail(prog, "interrupted", EXIT_INTERRUPTED)
+    finally:
+        if executor is not None:
+            executor.close()
+        if emulator is not None:
+            emulator.stop()
+
+
+# --- armplan emulator ------------------------------------------------------------
+
+
+def _emulator_parser() -> _Parser:
+    parser = _Parser(
+        prog="armplan emulator",
+        description="Emulated MX-28 servos (Protocol 1.0) on a pseudo-terminal.",
+    )
+    parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file: IDs and home")
+    parser.add_argument("--link", default=None, help="also make this symlink to the pty")
+    parser.add_argument(
+        "--adapter-latency-ms",
+        type=float,
+        default=0.0,
+        help="delay each reply as a USB adapter would (FTDI default 16)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
+    return parser
+
+
+def main_emulator(argv: list[str]) -> int:
+    """``armplan emulator [--robot FILE] [--link PATH]``: print the pty's path,
+    answer until SIGINT or SIGTERM; returns the exit status."""
+    prog = "armplan emulator"
+    try:
+        args = _emulator_parser().parse_args(argv)
+    except _UsageError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    if args.adapter_latency_ms < 0:
+        return _fail(prog, "--adapter-latency-ms must be >= 0", EXIT_USAGE)
+    try:
+        robot = load_robot(args.robot)
+        config = EmulatorConfig(
+            positions=home_positions(robot),
+            link=args.link,
+            adapter_latency_s=args.adapter_latency_ms / 1000.0,
+        )
+        emulator = PtyEmulator(config)
+    except ArmplanError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    except OSError as error:
+        return _fail(prog, f"cannot open a pty: {error}", EXIT_FAILURE)
+    try:
+        with _until_signal() as done:
+            print(emulator.path, flush=True)
+            stopper = threading.Thread(
+                target=lambda: (done.wait(), emulator.request_stop()), daemon=True
+            )
+            stopper.start()
+            emulator.run()
+    finally:
+        emulator.stop()
+    return EXIT_OK

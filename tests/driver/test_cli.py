@@ -1,0 +1,155 @@
+"""``armplan driver`` and ``armplan emulator``: exit codes, one-line errors,
+a trajectory file run on the emulator, the emulator as a process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import dynamixel_sdk
+import numpy as np
+import pytest
+
+from driver.bus import set_latency_timer
+from driver.cli import main_driver
+from driver.moves import chain
+from planner.model import Robot
+
+pytestmark = pytest.mark.timeout(40)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _write(path: Path, data: object) -> str:
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+@pytest.fixture
+def trajectory_file(robot: Robot, tmp_path: Path) -> str:
+    goal = robot.q_home + np.array([0.4, -0.2, 0.3, 0.1, -0.5])
+    trajectory = chain(robot, [robot.q_home, goal, robot.q_home], gripper={1: "close"})
+    return _write(tmp_path / "traj.json", {**trajectory.to_json(), "limits_used": {}})
+
+
+def test_run_a_trajectory_file_on_the_emulator(trajectory_file: str, capsys) -> None:
+    assert main_driver(["--sim", "--run", trajectory_file]) == 0
+    out, err = capsys.readouterr()
+    assert "trajectory 1 done" in out and "final gap 0 ticks" in out
+    assert err == ""
+
+
+def test_a_planner_reply_holding_the_trajectory_is_accepted(
+    trajectory_file: str, tmp_path: Path, capsys
+) -> None:
+    reply = {"version": 1, "trajectory": json.loads(Path(trajectory_file).read_text())}
+    assert main_driver(["--sim", "--run", _write(tmp_path / "reply.json", reply)]) == 0
+    assert "done" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "status", "message"),
+    [
+        (["--sim", "--port", "/dev/ttyUSB0"], 2, "not allowed with"),
+        ([], 2, "one of the arguments --port --sim is required"),
+        (["--sim", "--rate", "0"], 2, "--rate"),
+        (["--sim", "--run", "/nonexistent/traj.json"], 2, "cannot read"),
+        (["--sim", "--robot", "/nonexistent/robot.toml"], 2, "no such file"),
+        (["--port", "/nonexistent/ttyUSB9", "--run", "-"], 2, "cannot read"),
+    ],
+)
+def test_errors_are_one_line_and_a_status(
+    argv: list[str], status: int, message: str, capsys
+) -> None:
+    assert main_driver(argv) == status
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("armplan driver: error: ")
+    assert message in lines[0]
+    assert "Traceback" not in err and out == ""
+
+
+def test_a_missing_port_fails_with_status_1(trajectory_file: str, capsys) -> None:
+    assert main_driver(["--port", "/nonexistent/ttyUSB9", "--run", trajectory_file]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "/nonexistent/ttyUSB9" in err
+
+
+def test_a_rejected_trajectory_names_the_problem(robot: Robot, tmp_path: Path, capsys) -> None:
+    start = robot.q_home + np.array([0, 0, 0.3, 0, 0])  # not where the arm is
+    trajectory = chain(robot, [start, robot.q_home])
+    assert main_driver(["--sim", "--run", _write(tmp_path / "t.json", trajectory.to_json())]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("armplan driver: error: elbow starts at") and err.count("\n") == 1
+
+
+def test_a_malformed_file_is_refused(tmp_path: Path, capsys) -> None:
+    (tmp_path / "bad.json").write_text("{not json")
+    assert main_driver(["--sim", "--run", str(tmp_path / "bad.json")]) == 2
+    assert "is not JSON" in capsys.readouterr().err
+    assert main_driver(["--sim", "--run", _write(tmp_path / "t.json", {"t": [0, 1]})]) == 2
+    assert "joint_names" in capsys.readouterr().err
+
+
+def _python(code: str) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+
+
+def test_emulator_process_prints_its_pty_and_stops_on_sigterm(tmp_path: Path) -> None:
+    link = tmp_path / "ttyEMU"
+    process = _python(
+        "import sys; from driver.cli import main_emulator; "
+        f"sys.exit(main_emulator(['--link', {str(link)!r}]))"
+    )
+    try:
+        path = process.stdout.readline().strip()
+        assert path == str(link) and os.path.realpath(link).startswith("/dev/pts/")
+        set_latency_timer(4)
+        port = dynamixel_sdk.PortHandler(path)
+        assert port.openPort()
+        assert dynamixel_sdk.PacketHandler(1.0).ping(port, 6) == (29, 0, 0)
+        port.closePort()
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(10) == 0
+        assert not link.exists()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(5)
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def test_driver_serves_until_sigint() -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    process = _python(
+        "import sys; from driver.cli import main_driver; "
+        f"sys.exit(main_driver(['--sim', '--listen', {endpoint!r}]))"
+    )
+    try:
+        line = process.stdout.readline()
+        assert "armplan/mx28_arm/execute ready on /dev/pts/" in line
+        process.send_signal(signal.SIGINT)
+        assert process.wait(15) == 0
+        assert process.stderr.read() == ""
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(5)
