@@ -354,12 +354,18 @@ class Bus:
 
     def read(self, servo_id: int, register: Register) -> int:
         """READ one register."""
-        with self._io(f"read {register.name}") as port:
-            data, result, error = self._ph.readTxRx(port, servo_id, register.address, register.size)
-        self._check(f"read {register.name}", servo_id, result, error)
-        if len(data) < register.size:
-            raise CommError(servo_id, robotis_def.COMM_RX_CORRUPT, "COMM_RX_CORRUPT", "read")
-        return int.from_bytes(bytes(data[: register.size]), "little")
+        data = self.read_bytes(servo_id, register.address, register.size, register.name)
+        return int.from_bytes(data, "little")
+
+    def read_bytes(self, servo_id: int, address: int, length: int, what: str = "") -> bytes:
+        """READ ``length`` bytes from ``address`` and wait for the status packet."""
+        operation = f"read {what or address}"
+        with self._io(operation) as port:
+            data, result, error = self._ph.readTxRx(port, servo_id, address, length)
+        self._check(operation, servo_id, result, error)
+        if len(data) < length:
+            raise CommError(servo_id, robotis_def.COMM_RX_CORRUPT, "COMM_RX_CORRUPT", operation)
+        return bytes(data[:length])
 
     def write(self, servo_id: int, register: Register, value: int) -> None:
         """WRITE one register and wait for the status packet."""
