@@ -39,7 +39,8 @@ import numpy as np
 from driver.bus import Bus
 from driver.cli import home_positions
 from driver.control_table import MX28
-from driver.emulator import EmulatorConfig, EmulatorProcess
+from driver.emulator import EmulatorConfig
+from driver.emulator_process import EmulatorProcess
 from driver.exceptions import CommError
 from planner.model import Robot, load_robot
 from scenes import DEFAULT_ROBOT

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from driver.emulator import EmulatorConfig, EmulatorProcess, PtyEmulator
+from driver.emulator import EmulatorConfig, PtyEmulator
+from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
 from driver.state import DriverState, Status
 from planner.exceptions import ArmplanError, InvalidInput

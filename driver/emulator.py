@@ -3,9 +3,10 @@
 :class:`PtyEmulator` opens a pty in raw mode, frames what the driver writes
 to the slave side and answers through :class:`~driver.bus_model.BusModel`.
 It runs in a thread (``start()``) or in the calling thread (``run()``).
-:class:`EmulatorProcess` runs one in a child process so that its timing does
-not share a GIL with the driver under test; both have the same control API
-(counters, fault injection, the port vanishing and coming back).
+:class:`~driver.emulator_process.EmulatorProcess` runs one in a child
+process so that its timing does not share a GIL with the driver under test;
+both have the same control API (counters, fault injection, the port
+vanishing and coming back).
 
 Wire time is emulated: at 1 Mbps a byte takes 10 us, the bus is half duplex,
 and a reply leaves after the servo's return delay, so cycle times measured
@@ -15,27 +16,23 @@ through the pty are close to a real bus's.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import json
 import logging
 import os
 import queue
 import select
-import subprocess
-import sys
 import threading
 import time
 import tty
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from driver.bus_model import BusModel
 from driver.protocol1 import PacketParser
 from driver.servo_model import MotionModel
 
-__all__ = ["EmulatorConfig", "EmulatorControl", "EmulatorProcess", "PtyEmulator"]
+__all__ = ["ControlChannel", "EmulatorConfig", "EmulatorControl", "PtyEmulator"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +67,17 @@ class EmulatorConfig:
     baud_code: int = 1
     motion: MotionModel = field(default_factory=MotionModel)
     adapter_latency_s: float = 0.0
+
+
+class ControlChannel(Protocol):
+    """A source of control calls ``{"call": name, "args": [...]}`` and a sink
+    for their answers ``{"ok": value}`` or ``{"error": text}``."""
+
+    def fileno(self) -> int: ...
+
+    def receive(self) -> list[dict[str, Any]] | None: ...
+
+    def send(self, message: dict[str, Any]) -> None: ...
 
 
 class EmulatorControl:
@@ -282,11 +290,12 @@ class PtyEmulator(EmulatorControl):
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
 
-    def run(self, control: _JsonLines | None = None) -> None:
+    def run(self, control: ControlChannel | None = None) -> None:
         """Answer packets until :meth:`stop` (or until ``control`` closes).
 
         Args:
-            control: Control calls as JSON lines (see :class:`EmulatorProcess`).
+            control: Where control calls come from (the JSON lines of
+                :class:`~driver.emulator_process.EmulatorProcess`).
         """
         self._running = True
         self._loop_thread_id = threading.get_ident()
@@ -324,7 +333,7 @@ class PtyEmulator(EmulatorControl):
             except Exception as error:  # handed back to the caller's thread
                 reply.put(("error", error))
 
-    def _serve_control(self, control: _JsonLines) -> bool:
+    def _serve_control(self, control: ControlChannel) -> bool:
         messages = control.receive()
         if messages is None:
             return False  # the parent is gone
@@ -389,173 +398,3 @@ def _sleep_until(deadline_s: float, clock: Callable[[], float]) -> None:
             return
         if left > 0.0006:
             time.sleep(left - 0.0004)
-
-
-class _JsonLines:
-    """One JSON object per line: reads from a file descriptor, writes to a stream."""
-
-    def __init__(self, fd_in: int, stream_out: Any) -> None:
-        self._fd = fd_in
-        self._out = stream_out
-        self._buffer = b""
-
-    def fileno(self) -> int:
-        return self._fd
-
-    def receive(self) -> list[dict[str, Any]] | None:
-        """Whole messages read so far (None at end of file)."""
-        data = os.read(self._fd, 65536)
-        if not data:
-            return None
-        self._buffer += data
-        *lines, self._buffer = self._buffer.split(b"\n")
-        return [json.loads(line) for line in lines if line.strip()]
-
-    def send(self, message: dict[str, Any]) -> None:
-        self._out.write(json.dumps(message).encode() + b"\n")
-        self._out.flush()
-
-
-def config_to_json(config: EmulatorConfig) -> str:
-    """The config as JSON (for the child process's command line)."""
-    return json.dumps(
-        {
-            "positions": {str(k): int(v) for k, v in config.positions.items()},
-            "link": config.link,
-            "baud_rate": config.baud_rate,
-            "wire_time": config.wire_time,
-            "baud_code": config.baud_code,
-            "motion": dataclasses.asdict(config.motion),
-            "adapter_latency_s": config.adapter_latency_s,
-        }
-    )
-
-
-def config_from_json(text: str) -> EmulatorConfig:
-    """Inverse of :func:`config_to_json`."""
-    data = json.loads(text)
-    return EmulatorConfig(
-        positions={int(k): int(v) for k, v in data["positions"].items()},
-        link=data["link"],
-        baud_rate=int(data["baud_rate"]),
-        wire_time=bool(data["wire_time"]),
-        baud_code=int(data["baud_code"]),
-        motion=MotionModel(**data["motion"]),
-        adapter_latency_s=float(data["adapter_latency_s"]),
-    )
-
-
-class EmulatorProcess(EmulatorControl):
-    """A :class:`PtyEmulator` in a child Python process.
-
-    The child is ``python -m driver.emulator --control``; control calls go
-    over its stdin/stdout as JSON lines, its log goes to stderr.
-
-    Args:
-        config: What to emulate.
-        start_timeout_s: Time allowed for the child to open its pty.
-        call_timeout_s: Time allowed for one control call.
-    """
-
-    def __init__(
-        self,
-        config: EmulatorConfig | None = None,
-        start_timeout_s: float = 20.0,
-        call_timeout_s: float = 10.0,
-    ) -> None:
-        self.config = config or EmulatorConfig()
-        self._call_timeout_s = call_timeout_s
-        self._lock = threading.Lock()
-        package_root = str(Path(__file__).resolve().parent.parent)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (package_root, env.get("PYTHONPATH", "")) if p
-        )
-        self._process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "driver.emulator",
-                "--control",
-                "--config",
-                config_to_json(self.config),
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            env=env,
-        )
-        ready = self._read_line(start_timeout_s)
-        if ready is None or "ready" not in ready:
-            self._process.kill()
-            self._process.wait(timeout=5.0)
-            raise TimeoutError("the emulator process did not start")
-        self.path, self.pts_path = ready["ready"], ready["pts"]
-
-    @property
-    def pid(self) -> int:
-        return self._process.pid
-
-    def _read_line(self, timeout_s: float) -> dict[str, Any] | None:
-        assert self._process.stdout is not None
-        ready, _, _ = select.select([self._process.stdout], [], [], timeout_s)
-        if not ready:
-            return None
-        line = self._process.stdout.readline()
-        return json.loads(line) if line else None
-
-    def _call(self, name: str, *args: Any) -> Any:
-        assert self._process.stdin is not None
-        with self._lock:
-            self._process.stdin.write(
-                json.dumps({"call": name, "args": list(args)}).encode() + b"\n"
-            )
-            self._process.stdin.flush()
-            reply = self._read_line(self._call_timeout_s)
-        if reply is None:
-            raise TimeoutError(f"emulator did not answer {name}")
-        if "error" in reply:
-            raise RuntimeError(f"emulator {name}: {reply['error']}")
-        if name == "reappear":
-            self.pts_path = reply["ok"]
-        return reply["ok"]
-
-    def stop(self) -> None:
-        """Stop the child (idempotent)."""
-        if self._process.poll() is None:
-            with contextlib.suppress(OSError, TimeoutError, ValueError, RuntimeError):
-                self._call("stop")
-            try:
-                self._process.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait(timeout=5.0)
-        for stream in (self._process.stdin, self._process.stdout):
-            if stream is not None:
-                with contextlib.suppress(OSError):
-                    stream.close()
-
-    def __enter__(self) -> EmulatorProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-
-def _child_main(argv: list[str]) -> int:
-    """``python -m driver.emulator --control --config JSON`` (for EmulatorProcess)."""
-    if argv[:2] != ["--control", "--config"] or len(argv) != 3:
-        sys.stderr.write("usage: python -m driver.emulator --control --config JSON\n")
-        return 2
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    emulator = PtyEmulator(config_from_json(argv[2]))
-    control = _JsonLines(sys.stdin.fileno(), sys.stdout.buffer)
-    control.send({"ready": emulator.path, "pts": emulator.pts_path})
-    try:
-        emulator.run(control)
-    finally:
-        emulator.stop()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_child_main(sys.argv[1:]))

@@ -26,6 +26,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -184,6 +185,8 @@ class Executor:
     def start(self, timeout_s: float = 5.0) -> DriverState:
         """Start the bus thread; wait for the first attempt to take the bus.
 
+        An executor runs once: after :meth:`close` make a new one.
+
         Returns:
             The state after that attempt (``idle``, or ``fault`` with the
             reason; the thread keeps retrying either way).
@@ -215,7 +218,7 @@ class Executor:
         with self._lock:
             return self._state
 
-    def wait_for(self, predicate, timeout_s: float) -> DriverState:  # type: ignore[no-untyped-def]
+    def wait_for(self, predicate: Callable[[DriverState], bool], timeout_s: float) -> DriverState:
         """Block until ``predicate(state)`` holds or ``timeout_s`` passes.
 
         Returns:
@@ -270,9 +273,12 @@ class Executor:
         return Accepted(run.trajectory_id, plan.duration_s, plan.duration_s + hold_s)
 
     def stop(self) -> None:
-        """Bring the arm to rest within the jerk limit (no-op when idle)."""
+        """Bring the arm to rest within the jerk limit (no-op when idle).
+
+        A trajectory accepted but not yet started is dropped.
+        """
+        self._drop_pending()
         with self._lock:
-            self._pending = None
             self._stop_requested = True
 
     def command_log(self) -> list[CommandSample]:
@@ -378,6 +384,8 @@ class Executor:
             pending, self._pending = self._pending, None
             stop, self._stop_requested = self._stop_requested, False
         if self._mode not in (_Mode.IDLE, _Mode.EXECUTING, _Mode.STOPPING):
+            if pending is not None:  # a fault came first: dropped, and so marked
+                self._taken_id = pending.trajectory_id
             return
         if pending is not None:
             self._start_run(pending)

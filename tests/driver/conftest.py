@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from driver.bus import Bus
-from driver.emulator import EmulatorConfig, EmulatorProcess
+from driver.emulator import EmulatorConfig
+from driver.emulator_process import EmulatorProcess
 from planner.model import Robot
 
 

@@ -11,9 +11,9 @@ import dynamixel_sdk
 import numpy as np
 import pytest
 
-from driver.bus import Bus, BusOptions, Protocol1BulkRead, set_latency_timer
+from driver.bus import Bus, BusOptions
 from driver.control_table import MX28
-from driver.emulator import EmulatorProcess
+from driver.emulator_process import EmulatorProcess
 from driver.exceptions import (
     CommError,
     ModelMismatch,
@@ -21,6 +21,7 @@ from driver.exceptions import (
     ServoError,
     TickLimitExceeded,
 )
+from driver.sdk import Protocol1BulkRead, set_latency_timer
 from planner.model import Robot
 
 pytestmark = pytest.mark.timeout(30)

@@ -15,9 +15,9 @@ import dynamixel_sdk
 import numpy as np
 import pytest
 
-from driver.bus import set_latency_timer
 from driver.cli import main_driver
 from driver.moves import chain
+from driver.sdk import set_latency_timer
 from planner.model import Robot
 
 pytestmark = pytest.mark.timeout(40)

@@ -12,11 +12,12 @@ import dynamixel_sdk as sdk
 import pytest
 import serial
 
-from driver.bus import set_latency_timer
 from driver.bus_model import BusModel
 from driver.control_table import MX28
-from driver.emulator import EmulatorConfig, EmulatorProcess, PtyEmulator
+from driver.emulator import EmulatorConfig, PtyEmulator
+from driver.emulator_process import EmulatorProcess
 from driver.protocol1 import BROADCAST_ID, ErrorBit, Instruction, PacketParser, encode_instruction
+from driver.sdk import set_latency_timer
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -163,7 +164,7 @@ def test_reg_write_waits_for_action(sdk_port, emulator: EmulatorProcess) -> None
 
 
 def test_sync_write_and_bulk_read_round_trip(sdk_port, emulator: EmulatorProcess) -> None:
-    from driver.bus import Protocol1BulkRead
+    from driver.sdk import Protocol1BulkRead
 
     port, ph = sdk_port
     sync = sdk.GroupSyncWrite(port, ph, MX28.goal_position.address, 4)

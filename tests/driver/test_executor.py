@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from driver.emulator import EmulatorProcess
+from driver.emulator_process import EmulatorProcess
 from driver.exceptions import (
     DriverNotReady,
     JointLimitExceeded,
