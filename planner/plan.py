@@ -133,6 +133,18 @@ class Planner:
             return self.scene.grasp_position(cell, reach.raise_m + RAISE_SLACK_M)
         return self.scene.grasp_position(cell)
 
+    def warm_up(self) -> None:
+        """Build the NLPs a pick-and-place in this scene needs (seconds, once)."""
+        count = len(self.scene.totems)
+        shapes = [ProblemShape(count, False, GoalKind.DOWN),
+                  ProblemShape(count, False, GoalKind.JOINTS)]
+        if count:
+            totem = self.scene.totems[0]
+            shapes.append(ProblemShape(count - 1, True, GoalKind.DOWN, totem.radius_m,
+                                       totem.height_m))
+        for shape in shapes:
+            self.optimizer.bodies(shape)
+
     # --- public motions ---------------------------------------------------
 
     def plan_to_joints(

@@ -11,8 +11,10 @@ samples at the driver's rate into a :class:`~planner.trajectory.Trajectory`.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -47,6 +49,11 @@ class TimingOptions:
     """Fraction of the velocity / acceleration limits TOPP-RA plans with, so
     the spline between its grid points stays under the real limits."""
     gridpoints: int = 200
+    jerk_limited: bool = True
+    """Time the path with a minimum-jerk law scaled to every limit, jerk
+    included (the driver tracks with a jerk-limited filter and rejects
+    trajectories far over the jerk limit); False: TOPP-RA's time-optimal
+    profile, whose acceleration jumps."""
     gravity_torque: bool = False
     """Also bound the gravity torques by the servos' stall torque."""
     torque_scale: float = 0.8
@@ -60,6 +67,7 @@ class Piece:
     duration_s: float
     evaluate: Evaluate
     gripper: str | None = None  # "open" / "close" at the piece's start
+    optimal_s: float | None = None  # TOPP-RA's time-optimal duration (no jerk limit)
 
 
 class GeometricPath:
@@ -112,7 +120,9 @@ def toppra_path(
         return hold(robot, path.waypoints[0], 0.0, name)
     scale = options.limit_scale
     for _ in range(3):
-        piece = _toppra_once(robot, path, name, options, scale)
+        piece, _timed = _toppra_once(robot, path, name, options, scale)
+        if options.jerk_limited:
+            return _jerk_limited(robot, path, name, optimal_s=piece.duration_s)
         report = check_limits(robot, [piece])
         worst = max(report.velocity, report.acceleration)
         if worst <= 1.0:
@@ -126,7 +136,7 @@ def toppra_path(
 
 def _toppra_once(
     robot: Robot, path: GeometricPath, name: str, options: TimingOptions, scale: float
-) -> Piece:
+) -> tuple[Piece, Any]:
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
@@ -153,7 +163,54 @@ def _toppra_once(
         t = np.clip(t, 0.0, timed.duration)
         return timed(t), timed(t, 1), timed(t, 2)
 
-    return Piece(name, float(timed.duration), evaluate)
+    return Piece(name, float(timed.duration), evaluate), timed
+
+
+def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float) -> Piece:
+    """A rest-to-rest timing of the path with every joint limit, jerk included.
+
+    The path parameter follows the minimum-jerk law s = 10 u^3 - 15 u^4 + 6 u^5
+    (u = t / T: zero velocity and acceleration at both ends, so pieces join
+    without a jump in acceleration). Joint velocity, acceleration and jerk
+    scale exactly as 1/T, 1/T^2 and 1/T^3, so one evaluation at T = 1 gives
+    the shortest T that keeps all three under their limits. The geometry is
+    the verified path's, untouched. ``optimal_s`` (TOPP-RA's time-optimal
+    duration without a jerk limit) is kept on the piece for comparison.
+    """
+    spline = path.spline
+    cubic = spline.cspl  # the scipy CubicSpline under TOPP-RA's interpolator
+    u = np.linspace(0.0, 1.0, 2001)
+    s, sd, sdd, sddd = _min_jerk(u)
+    q1, q2, q3 = (np.asarray(cubic(s, k)) for k in (1, 2, 3))
+    qd = q1 * sd[:, None]
+    qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
+    qddd = (q3 * (sd**3)[:, None] + 3.0 * q2 * (sd * sdd)[:, None] + q1 * sddd[:, None])
+    duration = max(
+        float(np.max(np.abs(qd) / robot.velocity)),
+        math.sqrt(float(np.max(np.abs(qdd) / robot.acceleration))),
+        float(np.max(np.abs(qddd) / robot.jerk)) ** (1.0 / 3.0),
+    ) * 1.005  # the 2001-point evaluation, not the continuum: a little slack
+
+    def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u_t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) / duration, 0.0, 1.0)
+        s_t, sd_t, sdd_t, _ = _min_jerk(u_t)
+        sd_t, sdd_t = sd_t / duration, sdd_t / duration**2
+        q_s, q_ss = np.asarray(spline(s_t, 1)), np.asarray(spline(s_t, 2))
+        return (np.asarray(spline(s_t)), q_s * sd_t[:, None],
+                q_ss * (sd_t * sd_t)[:, None] + q_s * sdd_t[:, None])
+
+    return Piece(name, duration, evaluate, optimal_s=optimal_s)
+
+
+def _min_jerk(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """s(u) = 10u^3 - 15u^4 + 6u^5 and its first three derivatives in u."""
+    u2 = u * u
+    return (
+        u2 * u * (10.0 - 15.0 * u + 6.0 * u2),
+        30.0 * u2 * (1.0 - 2.0 * u + u2),
+        60.0 * u * (1.0 - 3.0 * u + 2.0 * u2),
+        60.0 * (1.0 - 6.0 * u + 6.0 * u2),
+    )
 
 
 def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-def]

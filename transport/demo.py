@@ -98,18 +98,27 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     subscriber = session.declare_subscriber(keys.state, on_state)
     try:
         _wait_alive(session, keys, processes, timeout_s=60.0)
-        started = time.monotonic()
         request = {"version": 1, "from": "home", "pick": list(PICK), "place": list(PLACE),
                    "execute": True, "id": "demo"}
-        replies = list(session.get(keys.plan, payload=json.dumps(request), timeout=timeout_s))
-        plan_s = time.monotonic() - started
-        if not replies or replies[0].ok is None:
-            error = replies[0].err.payload.to_string() if replies else "no reply"
-            raise DemoFailed(f"the planner refused the task: {error}")
-        reply = json.loads(replies[0].ok.payload.to_bytes())
-        execution = reply.get("execution", {})
-        if not execution.get("accepted"):
-            raise DemoFailed(f"the driver refused the trajectory: {execution}")
+        for attempt in range(3):
+            _wait_idle(states, lock, time.monotonic() + 30.0)
+            started = time.monotonic()
+            replies = list(session.get(keys.plan, payload=json.dumps(request),
+                                       timeout=timeout_s))
+            plan_s = time.monotonic() - started
+            if not replies or replies[0].ok is None:
+                error = replies[0].err.payload.to_string() if replies else "no reply"
+                raise DemoFailed(f"the planner refused the task: {error}")
+            reply = json.loads(replies[0].ok.payload.to_bytes())
+            execution = reply.get("execution", {})
+            if execution.get("accepted"):
+                break
+            code = execution.get("error", {}).get("code")
+            # A bus fault (a late reply on a loaded machine) recovers by itself:
+            # wait for the driver to be idle again and ask once more.
+            if code != "driver_not_ready" or attempt == 2:
+                raise DemoFailed(f"the driver refused the trajectory: {execution}")
+            log.warning("driver not ready (%s), retrying", execution["error"]["message"])
         trajectory = Trajectory.from_json(reply["trajectory"])
         trajectory_id = execution["trajectory_id"]
         deadline = time.monotonic() + execution["expected_s"] + 15.0
@@ -151,6 +160,16 @@ def _wait_alive(session: Any, keys: Keys, processes: list[_Process], timeout_s: 
             return
         time.sleep(0.2)
     raise DemoFailed("the planner and the driver did not come up in time")
+
+
+def _wait_idle(states, lock, deadline: float) -> None:  # type: ignore[no-untyped-def]
+    while time.monotonic() < deadline:
+        with lock:
+            last = states[-1][1] if states else None
+        if last is not None and last.get("status") == "idle":
+            return
+        time.sleep(0.05)
+    raise DemoFailed("the driver did not become idle")
 
 
 def _wait_done(states, lock, trajectory_id: int, deadline: float) -> dict[str, Any]:  # type: ignore[no-untyped-def]

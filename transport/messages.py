@@ -32,8 +32,8 @@ __all__ = [
 ]
 
 VERSION = 1
-MAX_REQUEST_BYTES = 1 << 20
-"""Largest accepted request [bytes]: a 60 s trajectory at 100 Hz fits."""
+MAX_REQUEST_BYTES = 16 << 20
+"""Largest accepted request [bytes]: a 5-minute trajectory at 100 Hz fits."""
 
 
 class MalformedRequest(InvalidInput):

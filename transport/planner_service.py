@@ -77,6 +77,8 @@ class ServiceOptions:
     """Planning threads (each with its own planner and NLPs)."""
     max_in_flight: int = 8
     """Requests planned or waiting at once; more are answered ``busy``."""
+    warm_up: bool = True
+    """Build every worker's NLPs at start, so the first request is fast."""
     state_max_age_s: float = 0.5
     execute_timeout_s: float = 5.0
 
@@ -126,8 +128,21 @@ class PlannerService:
             ),
             session.liveliness().declare_token(keys.alive_planner),
         ]
+        if self.options.warm_up:
+            self._warm_up()
         log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
         return self
+
+    def _warm_up(self) -> None:
+        """One warm-up job per worker thread (a barrier keeps them apart)."""
+        barrier = threading.Barrier(self.options.workers)
+
+        def job() -> None:
+            self._planner().warm_up()
+            barrier.wait(timeout=120.0)
+
+        for future in [self._pool.submit(job) for _ in range(self.options.workers)]:
+            future.result(timeout=180.0)
 
     def close(self) -> None:
         for entity in reversed(self._declared):

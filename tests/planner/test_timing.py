@@ -23,8 +23,11 @@ def waypoints(robot):
     return np.linspace(robot.q_home, q_goal, 17) + bump
 
 
+PLAIN = TimingOptions(jerk_limited=False)
+
+
 def test_toppra_respects_limits_at_1khz(robot, waypoints):
-    piece = toppra_path(robot, GeometricPath(waypoints), "transfer")
+    piece = toppra_path(robot, GeometricPath(waypoints), "transfer", PLAIN)
     report = check_limits(robot, [piece], rate_hz=1000.0)
     assert report.velocity <= 1.0
     assert report.acceleration <= 1.0
@@ -36,7 +39,7 @@ def test_toppra_respects_limits_at_1khz(robot, waypoints):
 
 
 def test_toppra_not_slower_than_a_single_joint_bound(robot, waypoints):
-    piece = toppra_path(robot, GeometricPath(waypoints), "transfer")
+    piece = toppra_path(robot, GeometricPath(waypoints), "transfer", PLAIN)
     # Lower bound: the largest joint travel at the velocity limit, ignoring
     # acceleration; the time-optimal result sits above it and not far.
     travel = np.abs(np.diff(waypoints, axis=0)).sum(axis=0)
@@ -46,9 +49,29 @@ def test_toppra_not_slower_than_a_single_joint_bound(robot, waypoints):
 
 def test_gravity_torque_option_runs_and_is_not_faster(robot, waypoints):
     path = GeometricPath(waypoints)
-    plain = toppra_path(robot, path, "a")
-    torque = toppra_path(robot, path, "b", TimingOptions(gravity_torque=True))
+    plain = toppra_path(robot, path, "a", PLAIN)
+    torque = toppra_path(robot, path, "b", TimingOptions(gravity_torque=True,
+                                                         jerk_limited=False))
     assert torque.duration_s >= plain.duration_s - 1e-9
+
+
+def test_jerk_limited_default_keeps_every_limit_and_the_path(robot, waypoints):
+    path = GeometricPath(waypoints)
+    optimal = toppra_path(robot, path, "optimal", PLAIN)
+    smooth = toppra_path(robot, path, "smooth")
+    report = check_limits(robot, [smooth], rate_hz=1000.0)
+    assert report.velocity <= 1.0 and report.acceleration <= 1.0
+    assert report.jerk <= 1.0
+    # Still time-optimal-ish: not faster than TOPP-RA, within 3x of it.
+    assert optimal.duration_s <= smooth.duration_s < 3.0 * optimal.duration_s
+    # The same geometric path: every sample lies on the spline.
+    t = np.linspace(0.0, smooth.duration_s, 300)
+    q, qd, qdd = smooth.evaluate(t)
+    dense = path.sample(20_001)
+    gap = np.min(np.linalg.norm(q[:, None, :] - dense[None, ::20, :], axis=-1), axis=1)
+    assert gap.max() < 5e-3
+    assert np.allclose(q[[0, -1]], waypoints[[0, -1]], atol=1e-9)
+    assert np.allclose(qd[[0, -1]], 0.0, atol=1e-9) and np.allclose(qdd[[0, -1]], 0.0, atol=1e-6)
 
 
 def test_ruckig_is_jerk_limited(robot):

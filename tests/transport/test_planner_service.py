@@ -12,6 +12,7 @@ import pytest
 from planner.kinematics import fk
 from tests.transport.conftest import ask
 from transport.keys import Keys
+from transport.messages import MAX_REQUEST_BYTES
 from transport.planner_service import PlannerService, ServiceOptions
 
 KEYS = Keys.for_robot("mx28_arm")
@@ -42,7 +43,7 @@ def test_errors_have_codes_and_service_keeps_serving(service):
     _, client = service
     cases = [
         (b"{", "malformed_request"),
-        (b"x" * (2 << 20), "request_too_large"),
+        (b"x" * (MAX_REQUEST_BYTES + 1), "request_too_large"),
         (json.dumps({"version": 7, "to_cell": [9, 9]}).encode(), "unsupported_version"),
         (json.dumps({"version": 1, "to_cell": [5, 6]}).encode(), "beyond_joint_limits"),
         (json.dumps({"version": 1, "to_cell": [0, 6]}).encode(), "cell_out_of_grid"),
