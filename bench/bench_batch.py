@@ -6,8 +6,9 @@ Not a test: ``python bench/bench_batch.py [--scene S] [--workers 1 2]
 as a CLI call is: the in-process planner cache is cleared first and a pool
 starts new processes, so each figure includes building the NLPs (once per
 worker and problem shape). ``warm`` repeats the in-process run with the
-NLPs already built. The load average is printed because other processes
-on the machine share its cores.
+NLPs already built. Each run is repeated (``--repeat``) and the fastest
+and median wall times are reported; the load average is printed because
+other processes on the machine share its cores.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import time
 from typing import Any
 
@@ -23,26 +25,28 @@ from scenes import DEFAULT_SCENE
 
 
 def _run(kind: str, scene: str, workers: int | None, scheduler: str | None,
-         cold: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
-    if cold:
-        clear_planner_cache()
+         cold: bool, repeat: int) -> tuple[dict[str, Any], dict[str, Any]]:
     batch = plan_map if kind == "map" else plan_pairs
-    started = time.perf_counter()
-    result = batch(scene, workers=workers, scheduler=scheduler, progress=False)
-    wall_s = time.perf_counter() - started
-    timing = result["timing"]
-    tasks = 80 if kind == "map" else result["summary"]["pairs"]
+    walls, result = [], {}
+    for _ in range(repeat):
+        if cold:
+            clear_planner_cache()
+        started = time.perf_counter()
+        result = batch(scene, workers=workers, scheduler=scheduler, progress=False)
+        walls.append(time.perf_counter() - started)
+    timing, summary = result["timing"], result["summary"]
     row = {
         "kind": kind,
         "backend": timing["backend"],
         "workers": timing["workers"],
         "cold": cold,
-        "wall_s": round(wall_s, 3),
-        "tasks": tasks,
-        "planned": (sum(v["planned"] for k, v in result["summary"].items() if k != "failures")
-                    if kind == "map" else result["summary"]["planned"]),
+        "wall_s_min": round(min(walls), 3),
+        "wall_s_median": round(statistics.median(walls), 3),
+        "repeat": repeat,
+        "tasks": 80 if kind == "map" else summary["pairs"],
+        "planned": (sum(v["planned"] for k, v in summary.items() if k != "failures")
+                    if kind == "map" else summary["planned"]),
         "solve_s_total": round(timing["solve_ms_total"] / 1e3, 3),
-        "nlp_builds": timing["nlp_builds_total"],
     }
     return row, result
 
@@ -53,6 +57,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--scheduler", default=None, help="also run on this Dask scheduler")
     parser.add_argument("--no-pairs", action="store_true", help="only the map")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per figure")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     load_before = os.getloadavg()
@@ -65,14 +70,15 @@ def main() -> None:
         if args.scheduler:
             runs.append((None, args.scheduler, True))
         for workers, scheduler, cold in runs:
-            row, result = _run(kind, args.scene, workers, scheduler, cold)
+            row, result = _run(kind, args.scene, workers, scheduler, cold, args.repeat)
             rows.append(row)
             text = json.dumps(deterministic(result), sort_keys=True)
             canonical.setdefault(kind, set()).add(text)
             print(f"{kind:5s} {row['backend']:12s} workers {row['workers']!s:4s} "
-                  f"{'cold' if cold else 'warm'}: {row['wall_s']:6.2f} s wall, "
+                  f"{'cold' if cold else 'warm'}: wall min {row['wall_s_min']:6.2f} s, "
+                  f"median {row['wall_s_median']:6.2f} s ({args.repeat} runs); "
                   f"{row['planned']}/{row['tasks']} planned, "
-                  f"{row['solve_s_total']:6.2f} s in tasks, {row['nlp_builds']} NLP builds")
+                  f"{row['solve_s_total']:6.2f} s in tasks")
     identical = {kind: len(texts) == 1 for kind, texts in canonical.items()}
     load_after = os.getloadavg()
     print(f"same JSON on every run: {identical}")

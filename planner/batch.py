@@ -173,7 +173,7 @@ def run_task(task: Task) -> dict[str, Any]:
         try:
             red = [c for c in task.cells if planner._reach[c].status is Reach.RED]
             if red:
-                raise _red_error(planner, red[-1])
+                raise _red_error(planner, red[0])
             q_home = planner.robot.q_home
             result: PlanResult
             if len(task.cells) == 1:
@@ -245,12 +245,19 @@ def _run_pool(tasks: list[Task], workers: int, bar: _Progress) -> list[dict[str,
     context.set_forkserver_preload(["planner.batch", "toppra"])
     refs = list(dict.fromkeys(t.scene for t in tasks))
     out: list[dict[str, Any] | None] = [None] * len(tasks)
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                             initargs=(refs,)) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                               initargs=(refs,))
+    try:
         futures = {pool.submit(run_task, task): index for index, task in enumerate(tasks)}
         for future in as_completed(futures):
             out[futures[future]] = future.result()
             bar.step()
+    except BaseException:
+        # Ctrl-C or a failed task: drop what has not started instead of
+        # running the rest of the batch before re-raising.
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return out  # type: ignore[return-value]
 
 

@@ -202,8 +202,10 @@ def plot_pairs(result: dict[str, Any], path: str | Path) -> None:
             elif pair["place_status"] != "red":
                 _cross(panel, place[0], place[1], 0.25)
         panel.plot(*grid["robot_cell"], marker="s", markersize=10, color="#37474f", zorder=3)
-        panel.plot(*pick, marker="o", markersize=10, color="#263238", zorder=3)
-        panel.set_title(f"pick {pick[0]},{pick[1]} (●) → place: motion [s]", fontsize=9)
+        for other in picks:
+            panel.plot(*other, marker="o", markersize=10 if tuple(other) == pick else 6,
+                       color="#263238", zorder=3)
+        panel.set_title(f"pick {pick[0]},{pick[1]} (large ●) → place: motion [s]", fontsize=9)
     _save(figure, path)
 
 
