@@ -228,6 +228,8 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
 
+    if not args.verbose:  # a service logs its events (driver gone, failures)
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     session = open_session(_session_settings(args, [DEFAULT_PLANNER_ENDPOINT], []))
     service = PlannerService(
         scene, session, Keys.for_robot(scene.robot.name, args.prefix),

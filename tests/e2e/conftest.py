@@ -1,0 +1,149 @@
+"""End-to-end fixtures: real OS processes (emulator + driver, planner) on
+loopback Zenoh, and a plain Zenoh client that knows only the documented JSON.
+
+Nothing here imports armplan: the processes are started as a user would
+start them, and the client speaks the protocol of docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+import zenoh
+
+PREFIX = "armplan/mx28_arm"
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def client_session(connect: list[str], user: str | None = None,
+                   password: str | None = None) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(connect))
+    if user is not None:
+        config.insert_json5("transport/auth/usrpwd",
+                            json.dumps({"user": user, "password": password}))
+    return zenoh.open(config)
+
+
+def query(session: zenoh.Session, key: str, body, timeout: float = 60.0) -> list[tuple[str, dict]]:
+    payload = body if isinstance(body, bytes) else json.dumps(body).encode()
+    out = []
+    for reply in session.get(key, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            out.append(("ok", json.loads(reply.ok.payload.to_bytes())))
+        else:
+            out.append(("err", json.loads(reply.err.payload.to_bytes())))
+    return out
+
+
+def alive(session: zenoh.Session) -> set[str]:
+    return {str(r.ok.key_expr) for r in session.liveliness().get(f"{PREFIX}/alive/**",
+                                                                   timeout=2.0)
+            if r.ok is not None}
+
+
+@dataclass
+class Stack:
+    planner_ep: str
+    driver_ep: str
+    workdir: Path
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def spawn(self, name: str, *args: str) -> subprocess.Popen:
+        log = (self.workdir / f"{name}.log").open("ab")
+        process = subprocess.Popen(
+            [sys.executable, "-m", "planner.cli", *args], cwd=self.workdir,
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)},
+        )
+        self.processes[name] = process
+        return process
+
+    def log(self, name: str) -> str:
+        return (self.workdir / f"{name}.log").read_text(errors="replace")
+
+    def kill(self, name: str) -> None:
+        process = self.processes[name]
+        if process.poll() is None:
+            process.send_signal(signal.SIGKILL)
+            process.wait(10)
+
+    def stop_all(self) -> None:
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in self.processes.values():
+            try:
+                process.wait(15)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5)
+
+
+def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    logs = ""
+    if stack is not None:
+        logs = "\n".join(f"--- {n}\n{stack.log(n)[-2000:]}" for n in stack.processes)
+    raise AssertionError(f"timed out waiting for {what}\n{logs}")
+
+
+def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> Stack:
+    stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir)
+    configs = zenoh_configs or {}
+    # 8 ms reply timeout: the emulator shares two cores with everything else here.
+    driver_args = ["driver", "--sim", "--latency-ms", "8", "--listen", stack.driver_ep,
+                   "--connect", stack.planner_ep]
+    planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep]
+    if "driver" in configs:
+        driver_args += ["--zenoh-config", configs["driver"]]
+    if "planner" in configs:
+        planner_args += ["--zenoh-config", configs["planner"]]
+    stack.spawn("driver", *driver_args)
+    stack.spawn("planner", *planner_args)
+    return stack
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    running = start_stack(tmp_path_factory.mktemp("stack"))
+    client = client_session([running.planner_ep, running.driver_ep])
+    try:
+        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
+                 90.0, "planner and driver liveliness", running)
+        running.client = client  # type: ignore[attr-defined]
+        yield running
+    finally:
+        client.close()
+        running.stop_all()
+
+
+def copy_deploy_configs(workdir: Path) -> dict[str, Path]:
+    source = REPO / "deploy" / "zenoh"
+    for name in ("driver.json5", "planner.json5", "client.json5", "credentials.txt"):
+        shutil.copy(source / name, workdir / name)
+    return {"driver": workdir / "driver.json5", "planner": workdir / "planner.json5"}
