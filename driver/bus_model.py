@@ -41,6 +41,7 @@ COUNTER_NAMES = (
     "bad_checksum",
     "packets",
     "replies",
+    "collisions",
     "bytes_in",
     "bytes_out",
 )
@@ -102,6 +103,12 @@ class BusModel:
         self._counts["replies"] += len(replies)
         self._counts["bytes_out"] += sum(len(r) for r, _ in replies)
         return replies
+
+    def collided(self, replies: list[Reply]) -> None:
+        """Replies that were not sent: the host was already talking again."""
+        self._counts["collisions"] += len(replies)
+        self._counts["replies"] -= len(replies)
+        self._counts["bytes_out"] -= sum(len(r) for r, _ in replies)
 
     def _find(self, servo_id: int) -> ServoModel | None:
         """The servo answering to an ID (None: nobody, or it is silent)."""
@@ -232,7 +239,8 @@ class BusModel:
 
     def counts(self) -> dict[str, int]:
         """Packets by instruction name, plus ``bad_checksum``, ``packets``,
-        ``replies``, ``bytes_in`` and ``bytes_out``."""
+        ``replies`` (sent), ``collisions`` (replies not sent because the host
+        was talking again), ``bytes_in`` and ``bytes_out``."""
         return dict(self._counts)
 
     def reset_counts(self) -> None:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from driver.bus import BusOptions
 from driver.emulator import EmulatorConfig, PtyEmulator
 from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
@@ -103,6 +104,14 @@ def _driver_parser() -> _Parser:
     )
     parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate")
+    parser.add_argument(
+        "--latency-ms",
+        type=float,
+        default=BusOptions().latency_timer_ms,
+        metavar="MS",
+        help="the SDK's LATENCY_TIMER (reply timeouts): at least the USB adapter's own "
+        "latency timer (FTDI: 16 ms unless set to 1)",
+    )
     parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
@@ -193,6 +202,8 @@ def main_driver(argv: list[str]) -> int:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     if not 1.0 <= args.rate <= 1000.0:
         return _fail(prog, f"--rate must be within 1..1000 Hz, got {args.rate}", EXIT_USAGE)
+    if not 0.0 <= args.latency_ms <= 100.0:
+        return _fail(prog, f"--latency-ms must be within 0..100, got {args.latency_ms}", EXIT_USAGE)
     emulator: EmulatorProcess | None = None
     executor: Executor | None = None
     try:
@@ -203,7 +214,10 @@ def main_driver(argv: list[str]) -> int:
                 emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
                 log.info("emulator on %s", emulator.path)
             port = emulator.path if emulator is not None else args.port
-            executor = Executor(robot, port, ExecutorOptions(rate_hz=args.rate))
+            options = ExecutorOptions(
+                rate_hz=args.rate, bus=BusOptions(latency_timer_ms=args.latency_ms)
+            )
+            executor = Executor(robot, port, options)
             state = executor.start()
             if state.status is not Status.IDLE:
                 reason = state.fault.message if state.fault else state.status.value

@@ -361,18 +361,32 @@ class PtyEmulator(EmulatorControl):
         if self._parser.pending and now - self._last_rx_s > PARTIAL_PACKET_TIMEOUT_S:
             self._parser.clear()
         self._last_rx_s = now
-        for packet in self._parser.feed(data):
+        packets = self._parser.feed(data)
+        for index, packet in enumerate(packets):
             # the packet has fully arrived once its bytes have crossed the wire
             end_rx = max(now, self._wire_free_s) + packet.size * self._byte_s
             with self._lock:
                 replies = self.model.handle(packet, end_rx if self.config.wire_time else now)
             t = end_rx
-            for reply, delay_s in replies:
+            for k, (reply, delay_s) in enumerate(replies):
                 t += delay_s + len(reply) * self._byte_s
                 if self.config.wire_time:
                     _sleep_until(t + self.config.adapter_latency_s, self._clock)
+                if index < len(packets) - 1 or self._parser.pending or self._host_talking():
+                    # the host did not wait for this reply (it timed out and
+                    # sent more): on a half-duplex bus the two collide
+                    with self._lock:
+                        self.model.collided(replies[k:])
+                    break
                 self._write(reply)
             self._wire_free_s = t
+
+    def _host_talking(self) -> bool:
+        """Bytes from the host are waiting (it has moved on)."""
+        if self._master is None:
+            return False
+        ready, _, _ = select.select([self._master], [], [], 0)
+        return bool(ready)
 
     def _write(self, data: bytes) -> None:
         if self._master is None:

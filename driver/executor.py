@@ -65,7 +65,9 @@ class ExecutorOptions:
         validation: Tolerances of the trajectory checks.
         bus: Bus settings.
         max_comm_failures: Consecutive failed bulk reads that make a fault
-            (one late reply on a loaded machine is not one).
+            (one late reply on a loaded machine is not one)...
+        comm_timeout_s: ...once no bulk read has succeeded for this long [s]
+            either (a stalled process misses several cycles' replies at once).
         retry_period_s: Time between attempts to get the bus back [s].
         speed_factor: Moving speed sent with each goal, as a multiple of
             the commanded joint speed (caps how fast a servo may chase).
@@ -80,6 +82,7 @@ class ExecutorOptions:
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     bus: BusOptions = field(default_factory=BusOptions)
     max_comm_failures: int = 3
+    comm_timeout_s: float = 0.1
     retry_period_s: float = 0.25
     speed_factor: float = 1.5
     speed_floor_rad_s: float = 0.2
@@ -171,6 +174,7 @@ class Executor:
         self._fault: Fault | None = None
         self._last_fault: Fault | None = None
         self._failures = 0
+        self._last_read_s = 0.0
         self._cycle = 0
         self._command_cycles = 0
         self._overruns = 0
@@ -204,6 +208,8 @@ class Executor:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+            if not self._thread.is_alive():
+                self._tracker.release()
             self._thread = None
 
     def __enter__(self) -> Executor:
@@ -339,6 +345,7 @@ class Executor:
             log.debug("bus not back: %s", error)
             return
         self._readout = readout
+        self._last_read_s = readout.t_s
         self._tracker.reset(bus.joint_positions(readout))
         self._gripper_tick = readout.by_id(self.robot.gripper.servo_id).position_tick
         self._gripper_tick = min(
@@ -362,13 +369,16 @@ class Executor:
         except CommError as error:
             self._comm_errors += 1
             self._failures += 1
+            silent_s = time.monotonic() - self._last_read_s
             if (
                 self._failures >= self.options.max_comm_failures
+                and silent_s >= self.options.comm_timeout_s
                 and self._mode is not _Mode.FAULT_BRAKING
             ):
                 self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=True)
         else:
             self._failures = 0
+            self._last_read_s = readout.t_s
             self._readout = readout
             bad = [r for r in readout.servos if r.error_bits]
             if bad and self._mode is not _Mode.FAULT_BRAKING:

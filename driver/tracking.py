@@ -66,6 +66,15 @@ class Tracker:
         self.qd = np.zeros(self.dof)
         self.qdd = np.zeros(self.dof)
 
+    def release(self) -> None:
+        """Drop the Ruckig objects (the tracker is unusable afterwards).
+
+        Ruckig's nanobind binding reports instances still alive at interpreter
+        exit as leaks on stderr; whoever still holds a closed executor then
+        holds no Ruckig object.
+        """
+        self._otg = self._inp = self._out = None  # type: ignore[assignment]
+
     def reset(self, q_rad: np.ndarray) -> None:
         """At rest at ``q_rad`` [rad] (after setup or recovery)."""
         self.q = np.array(q_rad, dtype=float)

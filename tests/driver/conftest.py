@@ -10,21 +10,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from driver.bus import Bus
+from driver.cli import home_positions
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
 from planner.model import Robot
-
-
-def home_positions(robot: Robot, q: np.ndarray | None = None) -> dict[int, int]:
-    """Servo ID -> tick for a joint configuration (home by default), gripper open."""
-    ticks = robot.to_ticks(robot.q_home if q is None else q)
-    positions = {j.servo_id: int(t) for j, t in zip(robot.joints, ticks, strict=True)}
-    positions[robot.gripper.servo_id] = robot.gripper.open_tick
-    return positions
+from tests.driver.settings import TEST_BUS
 
 
 @pytest.fixture
@@ -41,7 +34,7 @@ def emulator(robot: Robot, tmp_path: Path) -> Iterator[EmulatorProcess]:
 @pytest.fixture
 def bus(robot: Robot, emulator: EmulatorProcess) -> Iterator[Bus]:
     """A bus on the emulator, opened and set up (torque on)."""
-    bus = Bus(robot, emulator.path)
+    bus = Bus(robot, emulator.path, TEST_BUS)
     bus.open()
     bus.setup()
     try:

@@ -23,6 +23,7 @@ from driver.exceptions import (
 )
 from driver.sdk import Protocol1BulkRead, set_latency_timer
 from planner.model import Robot
+from tests.driver.settings import TEST_BUS, TEST_LATENCY_MS
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -50,7 +51,7 @@ def test_stock_group_bulk_read_raises_type_error_before_sending(emulator: Emulat
 
 
 def test_workaround_reads_every_servo_and_keeps_error_bytes(emulator: EmulatorProcess) -> None:
-    set_latency_timer(4)
+    set_latency_timer(TEST_LATENCY_MS)
     port = _sdk_port(emulator.path)
     try:
         emulator.set_overload(4)
@@ -106,7 +107,7 @@ def test_lower_latency_timer_shortens_a_missing_reply(
 def test_setup_pings_configures_and_enables_torque(robot: Robot, emulator: EmulatorProcess) -> None:
     before = [emulator.registers(i) for i in range(1, 7)]
     assert {r["return_delay_time"] for r in before} == {250}
-    bus = Bus(robot, emulator.path)
+    bus = Bus(robot, emulator.path, TEST_BUS)
     bus.open()
     try:
         readout = bus.setup()
@@ -123,17 +124,20 @@ def test_setup_pings_configures_and_enables_torque(robot: Robot, emulator: Emula
         q = bus.joint_positions(readout)
         assert np.max(np.abs(q - robot.q_home)) < robot.rad_per_tick
         assert emulator.counts()["ping"] == 6
-        # EEPROM written only where it differed: a second setup writes less
-        writes = emulator.counts()["write"]
+        # EEPROM written only where it differed: a second setup writes only
+        # moving speed, goal and torque (18, plus any retry of a late reply)
+        first = emulator.counts()["write"]
         bus.setup()
-        assert emulator.counts()["write"] - writes == 6 * 2 + 6  # speed, goal, torque
+        second = emulator.counts()["write"] - first
+        assert first >= 6 + 11 + 18  # return delay, angle limits (one was right), RAM
+        assert 18 <= second < first - 6
     finally:
         bus.close()
 
 
 def test_setup_refuses_another_model(robot: Robot, emulator: EmulatorProcess) -> None:
     emulator.poke(4, "model_number", 12)  # an AX-12
-    bus = Bus(robot, emulator.path)
+    bus = Bus(robot, emulator.path, TEST_BUS)
     bus.open()
     try:
         with pytest.raises(ModelMismatch) as caught:
@@ -150,7 +154,7 @@ def test_setup_refuses_another_model(robot: Robot, emulator: EmulatorProcess) ->
 
 def test_setup_names_a_missing_servo(robot: Robot, emulator: EmulatorProcess) -> None:
     emulator.set_silent(5)
-    bus = Bus(robot, emulator.path)
+    bus = Bus(robot, emulator.path, TEST_BUS)
     bus.open()
     try:
         with pytest.raises(CommError) as caught:

@@ -19,10 +19,12 @@ from driver.cli import main_driver
 from driver.moves import chain
 from driver.sdk import set_latency_timer
 from planner.model import Robot
+from tests.driver.settings import TEST_LATENCY_MS
 
 pytestmark = pytest.mark.timeout(40)
 
 ROOT = Path(__file__).resolve().parents[2]
+LATENCY = ["--latency-ms", str(TEST_LATENCY_MS)]
 
 
 def _write(path: Path, data: object) -> str:
@@ -38,17 +40,24 @@ def trajectory_file(robot: Robot, tmp_path: Path) -> str:
 
 
 def test_run_a_trajectory_file_on_the_emulator(trajectory_file: str, capsys) -> None:
-    assert main_driver(["--sim", "--run", trajectory_file]) == 0
+    assert main_driver(["--sim", *LATENCY, "--run", trajectory_file]) == 0
     out, err = capsys.readouterr()
     assert "trajectory 1 done" in out and "final gap 0 ticks" in out
     assert err == ""
+
+
+def test_the_armplan_command_dispatches_here(trajectory_file: str, capsys) -> None:
+    from planner.cli import main
+
+    assert main(["driver", "--sim", *LATENCY, "--run", trajectory_file]) == 0
+    assert "trajectory 1 done" in capsys.readouterr().out
 
 
 def test_a_planner_reply_holding_the_trajectory_is_accepted(
     trajectory_file: str, tmp_path: Path, capsys
 ) -> None:
     reply = {"version": 1, "trajectory": json.loads(Path(trajectory_file).read_text())}
-    assert main_driver(["--sim", "--run", _write(tmp_path / "reply.json", reply)]) == 0
+    assert main_driver(["--sim", *LATENCY, "--run", _write(tmp_path / "reply.json", reply)]) == 0
     assert "done" in capsys.readouterr().out
 
 
@@ -83,7 +92,10 @@ def test_a_missing_port_fails_with_status_1(trajectory_file: str, capsys) -> Non
 def test_a_rejected_trajectory_names_the_problem(robot: Robot, tmp_path: Path, capsys) -> None:
     start = robot.q_home + np.array([0, 0, 0.3, 0, 0])  # not where the arm is
     trajectory = chain(robot, [start, robot.q_home])
-    assert main_driver(["--sim", "--run", _write(tmp_path / "t.json", trajectory.to_json())]) == 2
+    assert (
+        main_driver(["--sim", *LATENCY, "--run", _write(tmp_path / "t.json", trajectory.to_json())])
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("armplan driver: error: elbow starts at") and err.count("\n") == 1
 
@@ -117,7 +129,7 @@ def test_emulator_process_prints_its_pty_and_stops_on_sigterm(tmp_path: Path) ->
     try:
         path = process.stdout.readline().strip()
         assert path == str(link) and os.path.realpath(link).startswith("/dev/pts/")
-        set_latency_timer(4)
+        set_latency_timer(TEST_LATENCY_MS)
         port = dynamixel_sdk.PortHandler(path)
         assert port.openPort()
         assert dynamixel_sdk.PacketHandler(1.0).ping(port, 6) == (29, 0, 0)

@@ -18,6 +18,7 @@ from driver.emulator import EmulatorConfig, PtyEmulator
 from driver.emulator_process import EmulatorProcess
 from driver.protocol1 import BROADCAST_ID, ErrorBit, Instruction, PacketParser, encode_instruction
 from driver.sdk import set_latency_timer
+from tests.driver.settings import TEST_LATENCY_MS
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -31,7 +32,7 @@ def _without_clock(registers: dict[str, int]) -> dict[str, int]:
 
 @pytest.fixture
 def sdk_port(emulator: EmulatorProcess):
-    set_latency_timer(4)
+    set_latency_timer(TEST_LATENCY_MS)
     port = sdk.PortHandler(emulator.path)
     assert port.openPort()
     port.ser.timeout = 0.001  # as the Bus does: wait in select(), do not spin

@@ -33,6 +33,7 @@ from driver.state import Status
 from driver.validation import validate_trajectory
 from planner.model import Robot
 from planner.trajectory import Trajectory
+from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
 
 pytestmark = pytest.mark.timeout(40)
 
@@ -46,7 +47,8 @@ GOAL_OFFSET = np.array([0.9, -0.5, 0.6, 0.4, -1.2])
 
 @pytest.fixture
 def executor(robot: Robot, emulator: EmulatorProcess):
-    executor = Executor(robot, emulator.path, ExecutorOptions(record=True))
+    options = ExecutorOptions(record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S)
+    executor = Executor(robot, emulator.path, options)
     try:
         state = executor.start()
         assert state.status is Status.IDLE, state.fault
@@ -221,13 +223,14 @@ def test_gripper_closes_while_the_arm_holds_still(
     middle = robot.q_home + np.array([0.3, 0, 0, 0, 0])
     trajectory = chain(robot, [robot.q_home, middle, robot.q_home], gripper={1: "close"})
     accepted = executor.execute(trajectory)
-    assert accepted.expected_s == pytest.approx(accepted.duration_s + 0.6)
+    hold = round(robot.gripper.actuation_time_s / 0.01)  # cycles at 100 Hz
+    assert accepted.expected_s == pytest.approx(accepted.duration_s + hold * 0.01)
     executor.wait_idle(accepted.expected_s + 5.0)
     rows = [r for r in executor.command_log() if r.trajectory_id == accepted.trajectory_id]
     holding = [r for r in rows if r.gripper_tick == robot.gripper.closed_tick]
     event_t = trajectory.gripper[0].t_s
     still = [r for r in holding if r.t_traj_s == pytest.approx(event_t)]
-    assert len(still) == 60  # 0.6 s at 100 Hz
+    assert len(still) == hold
     spread = np.ptp(np.array([r.goal_ticks for r in still]), axis=0)
     assert np.max(spread) <= 1  # the joints hold still meanwhile
     gripper_ticks = [r.present_ticks[5] for r in still]

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from driver.bus_model import BusModel
 from driver.control_table import MX28, TABLE_SIZE, decode_signed_magnitude, factory_table
 from driver.protocol1 import (
     ErrorBit,
@@ -16,6 +17,8 @@ from driver.protocol1 import (
     encode_status,
     error_names,
 )
+
+pytestmark = pytest.mark.timeout(30)
 
 
 def test_ping_packet_matches_the_e_manual() -> None:
@@ -102,3 +105,21 @@ def test_factory_table_holds_the_e_manual_defaults() -> None:
 )
 def test_speed_and_load_direction_bit(raw: int, value: int) -> None:
     assert decode_signed_magnitude(raw) == value
+
+
+def test_reset_restores_the_factory_table_id_and_baud_included() -> None:
+    model = BusModel({3: 1000}, now_s=0.0)
+    (packet,) = PacketParser().feed(encode_instruction(3, Instruction.WRITE, bytes([5, 0])))
+    model.handle(packet, 0.01)
+    assert model.servo(3).value(MX28.return_delay_time) == 0
+    (packet,) = PacketParser().feed(encode_instruction(3, Instruction.RESET))
+    (reply,) = model.handle(packet, 0.02)
+    assert reply[0][2] == 3  # answered under its old ID
+    servo = model.servos[0]
+    assert (servo.servo_id, servo.value(MX28.baud_rate), servo.value(MX28.return_delay_time)) == (
+        1,
+        34,
+        250,
+    )
+    assert servo.value(MX28.present_position) == 1000
+    assert model.counts()["reset"] == 1

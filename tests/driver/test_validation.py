@@ -26,6 +26,8 @@ from driver.validation import ValidationOptions, validate_trajectory
 from planner.model import Robot
 from planner.trajectory import GripperEvent, Trajectory
 
+pytestmark = pytest.mark.timeout(60)
+
 
 def _move(robot: Robot, dq: list[float]) -> Trajectory:
     return point_to_point(robot, robot.q_home, robot.q_home + np.array(dq))
@@ -82,7 +84,8 @@ def _rejections(robot: Robot) -> list[tuple[str, Trajectory, type[TrajectoryReje
     jump = base.q.copy()
     jump[30:, 4] += 0.2
     steps = base.qdd.copy()
-    steps[40:, 0] += 2.0  # an acceleration step: infinite jerk
+    # an acceleration step: 3 x the jerk limit over one 10 ms sample, beyond its 50 % slack
+    steps[40:, 0] += 3.0 * robot.jerk[0] * (base.t[41] - base.t[40])
     moving_end = base.qd.copy()
     moving_end[-1, 3] = 0.5
     return [
@@ -178,12 +181,12 @@ def test_every_rejection_is_typed_and_names_the_culprit(robot: Robot, case: int)
 def test_acceleration_over_the_limit_is_rejected(robot: Robot) -> None:
     base = _move(robot, [0.6, 0, 0, 0, 0])
     qdd = base.qdd.copy()
-    qdd[25, 0] = 6.5  # limit 6, tolerance 2 %
+    qdd[25, 0] = robot.acceleration[0] * 1.05  # tolerance 2 %
     options = ValidationOptions(jerk_tolerance=None)
     with pytest.raises(KinematicLimitExceeded) as caught:
         validate_trajectory(robot, _with(base, qdd=qdd), robot.q_home, options)
     assert (caught.value.quantity, caught.value.sample) == ("acceleration", 25)
-    assert caught.value.limit == pytest.approx(6.12)
+    assert caught.value.limit == pytest.approx(robot.acceleration[0] * 1.02)
 
 
 def test_start_tolerance_is_per_joint(robot: Robot) -> None:
