@@ -93,7 +93,7 @@ class EmulatorControl:
         """Packets seen by instruction (``ping``, ``read``, ``write``,
         ``reg_write``, ``action``, ``reset``, ``sync_write``, ``bulk_read``,
         ``unknown``, ``bad_checksum``) and totals (``packets``, ``replies``,
-        ``bytes_in``, ``bytes_out``)."""
+        ``collisions``, ``bytes_in``, ``bytes_out``)."""
         return dict(self._call("counts"))
 
     def reset_counts(self) -> None:
