@@ -224,13 +224,16 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import signal
     import threading
 
-    from transport.config import DEFAULT_PLANNER_ENDPOINT, open_session
+    from transport.config import DEFAULT_DRIVER_ENDPOINT, DEFAULT_PLANNER_ENDPOINT, open_session
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
 
     if not args.verbose:  # a service logs its events (driver gone, failures)
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    session = open_session(_session_settings(args, [DEFAULT_PLANNER_ENDPOINT], []))
+        logging.getLogger("toppra").setLevel(logging.WARNING)
+    session = open_session(
+        _session_settings(args, [DEFAULT_PLANNER_ENDPOINT], [DEFAULT_DRIVER_ENDPOINT])
+    )
     service = PlannerService(
         scene, session, Keys.for_robot(scene.robot.name, args.prefix),
         ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),

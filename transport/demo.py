@@ -84,9 +84,8 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     driver_ep = f"tcp/127.0.0.1:{_free_port()}"
     keys = Keys.for_robot("mx28_arm")
     processes = [
-        # An 8 ms reply timeout: the emulator shares the cores with the planner.
-        _spawn("driver", ["driver", "--sim", "--latency-ms", "8", "--listen", driver_ep,
-                          "--connect", planner_ep], out),
+        # The SDK's default 16 ms reply timeout: the emulator shares the cores.
+        _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--listen", driver_ep], out),
         _spawn("planner", ["serve", "--listen", planner_ep, "--connect", driver_ep], out),
     ]
     session = open_session(SessionSettings(connect=[planner_ep, driver_ep]))

@@ -115,9 +115,9 @@ def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None)
 def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> Stack:
     stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir)
     configs = zenoh_configs or {}
-    # 8 ms reply timeout: the emulator shares two cores with everything else here.
-    driver_args = ["driver", "--sim", "--latency-ms", "8", "--listen", stack.driver_ep,
-                   "--connect", stack.planner_ep]
+    # The SDK's default 16 ms reply timeout: the emulator shares two cores here.
+    # The driver only listens; the planner connects to it (see deploy/zenoh).
+    driver_args = ["driver", "--sim", "--latency-ms", "16", "--listen", stack.driver_ep]
     planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep]
     if "driver" in configs:
         driver_args += ["--zenoh-config", configs["driver"]]
@@ -147,3 +147,15 @@ def copy_deploy_configs(workdir: Path) -> dict[str, Path]:
     for name in ("driver.json5", "planner.json5", "client.json5", "credentials.txt"):
         shutil.copy(source / name, workdir / name)
     return {"driver": workdir / "driver.json5", "planner": workdir / "planner.json5"}
+
+
+def wait_driver_idle(session: zenoh.Session, timeout_s: float = 60.0) -> dict:
+    """The driver's state once it reports idle (a bus fault recovers by itself)."""
+    box: list[dict] = []
+    subscriber = session.declare_subscriber(
+        f"{PREFIX}/state", lambda s: box.append(json.loads(s.payload.to_bytes())))
+    try:
+        return wait_for(lambda: box and box[-1]["status"] == "idle" and box[-1], timeout_s,
+                        "the driver to be idle")
+    finally:
+        subscriber.undeclare()

@@ -7,7 +7,15 @@ import threading
 
 import pytest
 
-from tests.e2e.conftest import PREFIX, alive, client_session, query, start_stack, wait_for
+from tests.e2e.conftest import (
+    PREFIX,
+    alive,
+    client_session,
+    query,
+    start_stack,
+    wait_driver_idle,
+    wait_for,
+)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -36,6 +44,7 @@ def _wait_finished(session, trajectory_id: int, timeout_s: float) -> dict:
 
 def test_pick_and_place_runs_and_the_servos_end_where_the_plan_ends(stack):
     client = stack.client
+    wait_driver_idle(client)
     replies = query(client, f"{PREFIX}/plan", {"version": 1, "from": "home", "pick": [2, 2],
                                                 "place": [9, 9], "execute": True, "id": "e2e"})
     assert [kind for kind, _ in replies] == ["ok"], replies
@@ -116,6 +125,7 @@ def test_killing_the_planner_during_execution_lets_the_driver_finish(tmp_path):
     try:
         wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
                  90.0, "liveliness", stack)
+        wait_driver_idle(client)
         replies = query(client, f"{PREFIX}/plan", {"version": 1, "to_cell": [1, 1],
                                                     "execute": True})
         execution = replies[0][1]["execution"]
