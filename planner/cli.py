@@ -123,10 +123,37 @@ def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
 
 
 def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
+    if args.ik_only:
+        if args.pairs or args.scenes or args.workers is not None or args.scheduler:
+            raise InvalidInput(
+                "map", "--ik-only takes no --pairs, --scenes, --workers or --scheduler"
+            )
+        return _map_ik_only(args, scene)
+    from planner import batch, batch_plots
+
+    options: dict[str, Any] = {"workers": args.workers, "scheduler": args.scheduler}
+    if args.scenes:
+        payload = batch.sweep(args.scenes, pairs=args.pairs, **options)
+        if args.png:
+            batch_plots.plot_sweep(payload, [load_scene(s) for s in args.scenes], args.png)
+    elif args.pairs:
+        payload = batch.plan_pairs(scene, **options)
+        if args.png:
+            batch_plots.plot_pairs(payload, args.png)
+    else:
+        payload = batch.plan_map(scene, **options)
+        if args.png:
+            batch_plots.plot_map(payload, scene, args.png)
+    if args.json:
+        _write_json(args.json, payload)
+    if args.json != "-":
+        print(batch.summary_line(payload))
+    return 0
+
+
+def _map_ik_only(args: argparse.Namespace, scene: Scene) -> int:
     from planner.workspace import ik_map, ik_map_to_json
 
-    if not args.ik_only:
-        raise InvalidInput("map", "full-plan maps are not built yet: use --ik-only")
     cells = ik_map(scene)
     payload = ik_map_to_json(scene, cells)
     if args.json:
@@ -135,7 +162,7 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
         from planner.plots import plot_ik_map
 
         plot_ik_map(scene, cells, args.png)
-    if not args.json or args.json != "-":
+    if args.json != "-":
         counts = {
             s: sum(c.status.value == s for c in cells) for s in ("green", "yellow", "red")
         }
@@ -302,9 +329,17 @@ def _parser() -> _Parser:
     p.add_argument("--cell", default=None, help="I,J: the cell's grasp point")
     p.set_defaults(run=_cmd_ik)
 
-    p = command("map", "workspace map of every cell")
+    p = command("map", "workspace map of every cell, from full plans (or IK only)")
     p.add_argument("--ik-only", action="store_true", help="IK reachability only")
-    p.add_argument("--png", default=None, help="write the map as a PNG")
+    p.add_argument("--png", default=None, help="write the map (or matrix) as a PNG")
+    p.add_argument("--pairs", action="store_true",
+                   help="pick every totem, place it in every free cell: a matrix")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local processes (default: every core; 1: in-process)")
+    p.add_argument("--scheduler", default=None,
+                   help="tcp://HOST:PORT: run on this Dask scheduler instead")
+    p.add_argument("--scenes", nargs="+", default=None, metavar="TOML",
+                   help="a sweep: several scene files, results keyed by scene name")
     p.set_defaults(run=_cmd_map)
 
     p = command("plan", "plan a collision-free, time-optimal motion")

@@ -1,0 +1,113 @@
+"""Benchmark: planner service latency under load, over loopback Zenoh.
+
+Not a test: ``python bench/bench_service.py [--clients 8] [--queries 50]``.
+Starts ``armplan serve`` as its own process, waits for it, then runs N
+concurrent plain Zenoh clients each sending M plan queries (home -> a cell
+from a fixed list), and reports p50 / p99 latency, busy replies, and
+lost or duplicated replies. ``--kind ik`` measures the IK queryable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+PREFIX = "armplan/mx28_arm"
+CELLS = [[9, 9], [1, 1], [9, 1], [1, 9], [5, 9], [9, 5], [1, 5], [5, 1]]
+
+
+def _session(endpoint: str) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(config)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--clients", type=int, default=8)
+    parser.add_argument("--queries", type=int, default=50)
+    parser.add_argument("--kind", choices=["plan", "ik"], default="plan")
+    parser.add_argument("--port", type=int, default=17747)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    endpoint = f"tcp/127.0.0.1:{args.port}"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "serve", "--listen", endpoint,
+         "--connect", "tcp/127.0.0.1:1"],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    try:
+        probe = _session(endpoint)
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if any(r.ok for r in probe.liveliness().get(f"{PREFIX}/alive/planner", timeout=1)):
+                break
+            time.sleep(0.2)
+        probe.close()
+        latencies: list[float] = []
+        outcome = {"ok": 0, "busy": 0, "error": 0, "lost": 0, "duplicated": 0}
+        lock = threading.Lock()
+
+        def client(index: int) -> None:
+            session = _session(endpoint)
+            for n in range(args.queries):
+                cell = CELLS[(index + n) % len(CELLS)]
+                body = ({"version": 1, "to_cell": cell, "id": f"{index}-{n}"}
+                        if args.kind == "plan" else {"version": 1, "cell": cell})
+                started = time.perf_counter()
+                replies = list(session.get(f"{PREFIX}/{args.kind}", payload=json.dumps(body),
+                                           timeout=60))
+                elapsed = time.perf_counter() - started
+                with lock:
+                    latencies.append(elapsed)
+                    if not replies:
+                        outcome["lost"] += 1
+                    elif len(replies) > 1:
+                        outcome["duplicated"] += 1
+                    elif replies[0].ok is not None:
+                        outcome["ok"] += 1
+                    else:
+                        code = json.loads(replies[0].err.payload.to_bytes())["error"]["code"]
+                        outcome["busy" if code == "busy" else "error"] += 1
+            session.close()
+
+        started = time.perf_counter()
+        threads = [threading.Thread(target=client, args=(i,)) for i in range(args.clients)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        wall = time.perf_counter() - started
+    finally:
+        server.send_signal(signal.SIGINT)
+        server.wait(20)
+    ms = np.array(latencies) * 1e3
+    report = {
+        "kind": args.kind, "clients": args.clients, "queries_per_client": args.queries,
+        "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()), "throughput_per_s": len(ms) / wall, **outcome,
+    }
+    print(f"{args.clients} clients x {args.queries} {args.kind} queries: "
+          f"p50 {report['p50_ms']:.0f} ms, p99 {report['p99_ms']:.0f} ms, "
+          f"{report['throughput_per_s']:.1f}/s; ok {outcome['ok']}, busy {outcome['busy']}, "
+          f"errors {outcome['error']}, lost {outcome['lost']}, duplicated {outcome['duplicated']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
