@@ -74,6 +74,9 @@ class PlannerOptions:
     """IK points along a straight vertical approach or retreat."""
     margin_step_m: float = 0.003
     """Extra margin added to a pair, beyond its deficit, on each re-solve."""
+    model_margin_m: float | None = None
+    """The sphere model's starting margin [m]; None: the scene's clearance.
+    (A smaller one makes FCL's re-solve loop do the work: tests use it.)"""
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,7 @@ class _Part:
     world: WorldState
     allowed: frozenset[tuple[str, str]]
     gripper_after: str | None = None
+    rounds: int = 0  # re-solves after an FCL contact
 
 
 @dataclass(frozen=True)
@@ -332,7 +336,9 @@ class Planner:
         ).reshape(len(totems), 4)
         bodies = self.optimizer.bodies(shape)
         objects = ["table"] + [_totem_name(t, world) for t in totems]
-        margins = np.full((len(bodies), len(objects)), self.scene.clearance_m)
+        start_margin = (self.scene.clearance_m if opts.model_margin_m is None
+                        else opts.model_margin_m)
+        margins = np.full((len(bodies), len(objects)), start_margin)
         if q_goal is not None:
             goal_configs = [q_goal]
             goal_vector = q_goal
@@ -376,7 +382,7 @@ class Planner:
         feasible = [c for c in candidates if math.isfinite(c[0])]
         if feasible:
             best = min(feasible, key=lambda c: c[0])
-            return _Part(name, best[1], world, frozenset())
+            return _Part(name, best[1], world, frozenset(), rounds=best[2])
         contacts = [c for c in candidates if not math.isfinite(c[0])]
         if contacts:
             contact = contacts[0][1]
@@ -416,7 +422,7 @@ class Planner:
         return PlanResult(
             trajectory=trajectory,
             branches=[part.path.waypoints[-1].tolist() for part in parts],
-            rounds=0,
+            rounds=sum(part.rounds for part in parts),
             timing_ms=dict(clock.ms),
             min_clearance_m=minimum,
             limits={"position": limits.position, "velocity": limits.velocity,

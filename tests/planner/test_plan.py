@@ -20,7 +20,7 @@ from planner.exceptions import (
 )
 from planner.ik import solve_ik
 from planner.kinematics import fk
-from planner.plan import Planner
+from planner.plan import Planner, PlannerOptions
 from planner.scene import load_scene
 from planner.workspace import Reach
 
@@ -95,6 +95,25 @@ def test_regression_scene_quintic_hits_planner_does_not():
     assert check.collision_free, check.first_contact
     assert check.min_clearance.distance_m >= scene.clearance_m
     assert np.allclose(result.trajectory.q[-1], q_to, atol=1e-7)
+
+
+def test_fcl_contact_the_model_missed_is_resolved_by_a_re_solve():
+    # The sphere model starts with no margin at all: its optimum grazes the
+    # totem in the way, FCL finds the pair under the clearance, and the
+    # re-solve raises that pair's margin until FCL is satisfied.
+    scene = load_scene(DATA / "totem_in_the_way.toml")
+    planner = Planner(scene, PlannerOptions(model_margin_m=0.0))
+    robot = scene.robot
+    q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
+    q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
+    result = planner.plan_to_joints(q_from, q_to)
+    assert result.rounds >= 1
+    world = WorldState(scene.totems, None, None)
+    check = planner.checker.check_path(_resampled(result.trajectory, 200.0), world)
+    assert check.collision_free, check.first_contact
+    assert check.min_clearance.distance_m >= scene.clearance_m
+    # With the scene's margin from the start, no re-solve is needed.
+    assert Planner(scene).plan_to_joints(q_from, q_to).rounds == 0
 
 
 @pytest.mark.parametrize(("scene_file", "pick", "place"),
