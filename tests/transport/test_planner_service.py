@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.kinematics import fk
-from tests.transport.conftest import ask
+from tests.zenoh_client import query as ask
 from transport.keys import Keys
 from transport.messages import MAX_REQUEST_BYTES
 from transport.planner_service import PlannerService, ServiceOptions
