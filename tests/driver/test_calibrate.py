@@ -1,0 +1,211 @@
+"""``armplan calibrate`` on the emulator: offsets changed on purpose are
+recovered, a flipped sign is caught, nothing is saved without a yes, and the
+file is rewritten value by value (comments kept).
+
+The emulator plays the arm: it starts with its horns where the reference
+pose puts them under the *true* calibration; the test plays the person at
+the arm, who answers the sign questions from what the horn really did.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from driver.calibrate import (
+    CalibrationError,
+    Question,
+    QuestionKind,
+    main,
+    rewrite_robot_text,
+)
+from driver.emulator import EmulatorConfig
+from driver.emulator_process import EmulatorProcess
+from planner.model import Robot, load_robot
+from scenes import DEFAULT_ROBOT
+from tests.driver.settings import TEST_LATENCY_MS
+
+pytestmark = pytest.mark.timeout(60)
+
+OFFSET_CHANGE = (37, -52, 18, -9, 73)
+"""How far the 'real' arm's zeros are from the file's [tick]."""
+
+
+def _true_positions(robot: Robot, offsets: Sequence[int], signs: Sequence[int]) -> dict[int, int]:
+    """Servo ID -> tick of the arm held at home under the given calibration."""
+    positions = {
+        j.servo_id: round(o + s * q / robot.rad_per_tick)
+        for j, o, s, q in zip(robot.joints, offsets, signs, robot.q_home, strict=True)
+    }
+    positions[robot.gripper.servo_id] = robot.gripper.open_tick
+    return positions
+
+
+class Observer:
+    """The person at the arm: answers a sign question by looking at the joint
+    (the emulated horn's motion, seen through the true sign)."""
+
+    def __init__(self, robot: Robot, emulator: EmulatorProcess, true_signs: Sequence[int]):
+        self.robot, self.emulator, self.true_signs = robot, emulator, true_signs
+        self.start: dict[int, int] = {}
+        self.asked: list[QuestionKind] = []
+
+    def __call__(self, question: Question) -> str | None:
+        self.asked.append(question.kind)
+        if question.kind is QuestionKind.READY:
+            for joint in self.robot.joints:
+                tick = self.emulator.registers(joint.servo_id)["present_position"]
+                self.start[joint.servo_id] = tick
+            return ""
+        if question.kind is QuestionKind.SIGN:
+            assert question.joint is not None
+            joint = self.robot.joints[question.joint]
+            moved = (
+                self.emulator.registers(joint.servo_id)["present_position"]
+                - self.start[joint.servo_id]
+            )
+            dq_seen = self.true_signs[question.joint] * moved
+            # the question states the move's sign in degrees: "moved +5.7 deg"
+            stated_positive = " moved +" in question.text
+            return "y" if (dq_seen > 0) == stated_positive else "n"
+        return None  # the save question: the tests pass --yes or expect no save
+
+
+@pytest.fixture
+def make_arm(tmp_path: Path) -> Iterator:
+    started: list[EmulatorProcess] = []
+
+    def make(positions: dict[int, int]) -> EmulatorProcess:
+        process = EmulatorProcess(EmulatorConfig(positions=positions, link=str(tmp_path / "tty")))
+        started.append(process)
+        return process
+
+    yield make
+    for process in started:
+        process.stop()
+
+
+def _argv(port: str, out: Path, *extra: str) -> list[str]:
+    return [
+        "--port",
+        port,
+        "--robot",
+        str(DEFAULT_ROBOT),
+        "--out",
+        str(out),
+        "--latency-ms",
+        str(TEST_LATENCY_MS),
+        *extra,
+    ]
+
+
+def test_round_trip_recovers_changed_offsets(robot: Robot, make_arm, tmp_path: Path) -> None:
+    signs = [j.tick_sign for j in robot.joints]
+    true_offsets = [j.tick_offset + d for j, d in zip(robot.joints, OFFSET_CHANGE, strict=True)]
+    emulator = make_arm(_true_positions(robot, true_offsets, signs))
+    observer = Observer(robot, emulator, signs)
+    out = tmp_path / "calibrated.toml"
+
+    assert main(_argv(emulator.path, out, "--yes"), ask=observer) == 0
+
+    calibrated = load_robot(out)
+    got = [j.tick_offset for j in calibrated.joints]
+    assert np.max(np.abs(np.subtract(got, true_offsets))) <= 1, (got, true_offsets)
+    assert [j.tick_sign for j in calibrated.joints] == signs
+    assert observer.asked.count(QuestionKind.SIGN) == robot.dof
+    # the arm is back where it was held, every torque off
+    for joint in robot.joints:
+        registers = emulator.registers(joint.servo_id)
+        assert registers["torque_enable"] == 0
+        assert abs(registers["present_position"] - observer.start[joint.servo_id]) <= 1
+    # only the five tick_offset lines changed; comments and the rest are kept
+    old = Path(DEFAULT_ROBOT).read_text().splitlines()
+    new = out.read_text().splitlines()
+    changed = [(a, b) for a, b in zip(old, new, strict=True) if a != b]
+    assert len(changed) == robot.dof
+    assert all(
+        a.startswith("tick_offset = ") and b.startswith("tick_offset = ") for a, b in changed
+    )
+    # with the new file the held pose reads as home again
+    ticks = [observer.start[j.servo_id] for j in robot.joints]
+    assert np.max(np.abs(calibrated.from_ticks(np.array(ticks)) - robot.q_home)) < 2e-3
+
+
+def test_sign_check_catches_a_flipped_sign(robot: Robot, make_arm, tmp_path: Path) -> None:
+    # the elbow servo is mounted the other way round than the file says
+    elbow = robot.joint_names.index("elbow")
+    file_signs = [j.tick_sign for j in robot.joints]
+    true_signs = list(file_signs)
+    true_signs[elbow] = -true_signs[elbow]
+    true_offsets = [j.tick_offset + d for j, d in zip(robot.joints, OFFSET_CHANGE, strict=True)]
+    emulator = make_arm(_true_positions(robot, true_offsets, true_signs))
+    out = tmp_path / "calibrated.toml"
+
+    status = main(_argv(emulator.path, out, "--yes"), ask=Observer(robot, emulator, true_signs))
+
+    assert status == 0
+    calibrated = load_robot(out)
+    assert [j.tick_sign for j in calibrated.joints] == true_signs
+    got = [j.tick_offset for j in calibrated.joints]
+    assert np.max(np.abs(np.subtract(got, true_offsets))) <= 1, (got, true_offsets)
+
+
+def test_no_answer_shows_the_diff_and_saves_nothing(
+    robot: Robot, make_arm, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    signs = [j.tick_sign for j in robot.joints]
+    true_offsets = [j.tick_offset + d for j, d in zip(robot.joints, OFFSET_CHANGE, strict=True)]
+    emulator = make_arm(_true_positions(robot, true_offsets, signs))
+    out = tmp_path / "calibrated.toml"
+
+    status = main(_argv(emulator.path, out, "--no-sign-check"), ask=lambda question: None)
+
+    assert status == 0
+    assert not out.exists()
+    printed = capsys.readouterr().out
+    base = robot.joints[0]
+    assert f"-tick_offset = {base.tick_offset}\n" in printed
+    assert f"+tick_offset = {true_offsets[0]}\n" in printed
+    assert "not saved" in printed
+    # no joint was moved: torque stayed off throughout
+    assert emulator.counts()["write"] > 0
+    for joint in robot.joints:
+        assert emulator.registers(joint.servo_id)["torque_enable"] == 0
+
+
+def test_a_servo_that_refuses_the_check_move_fails(
+    robot: Robot, make_arm, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    signs = [j.tick_sign for j in robot.joints]
+    offsets = [j.tick_offset for j in robot.joints]
+    emulator = make_arm(_true_positions(robot, offsets, signs))
+    # the shoulder's EEPROM angle limit stops right where it is held
+    shoulder = robot.joints[1].servo_id
+    emulator.poke(shoulder, "ccw_angle_limit", emulator.registers(shoulder)["present_position"])
+    out = tmp_path / "calibrated.toml"
+    observer = Observer(robot, emulator, signs)
+
+    status = main(_argv(emulator.path, out, "--yes"), ask=observer)
+
+    assert status == 1
+    err = capsys.readouterr().err
+    assert f"servo {shoulder}" in err and "angle" in err, err
+    assert not out.exists()
+    assert emulator.registers(shoulder)["torque_enable"] == 0
+
+
+def test_rewrite_keeps_everything_but_the_values() -> None:
+    text = (
+        "# head\n[servo]\ntick_offset = 5   # not a joint: untouched\n"
+        "[[joints]]\nname = 'a'\ntick_offset = 2048  # why\ntick_sign = 1\n"
+        "[[joints]]\nname = 'b'\ntick_offset = 1_024\ntick_sign = -1\n[gripper]\n"
+    )
+    new = rewrite_robot_text(text, ["a", "b"], [2085, 990], [1, 1])
+    assert new == text.replace("2048  # why", "2085  # why").replace("1_024", "990").replace(
+        "tick_sign = -1", "tick_sign = 1"
+    )
+    with pytest.raises(CalibrationError, match="tick_sign"):
+        rewrite_robot_text(text.replace("tick_sign = -1\n", ""), ["a", "b"], [1, 2], [1, 1])
