@@ -46,7 +46,7 @@ def main() -> None:
     robot = scene.robot
     planner = Planner(scene)
     planner.plan_to_cell(robot.q_home, (9, 9))  # build the NLP once, outside the timing
-    cells = [c.cell for c in planner._reach.values() if c.status is not Reach.RED]
+    cells = [c.cell for c in planner.reach.values() if c.status is not Reach.RED]
     stages: dict[str, list[float]] = {"ik": [], "optimize": [], "check": [], "parameterize": [],
                                       "total": []}
     ratio, collisions = [], 0

@@ -155,7 +155,7 @@ def _red_error(planner: Planner, cell: Cell) -> ArmplanError:
         solve_ik(scene.robot, scene.grasp_position(cell))
     except ArmplanError as error:
         return error
-    return InvalidInput("cell", f"{cell}: {planner._reach[cell].reason}")
+    return InvalidInput("cell", f"{cell}: {planner.reach[cell].reason}")
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -171,7 +171,7 @@ def run_task(task: Task) -> dict[str, Any]:
         started = time.perf_counter()
         stages: dict[str, float] = {}
         try:
-            red = [c for c in task.cells if planner._reach[c].status is Reach.RED]
+            red = [c for c in task.cells if planner.reach[c].status is Reach.RED]
             if red:
                 raise _red_error(planner, red[0])
             q_home = planner.robot.q_home

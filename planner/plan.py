@@ -41,7 +41,7 @@ from planner.timing import (
     toppra_path,
 )
 from planner.trajectory import Trajectory
-from planner.workspace import Reach, ik_map
+from planner.workspace import CellReach, Reach, ik_map
 
 __all__ = ["PlanResult", "Planner", "PlannerOptions"]
 
@@ -125,6 +125,11 @@ class Planner:
         self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer)
         self.checker = CollisionChecker(scene, CheckerOptions())
         self._reach = {c.cell: c for c in ik_map(scene)}
+
+    @property
+    def reach(self) -> dict[Cell, CellReach]:
+        """The scene's IK map, by cell (computed once, at construction)."""
+        return self._reach
 
     def grasp_point(self, cell: Cell) -> np.ndarray:
         """The cell's grasp point [m], raised for a yellow cell as the map says.

@@ -64,7 +64,7 @@ def run_plan(paths_file: str) -> dict:
     started = time.perf_counter()
     planner.plan_to_cell(robot.q_home, (9, 9))  # builds the NLP once
     warmup_ms = 1e3 * (time.perf_counter() - started)
-    cells = [c.cell for c in planner._reach.values() if c.status is not Reach.RED]
+    cells = [c.cell for c in planner.reach.values() if c.status is not Reach.RED]
     checker = planner.checker
     ours = {"plan_ms": [], "duration_s": [], "collisions": 0, "failures": [],
             "stage_ms": {}, "min_clearance_m": [], "approach_xy_m": [], "approach_tilt_rad": [],

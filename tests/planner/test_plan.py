@@ -33,7 +33,7 @@ def planner(scene):
 
 
 def _reachable(planner):
-    return [c.cell for c in planner._reach.values() if c.status is not Reach.RED]
+    return [c.cell for c in planner.reach.values() if c.status is not Reach.RED]
 
 
 def _resampled(trajectory, rate_hz=1000.0):
