@@ -9,6 +9,11 @@ the arm, who answers the sign questions from what the horn really did.
 
 from __future__ import annotations
 
+import configparser
+import re
+import shlex
+import shutil
+import subprocess
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -209,3 +214,92 @@ def test_rewrite_keeps_everything_but_the_values() -> None:
     )
     with pytest.raises(CalibrationError, match="tick_sign"):
         rewrite_robot_text(text.replace("tick_sign = -1\n", ""), ["a", "b"], [1, 2], [1, 1])
+
+
+# -- the lab PC's other day-one pieces: the udev rule and the systemd units -----
+
+ROOT = Path(__file__).resolve().parents[2]
+UDEV_RULE = ROOT / "deploy" / "udev" / "99-armplan-u2d2.rules"
+UNITS = sorted((ROOT / "deploy" / "systemd").glob("*.service"))
+_UDEV_TOKEN = re.compile(r'\s*([A-Z_]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*(,|$)')
+_UDEV_MATCH = {"ACTION", "SUBSYSTEM", "KERNEL", "ATTRS", "ENV"}
+_UDEV_ASSIGN = {"ATTR", "SYMLINK", "GROUP", "MODE", "ENV", "TAG"}
+
+
+def _udev_rules(text: str) -> list[list[tuple[str, str, str]]]:
+    """Each rule line as (key, operator, value) tokens; a line that is not
+    wholly made of tokens fails."""
+    rules = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        tokens, position = [], 0
+        while position < len(line):
+            match = _UDEV_TOKEN.match(line, position)
+            assert match, f"line {number}: cannot parse from column {position}: {line[position:]}"
+            tokens.append(match.groups()[:3])
+            position = match.end()
+        for key, operator, _ in tokens:
+            name = key.split("{")[0]
+            allowed = _UDEV_MATCH if operator in ("==", "!=") else _UDEV_ASSIGN
+            assert name in allowed, f"line {number}: {key}{operator} is not expected"
+        rules.append(tokens)
+    return rules
+
+
+def test_udev_rule_sets_latency_and_stable_name_for_both_adapters() -> None:
+    rules = _udev_rules(UDEV_RULE.read_text())
+    products = set()
+    for tokens in rules:
+        values = {(k, op): v for k, op, v in tokens}
+        assert values[("SUBSYSTEM", "==")] == "tty"
+        assert values[("ATTRS{idVendor}", "==")] == "0403"
+        assert values[("ATTR{device/latency_timer}", "=")] == "1"
+        assert values[("SYMLINK", "+=")] == "armplan-bus"
+        assert values[("TAG", "+=")] == "systemd"
+        products.add(values[("ATTRS{idProduct}", "==")])
+    assert products == {"6014", "6001"}  # U2D2, USB2Dynamixel
+
+
+def _unit(path: Path) -> configparser.ConfigParser:
+    parser = configparser.ConfigParser(interpolation=None, strict=True)
+    parser.optionxform = str  # type: ignore[assignment,method-assign]
+    parser.read_string(path.read_text())
+    return parser
+
+
+@pytest.mark.parametrize("path", UNITS, ids=lambda p: p.name)
+def test_systemd_unit_restarts_runs_as_its_user_and_uses_deploy_configs(path: Path) -> None:
+    unit = _unit(path)
+    service = unit["Service"]
+    assert service["Restart"] == "on-failure"
+    assert service["User"] == "armplan"
+    assert "network-online.target" in unit["Unit"]["After"].split()
+    argv = shlex.split(service["ExecStart"])
+    assert Path(argv[0]).name == "armplan"
+    config = argv[argv.index("--zenoh-config") + 1]
+    assert (ROOT / "deploy" / "zenoh" / Path(config).name).is_file()
+    # the command line is one the CLI accepts
+    if argv[1] == "driver":
+        from driver.cli import _driver_parser
+
+        args = _driver_parser().parse_args(argv[2:])
+        assert args.port == "/dev/armplan-bus"
+    else:
+        from planner.cli import _parser
+
+        assert _parser().parse_args(argv[1:]).command == "serve"
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
+@pytest.mark.parametrize("path", UNITS, ids=lambda p: p.name)
+def test_systemd_analyze_verify_is_clean(path: Path, tmp_path: Path) -> None:
+    # verify wants ExecStart to exist: point it at this machine's armplan
+    armplan = shutil.which("armplan") or shutil.which("true")
+    assert armplan is not None
+    copy = tmp_path / path.name
+    copy.write_text(path.read_text().replace("/opt/armplan/venv/bin/armplan", armplan))
+    result = subprocess.run(
+        ["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0 and not result.stderr.strip(), result.stderr
