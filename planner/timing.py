@@ -50,10 +50,10 @@ class TimingOptions:
     the spline between its grid points stays under the real limits."""
     gridpoints: int = 200
     jerk_limited: bool = True
-    """Time the path with a minimum-jerk law scaled to every limit, jerk
-    included (the driver tracks with a jerk-limited filter and rejects
-    trajectories far over the jerk limit); False: TOPP-RA's time-optimal
-    profile, whose acceleration jumps."""
+    """Time the path with Ruckig's jerk-limited profile of the path parameter,
+    scaled to every joint limit, jerk included (the driver tracks with a
+    jerk-limited filter and rejects trajectories far over the jerk limit);
+    False: TOPP-RA's time-optimal profile, whose acceleration jumps."""
     gravity_torque: bool = False
     """Also bound the gravity torques by the servos' stall torque."""
     torque_scale: float = 0.8
@@ -87,7 +87,7 @@ class GeometricPath:
         self.spline = None
         if len(self.waypoints) >= 2:
             s = np.concatenate([[0.0], np.cumsum(steps[keep[1:]])])
-            self.spline = ta.SplineInterpolator(s / s[-1], self.waypoints, bc_type="clamped")
+            self.spline = ta.SplineInterpolator(s / s[-1], self.waypoints, bc_type="natural")
 
     @property
     def is_point(self) -> bool:
@@ -167,50 +167,65 @@ def _toppra_once(
 
 
 def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float) -> Piece:
-    """A rest-to-rest timing of the path with every joint limit, jerk included.
+    """A jerk-limited rest-to-rest timing of the path with every joint limit.
 
-    The path parameter follows the minimum-jerk law s = 10 u^3 - 15 u^4 + 6 u^5
-    (u = t / T: zero velocity and acceleration at both ends, so pieces join
-    without a jump in acceleration). Joint velocity, acceleration and jerk
-    scale exactly as 1/T, 1/T^2 and 1/T^3, so one evaluation at T = 1 gives
-    the shortest T that keeps all three under their limits. The geometry is
-    the verified path's, untouched. ``optimal_s`` (TOPP-RA's time-optimal
-    duration without a jerk limit) is kept on the piece for comparison.
+    Ruckig gives the time-optimal jerk-limited profile of the path parameter
+    s from 0 to 1, under the limits the joints impose through the path's
+    tangent (velocity v_j / max|dq_j/ds|, likewise acceleration and jerk);
+    it starts and ends at rest with zero acceleration, so pieces join without
+    a jump. The curvature terms of the joint acceleration and jerk are then
+    met by one exact uniform time scaling k (velocity / k, acceleration / k^2,
+    jerk / k^3). The geometry is the verified path's, untouched.
+    ``optimal_s`` (TOPP-RA's time-optimal duration without a jerk limit) is
+    kept on the piece for comparison.
     """
+    from ruckig import InputParameter, Result, Ruckig
+    from ruckig import Trajectory as RuckigTrajectory
+
     spline = path.spline
     cubic = spline.cspl  # the scipy CubicSpline under TOPP-RA's interpolator
-    u = np.linspace(0.0, 1.0, 2001)
-    s, sd, sdd, sddd = _min_jerk(u)
-    q1, q2, q3 = (np.asarray(cubic(s, k)) for k in (1, 2, 3))
+    tangent = np.abs(np.asarray(cubic(np.linspace(0.0, 1.0, 2001), 1))).max(axis=0)
+    tangent = np.maximum(tangent, 1e-9)
+    request = InputParameter(1)
+    request.current_position, request.target_position = [0.0], [1.0]
+    request.max_velocity = [float(np.min(robot.velocity / tangent))]
+    request.max_acceleration = [float(np.min(robot.acceleration / tangent))]
+    request.max_jerk = [float(np.min(robot.jerk / tangent))]
+    profile = RuckigTrajectory(1)
+    status = Ruckig(1).calculate(request, profile)
+    if status not in (Result.Working, Result.Finished):
+        raise TimingFailed(f"Ruckig found no profile for {name!r}: {status}")
+    # A dense table of (s, s', s'') against time, interpolated below.
+    t_table = np.linspace(0.0, profile.duration, max(200, int(profile.duration / 1e-3)))
+    table = np.array([[v[0] for v in profile.at_time(float(t))] for t in t_table])
+    table[-1] = (1.0, 0.0, 0.0)
+
+    def at(t: np.ndarray) -> tuple[np.ndarray, ...]:
+        t = np.clip(t, 0.0, t_table[-1])
+        return tuple(np.interp(t, t_table, table[:, i]) for i in range(3))
+
+    s, sd, sdd = at(t_table)
+    sddd = np.gradient(sdd, t_table)
+    q1, q2, q3 = (np.asarray(cubic(np.clip(s, 0.0, 1.0), k)) for k in (1, 2, 3))
     qd = q1 * sd[:, None]
     qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
-    qddd = (q3 * (sd**3)[:, None] + 3.0 * q2 * (sd * sdd)[:, None] + q1 * sddd[:, None])
-    duration = max(
+    qddd = q3 * (sd**3)[:, None] + 3.0 * q2 * (sd * sdd)[:, None] + q1 * sddd[:, None]
+    k = max(
+        1.0,
         float(np.max(np.abs(qd) / robot.velocity)),
         math.sqrt(float(np.max(np.abs(qdd) / robot.acceleration))),
         float(np.max(np.abs(qddd) / robot.jerk)) ** (1.0 / 3.0),
-    ) * 1.005  # the 2001-point evaluation, not the continuum: a little slack
+    ) * 1.01  # the table, not the continuum: a little slack
 
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        u_t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) / duration, 0.0, 1.0)
-        s_t, sd_t, sdd_t, _ = _min_jerk(u_t)
-        sd_t, sdd_t = sd_t / duration, sdd_t / duration**2
-        q_s, q_ss = np.asarray(spline(s_t, 1)), np.asarray(spline(s_t, 2))
-        return (np.asarray(spline(s_t)), q_s * sd_t[:, None],
+        s_t, sd_t, sdd_t = at(np.atleast_1d(np.asarray(t, dtype=float)) / k)
+        s_t = np.clip(s_t, 0.0, 1.0)
+        sd_t, sdd_t = sd_t / k, sdd_t / (k * k)
+        q_s, q_ss = np.asarray(cubic(s_t, 1)), np.asarray(cubic(s_t, 2))
+        return (np.asarray(cubic(s_t)), q_s * sd_t[:, None],
                 q_ss * (sd_t * sd_t)[:, None] + q_s * sdd_t[:, None])
 
-    return Piece(name, duration, evaluate, optimal_s=optimal_s)
-
-
-def _min_jerk(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """s(u) = 10u^3 - 15u^4 + 6u^5 and its first three derivatives in u."""
-    u2 = u * u
-    return (
-        u2 * u * (10.0 - 15.0 * u + 6.0 * u2),
-        30.0 * u2 * (1.0 - 2.0 * u + u2),
-        60.0 * u * (1.0 - 3.0 * u + 2.0 * u2),
-        60.0 * (1.0 - 6.0 * u + 6.0 * u2),
-    )
+    return Piece(name, float(profile.duration * k), evaluate, optimal_s=optimal_s)
 
 
 def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-def]
