@@ -50,7 +50,6 @@ def main() -> None:
     stages: dict[str, list[float]] = {"ik": [], "optimize": [], "check": [], "parameterize": [],
                                       "total": []}
     ratio, collisions = [], 0
-    world = WorldState(scene.totems, None, None)
     for cell in cells:
         started = time.perf_counter()
         result = planner.plan_to_cell(robot.q_home, cell)
@@ -61,7 +60,11 @@ def main() -> None:
         tau = np.linspace(0.0, 1.0, 51)
         quintic = robot.q_home + (10 * tau**3 - 15 * tau**4 + 6 * tau**5)[:, None] * (
             q_goal - robot.q_home)
-        if not planner.checker.check_path(quintic, world).collision_free:
+        # The same world the planner has: a totem in the goal cell is the one
+        # being grasped (the fingers may touch it).
+        here = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
+        check = planner.checker.check_path(quintic, here, allowed={("fingers", "grasped_totem")})
+        if not check.collision_free:
             collisions += 1
         ratio.append(result.trajectory.duration_s / quintic_duration(robot, robot.q_home, q_goal))
     rng = np.random.default_rng(0)
