@@ -1,0 +1,309 @@
+"""``armplan view`` in a real browser: the driver (on the emulator) and the
+viewer run as processes on loopback Zenoh; headless Chromium loads the page
+and its screenshots must show the table with the workspace map's colours,
+the totem, the planned tool path and the arm, and the arm must move when
+the driver executes a trajectory.
+
+Skipped only where no Chromium is installed (CI installs Debian's
+``chromium`` package; see .ci/run).
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import io
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from urllib.request import urlopen
+
+import numpy as np
+import pytest
+
+from driver.moves import chain
+from planner.model import Robot
+from tests.e2e.conftest import PREFIX, REPO, Stack, alive, free_port, wait_for
+from tests.zenoh_client import client_session, query
+
+pytestmark = pytest.mark.timeout(240)
+
+CHROMIUM = next(
+    (p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None
+)
+WINDOW = (1000, 800)
+Q1_TURN = 1.2
+"""Base yaw of the second screenshot [rad]."""
+
+
+class Browser:
+    """Headless Chromium driven over the DevTools protocol: real time, no
+    virtual time budget (the page keeps a websocket open and animates)."""
+
+    def __init__(self, profile: Path) -> None:
+        assert CHROMIUM is not None
+        self.process = subprocess.Popen(
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--enable-unsafe-swiftshader",  # WebGL in software, without a GPU
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+                f"--user-data-dir={profile}",
+                f"--window-size={WINDOW[0]},{WINDOW[1]}",
+                "--remote-debugging-address=127.0.0.1",
+                "--remote-debugging-port=0",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        port_file = profile / "DevToolsActivePort"
+        wait_for(port_file.is_file, 60.0, "Chromium's DevTools port")
+        port = int(port_file.read_text().split()[0])
+        targets = json.loads(urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
+        page = next(t for t in targets if t["type"] == "page")
+        from websockets.sync.client import connect
+
+        self.socket = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=20)
+        self._id = 0
+
+    def call(self, method: str, **params: Any) -> dict[str, Any]:
+        self._id += 1
+        self.socket.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            message = json.loads(self.socket.recv(timeout=60))
+            if message.get("id") == self._id:
+                assert "error" not in message, message
+                return message["result"]
+
+    def screenshot(self) -> np.ndarray:
+        from PIL import Image
+
+        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.socket.close()
+        self.process.terminate()
+        try:
+            self.process.wait(10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait(5)
+
+
+def _settled(browser: Browser, out: Path, timeout_s: float = 60.0) -> dict[str, np.ndarray]:
+    """Screenshots once a second until two in a row agree on the arm and the
+    cells (the page has loaded, connected and faded its objects in)."""
+    deadline = time.monotonic() + timeout_s
+    previous: dict[str, np.ndarray] | None = None
+    while True:
+        image = browser.screenshot()
+        classes = _classes(image)
+        counts = {k: int(v.sum()) for k, v in classes.items()}
+        if previous is not None and counts["arm"] > 0:
+            same = all(
+                abs(counts[k] - int(previous[k].sum())) <= 0.02 * max(counts[k], 50)
+                for k in ("arm", "green", "red")
+            )
+            if same or time.monotonic() > deadline:
+                from PIL import Image
+
+                Image.fromarray(image).save(out)
+                return classes
+        elif time.monotonic() > deadline:
+            raise AssertionError(f"the page never showed the arm: {counts}")
+        previous = classes
+        time.sleep(1.0)
+
+
+def _classes(image: np.ndarray) -> dict[str, np.ndarray]:
+    """Masks of the scene's colours (transport.viewer.COLORS) by hue, the
+    GUI's panels (top corners) left out."""
+    from matplotlib.colors import rgb_to_hsv
+
+    hsv = rgb_to_hsv(image / 255.0)
+    hue, sat, val = hsv[..., 0] * 360.0, hsv[..., 1], hsv[..., 2]
+    scene_area = np.ones(image.shape[:2], bool)
+    scene_area[:170, :340] = False  # the "software WebGL" notice
+    scene_area[:110, 640:] = False  # the control panel
+    vivid = (sat > 0.3) & (val > 0.25) & scene_area
+    return {
+        "arm": vivid & (hue > 290) & (hue < 325),
+        "path": vivid & (hue > 180) & (hue < 200),
+        "green": vivid & (hue > 100) & (hue < 140),
+        "yellow": vivid & (hue > 40) & (hue < 60),
+        "red": vivid & ((hue < 8) | (hue > 352)),
+        "totem": vivid & (hue > 20) & (hue < 35),
+    }
+
+
+@pytest.fixture(scope="module")
+def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, str]]:
+    if CHROMIUM is None:
+        pytest.skip("Chromium is not installed (Debian: apt-get install -y chromium)")
+    workdir = tmp_path_factory.mktemp("viewer")
+    stack = Stack("", f"tcp/127.0.0.1:{free_port()}", workdir)
+    stack.spawn("driver", "driver", "--sim", "--latency-ms", "16", "--listen", stack.driver_ep)
+    # drawn: a swing toward the camera (-y); executed: a turn away from it (+y)
+    swing = chain(robot, [robot.q_home, robot.q_home + np.array([-1.0, 0, 0, 0, 0])])
+    drawn = workdir / "swing.json"
+    drawn.write_text(json.dumps(swing.to_json()))
+    turn = chain(robot, [robot.q_home, robot.q_home + np.array([Q1_TURN, 0, 0, 0, 0])])
+    trajectory = workdir / "turn.json"
+    trajectory.write_text(json.dumps(turn.to_json()))
+    port = free_port()
+    log = (workdir / "viewer.log").open("ab")
+    viewer = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "transport.viewer",
+            "--port",
+            str(port),
+            "--connect",
+            stack.driver_ep,
+            "--trajectory",
+            str(drawn),
+        ],
+        cwd=workdir,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)},
+    )
+    stack.processes["viewer"] = viewer
+    client = client_session([stack.driver_ep])
+    try:
+        wait_for(lambda: f"{PREFIX}/alive/driver" in alive(client), 90.0, "the driver", stack)
+        wait_for(
+            lambda: "armplan view: http://127.0.0.1:" in stack.log("viewer"),
+            90.0,
+            "the viewer",
+            stack,
+        )
+        stack.client = client  # type: ignore[attr-defined]
+        yield stack, f"http://127.0.0.1:{port}/", str(trajectory)
+    finally:
+        client.close()
+        for process in stack.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        stack.stop_all()
+
+
+def test_viewer_serves_on_loopback_only(viewer_stack: tuple[Stack, str, str]) -> None:
+    _, url, _ = viewer_stack
+    port = int(url.rsplit(":", 1)[1].strip("/"))
+    listening = (
+        subprocess.run(
+            ["ss", "-ltnH", f"sport = :{port}"], capture_output=True, text=True, check=False
+        ).stdout
+        if shutil.which("ss")
+        else ""
+    )
+    if listening:
+        addresses = {line.split()[3].rsplit(":", 1)[0] for line in listening.splitlines()}
+        assert addresses == {"127.0.0.1"}, listening
+
+
+def test_page_shows_table_map_totem_path_and_arm_following_the_driver(
+    viewer_stack: tuple[Stack, str, str], robot: Robot, tmp_path: Path
+) -> None:
+    stack, url, trajectory_file = viewer_stack
+    client = stack.client  # type: ignore[attr-defined]
+    stack.trajectory_file = trajectory_file  # type: ignore[attr-defined]
+
+    browser = Browser(tmp_path / "profile")
+    try:
+        browser.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=WINDOW[0],
+            height=WINDOW[1],
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+        browser.call("Page.navigate", url=url)
+        _check_page(browser, stack, client, tmp_path)
+    finally:
+        browser.close()
+
+
+def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> None:
+    # the arm at home, as the driver reports it
+    home = _settled(browser, tmp_path / "home.png")
+    counts = {name: int(mask.sum()) for name, mask in home.items()}
+    print(f"pixels at home: {counts}")
+    # the map of the lab table: 36 green, 8 yellow, 37 red cells (tests/data/ik_map_lab.json)
+    assert counts["green"] > 2000, counts
+    assert counts["red"] > 2000, counts
+    assert counts["yellow"] > 200, counts
+    assert counts["totem"] > 50, counts
+    assert counts["path"] > 200, counts
+    assert counts["arm"] > 3000, counts
+
+    # the driver turns the base: the drawn arm follows its state
+    states: list[dict] = []
+    subscriber = client.declare_subscriber(
+        f"{PREFIX}/state", lambda s: states.append(json.loads(s.payload.to_bytes()))
+    )
+    try:
+        trajectory = json.loads(Path(stack.trajectory_file).read_text())  # type: ignore[attr-defined]
+        replies = query(client, f"{PREFIX}/execute", {"version": 1, **trajectory})
+        assert replies and replies[0][0] == "ok" and replies[0][1]["accepted"], replies
+        wait_for(
+            lambda: (
+                states
+                and states[-1]["status"] == "idle"
+                and abs(states[-1]["q_rad"][0] - Q1_TURN) < 0.01
+            ),
+            60.0,
+            "the turn",
+            stack,
+        )
+    finally:
+        subscriber.undeclare()
+    time.sleep(0.5)  # the viewer's last update (it sends at most 30 per second)
+    turned = _settled(browser, tmp_path / "turned.png")
+
+    def centroid(mask: np.ndarray) -> np.ndarray:
+        rows, cols = np.nonzero(mask)
+        return np.array([cols.mean(), rows.mean()])
+
+    assert turned["arm"].sum() > 3000
+    moved_px = float(np.linalg.norm(centroid(turned["arm"]) - centroid(home["arm"])))
+    overlap = (turned["arm"] & home["arm"]).sum() / max(1, home["arm"].sum())
+    print(
+        f"arm: {int(home['arm'].sum())} px at home, {int(turned['arm'].sum())} px turned, "
+        f"centroid moved {moved_px:.0f} px, overlap {overlap:.2f}"
+    )
+    # seen from the -y side, +x is to the right: turning toward +y pulls the arm in
+    assert centroid(turned["arm"])[0] < centroid(home["arm"])[0] - 30.0
+    assert moved_px > 40.0, moved_px
+    assert overlap < 0.6, overlap
+    # the page's own text: the state line of the control panel
+    text = browser.call(
+        "Runtime.evaluate", expression="document.body.innerText", returnByValue=True
+    )["result"]["value"]
+    shown = re.search(r"state:\s*(\w+) · q = \[([-+0-9., ]+)\] deg", text)
+    assert shown is not None, text
+    assert shown.group(1) == "idle"
+    q_shown_deg = [float(v) for v in shown.group(2).split(",")]
+    assert abs(q_shown_deg[0] - math.degrees(Q1_TURN)) < 0.5, q_shown_deg
+    # the table did not move
+    assert abs(int(turned["green"].sum()) - counts["green"]) < 0.25 * counts["green"]

@@ -1,0 +1,430 @@
+"""``armplan view``: the arm, the table and the plan, live in a browser.
+
+A `viser <https://viser.studio>`_ server on 127.0.0.1 draws the lab table
+(the cells coloured by the IK-only workspace map: green reachable pointing
+down, yellow with the grasp raised, red out of reach, and the grid), the
+totems of the scene, and the arm, whose capsules (the collision model of the
+robot file) follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh.
+A trajectory file (``armplan plan --json``) is drawn as its tool path, the
+tool's recent trace as a line behind it.
+
+Why viser: it binds the address it is given (meshcat's web server listens
+on every interface, whatever its ZeroMQ host), runs in this process (no
+ZeroMQ bridge process), and its scene tree is built from Python objects
+updated from any thread, which is what a Zenoh callback needs.
+
+Errors are one line on stderr and a non-zero exit status: 2 for a bad
+argument or file, 1 when the server or the session cannot start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.exceptions import ArmplanError, InvalidInput
+from planner.kinematics import fk, frames
+from planner.scene import Scene, load_scene
+from planner.trajectory import Trajectory
+from scenes import DEFAULT_SCENE
+
+__all__ = ["COLORS", "ArmView", "ViewerOptions", "main", "tool_path"]
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+HOST = "127.0.0.1"
+"""The only address served: the view has no authentication."""
+
+COLORS: dict[str, tuple[int, int, int]] = {
+    "green": (30, 165, 50),
+    "yellow": (235, 195, 0),
+    "red": (215, 40, 35),
+    "unknown": (200, 200, 200),
+    "table": (235, 235, 230),
+    "arm": (205, 40, 190),
+    "joint": (120, 30, 110),
+    "totem": (165, 95, 30),
+    "path": (0, 190, 215),
+    "trace": (40, 40, 40),
+}
+"""RGB of everything drawn (the browser test looks for them)."""
+
+
+@dataclass(frozen=True)
+class ViewerOptions:
+    """Settings of the view.
+
+    Attributes:
+        port: HTTP/websocket port on 127.0.0.1.
+        max_rate_hz: Arm updates sent to the browser at most this often
+            (the driver publishes at 50 Hz).
+        trace_points: Length of the tool's trace [samples].
+        trace_step_m: A new trace point once the tool moved this far [m].
+        show_map: Colour the cells with the workspace map.
+    """
+
+    port: int = 8080
+    max_rate_hz: float = 30.0
+    trace_points: int = 400
+    trace_step_m: float = 0.002
+    show_map: bool = True
+
+
+def tool_path(scene: Scene, trajectory: Trajectory) -> np.ndarray:
+    """Tool-tip positions of a trajectory, shape (N, 3) [m] (base frame)."""
+    return fk(scene.robot, np.asarray(trajectory.q))[:, :3, 3]
+
+
+def _wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of a rotation matrix."""
+    m = rotation
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    norm = math.sqrt(sum(c * c for c in q))
+    w, x, y, z = (c / norm for c in q)
+    return (w, x, y, z)
+
+
+def _segment_pose(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, tuple[float, ...], float]:
+    """Midpoint, orientation (z along a->b) and length of a segment."""
+    axis = b - a
+    length = float(np.linalg.norm(axis))
+    z = axis / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    rotation = np.column_stack([x, np.cross(z, x), z])
+    return (a + b) / 2.0, _wxyz(rotation), length
+
+
+class ArmView:
+    """The scene in a viser server; :meth:`set_q` moves the arm.
+
+    Args:
+        scene: Table, totems and robot.
+        server: A running ``viser.ViserServer``.
+        options: Settings.
+    """
+
+    def __init__(self, scene: Scene, server: Any, options: ViewerOptions | None = None) -> None:
+        self.scene = scene
+        self.server = server
+        self.options = options or ViewerOptions()
+        self._lock = threading.Lock()
+        self._last_update_s = 0.0
+        self._trace: collections.deque[np.ndarray] = collections.deque(
+            maxlen=self.options.trace_points
+        )
+        self._trace_sent_s = 0.0
+        self.q_rad = scene.robot.q_home.copy()
+        self.states_received = 0
+        server.scene.set_up_direction("+z")
+        server.scene.world_axes.visible = False
+        self._draw_table()
+        self._draw_totems()
+        self._frames = self._draw_arm()
+        self._path: Any = None
+        self._trace_handle: Any = None
+        self._status = server.gui.add_markdown("**state:** waiting for the driver")
+        self._place_camera()
+        self.set_q(self.q_rad, force=True)
+
+    # -- static parts ------------------------------------------------------
+
+    def _draw_table(self) -> None:
+        scene, add = self.scene, self.server.scene
+        size = max(scene.rows, scene.cols) * scene.pitch_m
+        half = max(scene.table_half_size_m, size / 2.0 + scene.pitch_m / 2.0)
+        add.add_box(
+            "/table/top",
+            color=COLORS["table"],
+            dimensions=(2.0 * half, 2.0 * half, 0.01),
+            position=(0.0, 0.0, scene.table_z_m - 0.0051),
+        )
+        reach = {}
+        if self.options.show_map:
+            from planner.workspace import ik_map
+
+            reach = {cell.cell: cell.status.value for cell in ik_map(scene)}
+        for cell in scene.cells:
+            centre = scene.cell_center(cell)
+            add.add_box(
+                f"/table/cells/c{cell[0]}_{cell[1]}",
+                color=COLORS[reach.get(cell, "unknown")],
+                dimensions=(scene.pitch_m * 0.9, scene.pitch_m * 0.9, 0.001),
+                position=(centre[0], centre[1], scene.table_z_m - 0.0004),
+                cast_shadow=False,
+            )
+        corner = scene.cell_center((1, 1)) - np.array([scene.pitch_m / 2, scene.pitch_m / 2, 0.0])
+        add.add_grid(
+            "/table/grid",
+            width=scene.rows * scene.pitch_m,
+            height=scene.cols * scene.pitch_m,
+            cell_size=scene.pitch_m,
+            section_size=scene.pitch_m,
+            cell_color=(120, 120, 120),
+            section_color=(120, 120, 120),
+            position=(
+                corner[0] + scene.rows * scene.pitch_m / 2,
+                corner[1] + scene.cols * scene.pitch_m / 2,
+                scene.table_z_m + 0.0002,
+            ),
+        )
+
+    def _draw_totems(self) -> None:
+        for totem in self.scene.totems:
+            centre = self.scene.cell_center(totem.cell)
+            self.server.scene.add_cylinder(
+                f"/totems/t{totem.cell[0]}_{totem.cell[1]}",
+                radius=totem.radius_m,
+                height=totem.height_m,
+                color=COLORS["totem"],
+                position=(centre[0], centre[1], centre[2] + totem.height_m / 2.0),
+            )
+
+    def _draw_arm(self) -> list[Any]:
+        """One frame node per kinematic frame, the capsules under them."""
+        robot, add = self.scene.robot, self.server.scene
+        handles = [
+            add.add_frame(f"/arm/frame{k}", show_axes=False)
+            for k in range(robot.dof + 2)  # base plate, joints 1..dof, tool
+        ]
+        for capsule in robot.collision:
+            a, b = np.asarray(capsule.from_m), np.asarray(capsule.to_m)
+            middle, wxyz, length = _segment_pose(a, b)
+            name = f"/arm/frame{capsule.frame}/{capsule.name}"
+            add.add_cylinder(
+                name,
+                radius=capsule.radius_m,
+                height=max(length, 1e-4),
+                color=COLORS["arm"],
+                position=tuple(middle),
+                wxyz=wxyz,
+            )
+            for end, point in (("a", a), ("b", b)):
+                add.add_icosphere(
+                    f"{name}_{end}",
+                    radius=capsule.radius_m,
+                    color=COLORS["arm"],
+                    position=tuple(point),
+                    subdivisions=2,
+                )
+        for k in range(1, robot.dof + 1):
+            add.add_icosphere(
+                f"/arm/frame{k}/joint", radius=0.006, color=COLORS["joint"], subdivisions=1
+            )
+        return handles
+
+    def _place_camera(self) -> None:
+        camera = self.server.initial_camera
+        camera.position = (0.16, -0.66, 0.42)
+        camera.look_at = (0.06, 0.03, 0.09)
+        camera.up = (0.0, 0.0, 1.0)
+
+    # -- live parts ---------------------------------------------------------
+
+    def set_q(self, q_rad: np.ndarray, force: bool = False) -> bool:
+        """Move the arm to ``q_rad``, shape (dof,) [rad].
+
+        Returns:
+            False when skipped (faster than ``max_rate_hz``).
+        """
+        now = time.monotonic()
+        with self._lock:
+            if not force and now - self._last_update_s < 1.0 / self.options.max_rate_hz:
+                return False
+            self._last_update_s = now
+            self.q_rad = np.array(q_rad, dtype=float)
+            transforms = frames(self.scene.robot, self.q_rad)
+            with self.server.atomic():
+                for handle, transform in zip(self._frames, transforms, strict=True):
+                    handle.position = tuple(transform[:3, 3])
+                    handle.wxyz = _wxyz(transform[:3, :3])
+            tip = transforms[-1, :3, 3]
+            if not self._trace or np.linalg.norm(tip - self._trace[-1]) > self.options.trace_step_m:
+                self._trace.append(tip)
+            if len(self._trace) > 1 and now - self._trace_sent_s > 0.2:
+                self._trace_sent_s = now
+                points = np.array(self._trace)
+                segments = np.stack([points[:-1], points[1:]], axis=1)
+                if self._trace_handle is not None:
+                    self._trace_handle.remove()
+                self._trace_handle = self.server.scene.add_line_segments(
+                    "/trace", segments, COLORS["trace"], thickness=2.0, thickness_units="screen"
+                )
+        return True
+
+    def set_tool_path(self, points: np.ndarray) -> None:
+        """Draw a planned tool path, shape (N, 3) [m] (replaces the last one)."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+            raise ValueError(f"a tool path needs shape (N >= 2, 3), got {points.shape}")
+        segments = np.stack([points[:-1], points[1:]], axis=1)
+        with self._lock:
+            if self._path is not None:
+                self._path.remove()
+            self._path = self.server.scene.add_line_segments(
+                "/plan/tool_path", segments, COLORS["path"], thickness=4.0, thickness_units="screen"
+            )
+
+    def on_state(self, state: dict[str, Any]) -> None:
+        """A driver state message (``docs/schemas/state.json``)."""
+        q = state.get("q_rad")
+        if not isinstance(q, list) or len(q) != self.scene.robot.dof:
+            return
+        q_rad = np.array(q, dtype=float)
+        if not np.all(np.isfinite(q_rad)):
+            return
+        self.states_received += 1
+        if self.set_q(q_rad):
+            degrees = ", ".join(f"{math.degrees(v):+.1f}" for v in q_rad)
+            status = state.get("status", "?")
+            self._status.content = f"**state:** {status} · q = [{degrees}] deg"
+
+
+# --- the command -----------------------------------------------------------------
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise _UsageError(message)
+
+
+def _parser() -> _Parser:
+    parser = _Parser(
+        prog="armplan view",
+        description="The arm, the table, the workspace map and a planned tool path in the "
+        "browser, following the driver's state (served on 127.0.0.1 only).",
+    )
+    parser.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML file")
+    parser.add_argument("--port", type=int, default=ViewerOptions().port, help="HTTP port")
+    parser.add_argument(
+        "--trajectory",
+        metavar="FILE",
+        help="draw this trajectory's tool path (armplan plan --json)",
+    )
+    parser.add_argument("--no-map", action="store_true", help="do not colour the cells")
+    parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        help="Zenoh endpoint to connect (default: the driver's, tcp/127.0.0.1:7448)",
+    )
+    parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
+    return parser
+
+
+def _load_trajectory(path: str) -> Trajectory:
+    try:
+        data: Any = json.loads(Path(path).read_text())
+    except OSError as error:
+        raise InvalidInput("--trajectory", f"cannot read {path}: {error.strerror}") from None
+    except json.JSONDecodeError as error:
+        raise InvalidInput("--trajectory", f"{path} is not JSON: {error}") from None
+    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
+        data = data["trajectory"]
+    return Trajectory.from_json(data)
+
+
+def main(argv: list[str]) -> int:
+    """``armplan view [--scene FILE] [--port N] [--trajectory FILE] [--no-map]
+    [Zenoh options]``: serve until SIGINT or SIGTERM; returns the exit status."""
+    prog = "armplan view"
+    try:
+        args = _parser().parse_args(argv)
+    except _UsageError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
+    )
+    if not 1 <= args.port <= 65535:
+        print(f"{prog}: error: --port must be within 1..65535", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        scene = load_scene(args.scene)
+        trajectory = _load_trajectory(args.trajectory) if args.trajectory else None
+    except ArmplanError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    import viser
+
+    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
+    from transport.keys import Keys
+
+    options = ViewerOptions(port=args.port, show_map=not args.no_map)
+    try:
+        server = viser.ViserServer(host=HOST, port=options.port, verbose=False)
+    except OSError as error:
+        print(f"{prog}: error: cannot serve on {HOST}:{options.port}: {error}", file=sys.stderr)
+        return EXIT_FAILURE
+    session = None
+    try:
+        view = ArmView(scene, server, options)
+        if trajectory is not None:
+            view.set_tool_path(tool_path(scene, trajectory))
+        settings = SessionSettings(
+            connect=args.connect or ([] if args.zenoh_config else [DEFAULT_DRIVER_ENDPOINT]),
+            config_file=args.zenoh_config,
+        )
+        session = open_session(settings)
+        keys = Keys.for_robot(scene.robot.name, args.prefix)
+
+        def on_sample(sample: Any) -> None:
+            try:
+                view.on_state(json.loads(sample.payload.to_bytes()))
+            except (ValueError, TypeError) as error:
+                log.warning("bad state message: %s", error)
+
+        subscriber = session.declare_subscriber(keys.state, on_sample)
+        done = threading.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: done.set())
+        print(
+            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state}",
+            flush=True,
+        )
+        done.wait()
+        subscriber.undeclare()
+        return EXIT_OK
+    except ArmplanError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return EXIT_FAILURE
+    finally:
+        if session is not None:
+            session.close()
+        server.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
