@@ -32,7 +32,16 @@ import pytest
 
 from driver.moves import chain
 from planner.model import Robot
-from tests.e2e.conftest import PREFIX, REPO, Stack, alive, free_port, wait_for
+from tests.e2e.conftest import (
+    PREFIX,
+    REPO,
+    Stack,
+    alive,
+    copy_deploy_configs,
+    free_port,
+    start_stack,
+    wait_for,
+)
 from tests.zenoh_client import client_session, query
 
 pytestmark = pytest.mark.timeout(240)
@@ -307,3 +316,62 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     assert abs(q_shown_deg[0] - math.degrees(Q1_TURN)) < 0.5, q_shown_deg
     # the table did not move
     assert abs(int(turned["green"].sum()) - counts["green"]) < 0.25 * counts["green"]
+
+
+def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Path) -> None:
+    """As docs/ops.md says: the viewer with deploy/zenoh/client.json5 (the
+    observer) sees the state of a driver that runs deploy/zenoh/driver.json5."""
+    if CHROMIUM is None:
+        pytest.skip("Chromium is not installed (Debian: apt-get install -y chromium)")
+    configs = copy_deploy_configs(tmp_path)
+    stack = start_stack(tmp_path, {k: str(v) for k, v in configs.items()})
+    port = free_port()
+    log = (tmp_path / "viewer.log").open("ab")
+    stack.processes["viewer"] = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "transport.viewer",
+            "--port",
+            str(port),
+            "--no-map",
+            "--zenoh-config",
+            str(tmp_path / "client.json5"),
+            "--connect",
+            stack.planner_ep,
+        ],
+        cwd=tmp_path,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)},
+    )
+    browser = None
+    try:
+        wait_for(
+            lambda: "armplan view: http://127.0.0.1:" in stack.log("viewer"),
+            90.0,
+            "the viewer",
+            stack,
+        )
+        browser = Browser(tmp_path / "profile")
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{port}/")
+
+        def page_text() -> str:
+            return str(
+                browser.call(
+                    "Runtime.evaluate", expression="document.body.innerText", returnByValue=True
+                )["result"].get("value", "")
+            )
+
+        text = wait_for(
+            lambda: "state: idle" in page_text() and page_text(),
+            120.0,
+            "the driver's state on the page",
+            stack,
+        )
+        assert "q = [+0.0, +60.0, -30.0, +30.0, +0.0] deg" in text, text
+    finally:
+        if browser is not None:
+            browser.close()
+        stack.stop_all()
