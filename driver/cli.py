@@ -112,6 +112,14 @@ def _driver_parser() -> _Parser:
         help="the SDK's LATENCY_TIMER (reply timeouts): at least the USB adapter's own "
         "latency timer (FTDI: 16 ms unless set to 1)",
     )
+    parser.add_argument(
+        "--comm-timeout-s",
+        type=float,
+        default=ExecutorOptions().comm_timeout_s,
+        metavar="S",
+        help="how long the bus may stay silent before it is a fault (the emulator on a "
+        "busy machine needs more than a real bus)",
+    )
     parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
@@ -215,7 +223,9 @@ def main_driver(argv: list[str]) -> int:
                 log.info("emulator on %s", emulator.path)
             port = emulator.path if emulator is not None else args.port
             options = ExecutorOptions(
-                rate_hz=args.rate, bus=BusOptions(latency_timer_ms=args.latency_ms)
+                rate_hz=args.rate,
+                bus=BusOptions(latency_timer_ms=args.latency_ms),
+                comm_timeout_s=args.comm_timeout_s,
             )
             executor = Executor(robot, port, options)
             state = executor.start()

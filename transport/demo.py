@@ -85,7 +85,8 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     keys = Keys.for_robot("mx28_arm")
     processes = [
         # The SDK's default 16 ms reply timeout: the emulator shares the cores.
-        _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--listen", driver_ep], out),
+        _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
+                          "--listen", driver_ep], out),
         _spawn("planner", ["serve", "--listen", planner_ep, "--connect", driver_ep], out),
     ]
     session = open_session(SessionSettings(connect=[planner_ep, driver_ep]))

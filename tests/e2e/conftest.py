@@ -87,9 +87,11 @@ def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None)
 def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> Stack:
     stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir)
     configs = zenoh_configs or {}
-    # The SDK's default 16 ms reply timeout: the emulator shares two cores here.
+    # The SDK's default 16 ms reply timeout and 1 s before a silent bus is a fault:
+    # the emulator shares two cores with everything else here.
     # The driver only listens; the planner connects to it (see deploy/zenoh).
-    driver_args = ["driver", "--sim", "--latency-ms", "16", "--listen", stack.driver_ep]
+    driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
+                   "--listen", stack.driver_ep]
     planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep]
     if "driver" in configs:
         driver_args += ["--zenoh-config", configs["driver"]]
