@@ -45,7 +45,13 @@ from driver.exceptions import (
     TickLimitExceeded,
 )
 from driver.protocol1 import error_names
-from driver.sdk import Protocol1BulkRead, comm_name, set_latency_timer
+from driver.sdk import (
+    Protocol1BulkRead,
+    comm_name,
+    ping_model,
+    read_exact,
+    set_latency_timer,
+)
 from planner.model import Robot
 
 __all__ = [
@@ -272,7 +278,7 @@ class Bus:
             The model number.
         """
         with self._io("ping") as port:
-            model, result, error = self._ph.ping(port, servo_id)
+            model, result, error = ping_model(self._ph, port, servo_id)
         self._check("ping", servo_id, result, error)
         return int(model)
 
@@ -285,11 +291,9 @@ class Bus:
         """READ ``length`` bytes from ``address`` and wait for the status packet."""
         operation = f"read {what or address}"
         with self._io(operation) as port:
-            data, result, error = self._ph.readTxRx(port, servo_id, address, length)
+            data, result, error = read_exact(self._ph, port, servo_id, address, length)
         self._check(operation, servo_id, result, error)
-        if len(data) < length:
-            raise CommError(servo_id, robotis_def.COMM_RX_CORRUPT, "COMM_RX_CORRUPT", operation)
-        return bytes(data[:length])
+        return data
 
     def write(self, servo_id: int, register: Register, value: int) -> None:
         """WRITE one register and wait for the status packet."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler
+from dynamixel_sdk import protocol1_packet_handler as p1
 from dynamixel_sdk import robotis_def
 
 __all__ = ["Protocol1BulkRead", "comm_name", "set_latency_timer"]
@@ -48,6 +49,58 @@ def set_latency_timer(ms: float) -> None:
     ``from .port_handler import *`` in ``dynamixel_sdk/__init__`` is never read.
     """
     dynamixel_sdk.port_handler.LATENCY_TIMER = ms
+
+
+def _status_data(rxpacket: list[int], length: int) -> tuple[bytes, int]:
+    """The parameters of a status packet, checked against the length asked.
+
+    The SDK slices ``length`` bytes from the first parameter without looking
+    at the packet's own LENGTH field, so a status one byte short hands back
+    its checksum as data. Here a wrong LENGTH is COMM_RX_CORRUPT.
+    """
+    if rxpacket[p1.PKT_LENGTH] != length + 2:
+        return b"", robotis_def.COMM_RX_CORRUPT
+    return bytes(rxpacket[p1.PKT_PARAMETER0 : p1.PKT_PARAMETER0 + length]), robotis_def.COMM_SUCCESS
+
+
+def read_exact(
+    ph: object, port: dynamixel_sdk.PortHandler, dxl_id: int, address: int, length: int
+) -> tuple[bytes, int, int]:
+    """READ ``length`` bytes, like the SDK's ``readTxRx`` but length-checked.
+
+    Returns:
+        (data, COMM result, error byte).
+    """
+    txpacket = [0] * 8
+    txpacket[p1.PKT_ID] = dxl_id
+    txpacket[p1.PKT_LENGTH] = 4
+    txpacket[p1.PKT_INSTRUCTION] = p1.INST_READ
+    txpacket[p1.PKT_PARAMETER0] = address
+    txpacket[p1.PKT_PARAMETER0 + 1] = length
+    rxpacket, result, error = ph.txRxPacket(port, txpacket)  # type: ignore[attr-defined]
+    if result != robotis_def.COMM_SUCCESS:
+        return b"", int(result), int(error)
+    error = int(rxpacket[p1.PKT_ERROR])
+    if error:  # a servo error answers without data: report the error bits
+        return b"", robotis_def.COMM_SUCCESS, error
+    data, result = _status_data(rxpacket, length)
+    return data, result, error
+
+
+def ping_model(
+    ph: object, port: dynamixel_sdk.PortHandler, dxl_id: int
+) -> tuple[int, int, int]:
+    """PING, then READ the model number (the SDK's ``ping``, length-checked:
+    its own indexes a reply too short to hold the model number)."""
+    txpacket = [0] * 6
+    txpacket[p1.PKT_ID] = dxl_id
+    txpacket[p1.PKT_LENGTH] = 2
+    txpacket[p1.PKT_INSTRUCTION] = p1.INST_PING
+    _, result, error = ph.txRxPacket(port, txpacket)  # type: ignore[attr-defined]
+    if result != robotis_def.COMM_SUCCESS:
+        return 0, int(result), int(error)
+    data, result, error = read_exact(ph, port, dxl_id, 0, 2)
+    return (int.from_bytes(data, "little") if data else 0), result, error
 
 
 class Protocol1BulkRead(dynamixel_sdk.GroupBulkRead):
@@ -78,13 +131,18 @@ class Protocol1BulkRead(dynamixel_sdk.GroupBulkRead):
         self.errors = {}
         for dxl_id, entry in self.data_dict.items():
             length = entry[2]
-            data, result, error = self.ph.readRx(self.port, dxl_id, length)
-            if result == robotis_def.COMM_SUCCESS and len(data) < length:
-                result = robotis_def.COMM_RX_CORRUPT  # an error status without data
+            while True:  # as the SDK's readRx: skip statuses of other IDs
+                rxpacket, result = self.ph.rxPacket(self.port)
+                if result != robotis_def.COMM_SUCCESS or rxpacket[p1.PKT_ID] == dxl_id:
+                    break
+            if result == robotis_def.COMM_SUCCESS:
+                # A wrong LENGTH (an error status without data, a short one)
+                # would put the checksum among the data: corrupt.
+                data, result = _status_data(rxpacket, length)
             if result != robotis_def.COMM_SUCCESS:
                 self.failed_id = dxl_id
                 return int(result)
-            entry[0] = data
-            self.errors[dxl_id] = error
+            entry[0] = list(data)
+            self.errors[dxl_id] = int(rxpacket[p1.PKT_ERROR])
         self.last_result = True
         return robotis_def.COMM_SUCCESS

@@ -174,7 +174,7 @@ def validate_configuration(robot: Robot, q: object, name: str = "q") -> np.ndarr
     """
     try:
         array = np.asarray(q, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # JSON integers have no bound
         raise InvalidInput(name, f"must be {robot.dof} numbers") from None
     if array.shape != (robot.dof,):
         raise InvalidInput(name, f"must be {robot.dof} numbers, got shape {array.shape}")

@@ -151,11 +151,12 @@ class Trajectory:
 
 
 def _finite_number(value: Any) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-    )
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # a JSON integer beyond any float
+        return False
 
 
 def _array(data: dict[str, Any], key: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -163,7 +164,7 @@ def _array(data: dict[str, Any], key: str, shape: tuple[int | None, ...]) -> np.
         raise InvalidInput(key, "missing")
     try:
         array = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InvalidInput(key, "must be numbers") from None
     if array.ndim != len(shape) or any(
         want is not None and got != want for got, want in zip(array.shape, shape, strict=True)

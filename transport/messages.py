@@ -220,6 +220,16 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not a JSON number")
 
 
+MAX_JSON_INTEGER = 2**53
+"""Integers beyond what every JSON implementation represents exactly."""
+
+
+def _parse_int(text: str) -> int:
+    if len(text) > 20 or abs(int(text)) > MAX_JSON_INTEGER:
+        raise ValueError(f"integer {text[:24]}... is out of range")
+    return int(text)
+
+
 def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
     """Decode and validate a request of ``kind`` (a key of SCHEMAS).
 
@@ -230,7 +240,9 @@ def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
     if len(data) > MAX_REQUEST_BYTES:
         raise RequestTooLarge(len(data))
     try:
-        message = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+        message = json.loads(
+            data.decode("utf-8"), parse_constant=_reject_constant, parse_int=_parse_int
+        )
     except (UnicodeDecodeError, ValueError) as error:
         raise MalformedRequest("payload", f"not JSON: {error}") from None
     if isinstance(message, dict) and "version" in message and message["version"] != VERSION:

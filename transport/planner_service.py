@@ -42,6 +42,17 @@ log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 
+def _finite_array(values: Any, name: str) -> np.ndarray:
+    """Numbers from a request as a float array, or InvalidInput."""
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInput(name, "must be numbers") from None
+    if not np.all(np.isfinite(array)):
+        raise InvalidInput(name, "must be finite")
+    return array
+
+
 class StaleState(ArmplanError):
     """``from: current`` without a recent driver state."""
 
@@ -290,8 +301,12 @@ class PlannerService:
                 raise InvalidInput("yaw", "give a yaw with a position, not with a cell")
             position = scene.grasp_position(scene.check_cell(tuple(request["cell"])))
         else:
-            position = np.array(request["position"], dtype=float)
-        rotation = tool_down_rotation(request["yaw"]) if "yaw" in request else None
+            position = _finite_array(request["position"], "position")
+        rotation = (
+            tool_down_rotation(float(_finite_array([request["yaw"]], "yaw")[0]))
+            if "yaw" in request
+            else None
+        )
         solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
         return {
             "position": position.tolist(),

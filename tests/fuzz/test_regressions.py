@@ -1,7 +1,7 @@
 """Regression tests for the defects the fuzz runs found (docs/reliability.md).
 
-Each is marked ``xfail(strict=True)`` until its owner fixes the code: then
-it passes, strict xfail turns that into a failure, and the marker goes.
+Each was first written as ``xfail(strict=True)`` against the defect, then
+fixed in the code; the tests now guard the fixes.
 """
 
 from __future__ import annotations
@@ -20,42 +20,48 @@ def _service():
     return targets._service(False)
 
 
-@pytest.mark.xfail(strict=True, reason="planner/model.py:176 validate_configuration catches "
-                   "TypeError/ValueError, not the OverflowError of float(10**400)")
+def _loads(text: str) -> dict:
+    """Parse without parse_request: the handlers must be typed on their own."""
+    import json
+
+    return json.loads(text)
+
+
+def test_parse_request_rejects_integers_beyond_json_range():
+    from transport.messages import MalformedRequest
+
+    with pytest.raises(MalformedRequest):
+        parse_request("plan_request", (
+            '{"version": 1, "to_joints": [HUGE, 1.0, -0.5, 0.5, 0]}'.replace("HUGE", HUGE)
+        ).encode())
+
+
 def test_plan_huge_integer_joint_is_typed():
-    request = parse_request("plan_request", (
+    request = _loads(
         '{"version": 1, "to_joints": [HUGE, 1.0, -0.5, 0.5, 0]}'.replace("HUGE", HUGE)
-    ).encode())
+    )
     with pytest.raises(ArmplanError):
         _service()._plan(request)
 
 
-@pytest.mark.xfail(strict=True, reason="planner/model.py:176 (via PlannerService._start): "
-                   "OverflowError on a huge integer in 'from'")
 def test_plan_huge_integer_start_is_typed():
-    request = parse_request("plan_request", (
+    request = _loads(
         '{"version": 1, "from": [0, HUGE, 0, 0, 0], "to_cell": [9, 9]}'.replace("HUGE", HUGE)
-    ).encode())
+    )
     with pytest.raises(ArmplanError):
         _service()._plan(request)
 
 
-@pytest.mark.xfail(strict=True, reason="planner/kinematics.py:209 tool_down_rotation: "
-                   "OverflowError on a huge integer yaw")
 def test_ik_huge_integer_yaw_is_typed():
-    request = parse_request("ik_request", (
+    request = _loads(
         '{"version": 1, "position": [0.2, 0.0, 0.065], "yaw": HUGE}'.replace("HUGE", HUGE)
-    ).encode())
+    )
     with pytest.raises(ArmplanError):
         _service()._ik(request)
 
 
-@pytest.mark.xfail(strict=True, reason="transport/planner_service.py:293 "
-                   "np.array(position, dtype=float): OverflowError on a huge integer")
 def test_ik_huge_integer_position_is_typed():
-    request = parse_request("ik_request", (
-        '{"version": 1, "position": [HUGE, 0.0, 0.065]}'.replace("HUGE", HUGE)
-    ).encode())
+    request = _loads('{"version": 1, "position": [HUGE, 0.0, 0.065]}'.replace("HUGE", HUGE))
     with pytest.raises(ArmplanError):
         _service()._ik(request)
 
@@ -68,24 +74,19 @@ def _trajectory_text(replace: str, value: str) -> bytes:
     return text.replace(replace, value, 1).encode()
 
 
-@pytest.mark.xfail(strict=True, reason="planner/trajectory.py:165 _array catches "
-                   "TypeError/ValueError, not OverflowError: the driver's execute "
-                   "answers 'internal'")
 def test_trajectory_huge_integer_sample_is_typed():
     from planner.trajectory import Trajectory
 
-    data = parse_request("trajectory", _trajectory_text('"t": [0.0', f'"t": [{HUGE}'))
+    data = _loads(_trajectory_text('"t": [0.0', f'"t": [{HUGE}').decode())
     with pytest.raises(ArmplanError):
         Trajectory.from_json(data)
 
 
-@pytest.mark.xfail(strict=True, reason="planner/trajectory.py:157 _finite_number: "
-                   "math.isfinite(10**400) raises OverflowError (gripper event time)")
 def test_trajectory_huge_integer_gripper_time_is_typed():
     from planner.trajectory import Trajectory
 
     payload = _trajectory_text('"gripper": [{"t": ', f'"gripper": [{{"t": {HUGE}, "x": ')
-    data = parse_request("trajectory", payload)
+    data = _loads(payload.decode())
     with pytest.raises(ArmplanError):
         Trajectory.from_json(data)
 
@@ -105,10 +106,6 @@ def _bus_with(replies: bytes):
     return bus
 
 
-@pytest.mark.xfail(strict=True, reason="driver/bus.py:275 Bus.ping: dynamixel-sdk's ping "
-                   "indexes data_read[1] (protocol1_packet_handler.py:258) and raises "
-                   "IndexError when the model-number reply holds fewer than 2 bytes; "
-                   "Executor._recover catches only BusError")
 def test_ping_short_model_number_reply_is_typed():
     # PING's status, then the model-number READ answered by a status with no data
     bus = _bus_with(encode_status(1, 0x40) + encode_status(1, 0))
@@ -116,10 +113,6 @@ def test_ping_short_model_number_reply_is_typed():
         bus.ping(1)
 
 
-@pytest.mark.xfail(strict=True, reason="driver/bus.py:290 read_bytes (and driver/sdk.py:78 "
-                   "Protocol1BulkRead.rxPacket) compare len(data) with the length asked, but "
-                   "the SDK slices past the parameters: a valid status packet one byte short "
-                   "returns its checksum byte as data")
 def test_short_status_packet_is_not_data():
     from driver.exceptions import CommError
 
@@ -130,9 +123,6 @@ def test_short_status_packet_is_not_data():
         bus.read_bytes(1, 36, 2)
 
 
-@pytest.mark.xfail(strict=True, reason="driver/sdk.py:78 Protocol1BulkRead.rxPacket: a "
-                   "servo's status with 7 of the 8 bytes is accepted, its checksum read as "
-                   "the present temperature")
 def test_short_status_packet_in_a_bulk_read_is_not_data():
     from driver.exceptions import CommError
 
@@ -141,3 +131,39 @@ def test_short_status_packet_in_a_bulk_read_is_not_data():
     bus = _bus_with(replies)
     with pytest.raises(CommError):
         bus.read_state()
+
+
+def test_executor_survives_a_short_model_number_reply(monkeypatch):
+    import contextlib
+    import time
+
+    import dynamixel_sdk
+
+    from driver.cli import home_positions
+    from driver.emulator import EmulatorConfig
+    from driver.emulator_process import EmulatorProcess
+    from driver.executor import Executor, ExecutorOptions
+
+    robot = targets._robot()
+    real_ping = dynamixel_sdk.Protocol1PacketHandler.ping
+    calls = {"n": 0}
+
+    def ping(self, port, servo_id):
+        calls["n"] += 1
+        if calls["n"] == 1:  # what the SDK does with a model-number reply of < 2 bytes
+            raise IndexError("list index out of range")
+        return real_ping(self, port, servo_id)
+
+    monkeypatch.setattr(dynamixel_sdk.Protocol1PacketHandler, "ping", ping)
+    emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
+    executor = Executor(robot, emulator.path, ExecutorOptions())
+    try:
+        with contextlib.suppress(Exception):
+            executor.start()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and executor.state().status.value != "idle":
+            time.sleep(0.1)
+        assert executor.state().status.value == "idle"  # one bad reply, then retried
+    finally:
+        executor.close()
+        emulator.stop()
