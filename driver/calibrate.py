@@ -34,13 +34,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from driver.bus import Bus, BusOptions, speed_units
 from driver.control_table import MX28
-from driver.exceptions import ModelMismatch
+from driver.exceptions import CommError, ModelMismatch
 from planner.exceptions import ArmplanError
 from planner.kinematics import fk, frames
 from planner.model import Robot, load_robot
@@ -124,6 +124,7 @@ class CalibrationOptions:
         follow_tolerance_ticks: The move read back must be within this of
             the goal change, in the same direction.
         settle_timeout_s: Time allowed for a move [s].
+        attempts: Tries of each transaction before a missing reply fails.
     """
 
     reads: int = 5
@@ -134,6 +135,7 @@ class CalibrationOptions:
     check_speed_rad_s: float = 0.5
     follow_tolerance_ticks: int = 8
     settle_timeout_s: float = 3.0
+    attempts: int = 3
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,26 @@ class CalibrationResult:
     old_signs: tuple[int, ...]
     new_signs: tuple[int, ...]
     sign_checks: tuple[SignCheck, ...]
+
+
+T = TypeVar("T")
+
+
+def _again(attempts: int, call: Callable[..., T], *args: Any) -> T:
+    """``call(*args)``, tried again on a missing or garbled reply (every
+    transaction here is one idempotent read or write, or a bulk read): one
+    late reply on a loaded machine should not end a calibration."""
+    for _ in range(1, max(1, attempts)):
+        try:
+            return call(*args)
+        except CommError as error:
+            log.debug("again: %s", error)
+    return call(*args)
+
+
+def _torque(bus: Bus, enabled: bool, servo_ids: Sequence[int], attempts: int) -> None:
+    for servo_id in servo_ids:
+        _again(attempts, bus.write, servo_id, MX28.torque_enable, int(enabled))
 
 
 def offsets_from_ticks(
@@ -249,19 +271,19 @@ def _read_ticks(
     for n in range(max(1, options.reads)):
         if n:
             time.sleep(options.read_interval_s)
-        readout = bus.read_state()
+        readout = _again(options.attempts, bus.read_state)
         samples.append([readout.by_id(j.servo_id).position_tick for j in robot.joints])
     array = np.array(samples)
     return np.median(array, axis=0), array.max(axis=0) - array.min(axis=0)
 
 
-def _settle(bus: Bus, servo_id: int, timeout_s: float) -> int:
+def _settle(bus: Bus, servo_id: int, timeout_s: float, attempts: int) -> int:
     """Present position once the servo stops moving (or at the timeout)."""
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
-        tick = bus.read(servo_id, MX28.present_position)
-        moving = bus.read(servo_id, MX28.moving)
+        tick = _again(attempts, bus.read, servo_id, MX28.present_position)
+        moving = _again(attempts, bus.read, servo_id, MX28.moving)
         if (not moving and tick == last) or time.monotonic() > deadline:
             return tick
         last = tick
@@ -274,7 +296,8 @@ def _check_sign(
     """Torque on joint k alone, a small goal change, read back, ask, go back."""
     joint = robot.joints[k]
     sid = joint.servo_id
-    start = bus.read(sid, MX28.present_position)
+    n = options.attempts
+    start = _again(n, bus.read, sid, MX28.present_position)
     step_ticks = round(options.check_step_rad / robot.rad_per_tick)
     # the file's sign says +q is +sign ticks; go the other way near the range's end
     step_rad = options.check_step_rad
@@ -286,12 +309,12 @@ def _check_sign(
         raise CalibrationError(
             joint.name, f"at {start} ticks, no room for a check move within its tick range"
         )
-    bus.write(sid, MX28.moving_speed, speed_units(options.check_speed_rad_s))
-    bus.write(sid, MX28.goal_position, start)
-    bus.set_torque(True, [sid])
+    _again(n, bus.write, sid, MX28.moving_speed, speed_units(options.check_speed_rad_s))
+    _again(n, bus.write, sid, MX28.goal_position, start)
+    _torque(bus, True, [sid], n)
     try:
-        bus.write(sid, MX28.goal_position, goal)
-        moved = _settle(bus, sid, options.settle_timeout_s) - start
+        _again(n, bus.write, sid, MX28.goal_position, goal)
+        moved = _settle(bus, sid, options.settle_timeout_s, n) - start
         if moved * commanded <= 0 or abs(moved - commanded) > options.follow_tolerance_ticks:
             raise CalibrationError(
                 joint.name,
@@ -307,10 +330,10 @@ def _check_sign(
         answer = None if answer is None else answer.strip().lower()[:1] or None
         if answer not in (None, "y", "n"):
             answer = None
-        bus.write(sid, MX28.goal_position, start)
-        _settle(bus, sid, options.settle_timeout_s)
+        _again(n, bus.write, sid, MX28.goal_position, start)
+        _settle(bus, sid, options.settle_timeout_s, n)
     finally:
-        bus.set_torque(False, [sid])
+        _torque(bus, False, [sid], n)
     return SignCheck(joint.name, step_rad, commanded, moved, answer)
 
 
@@ -330,10 +353,10 @@ def calibrate(
     options = options or CalibrationOptions()
     expected = robot.servo.model_number
     for spec in bus.servos:
-        model = bus.ping(spec.servo_id)
+        model = _again(options.attempts, bus.ping, spec.servo_id)
         if model != expected:
             raise ModelMismatch(spec.servo_id, model, expected)
-    bus.set_torque(False)
+    _torque(bus, False, [spec.servo_id for spec in bus.servos], options.attempts)
     q_ref = robot.q_home
     text = "\n".join(
         [

@@ -14,6 +14,7 @@ import re
 import shlex
 import shutil
 import subprocess
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -200,6 +201,52 @@ def test_a_servo_that_refuses_the_check_move_fails(
     assert f"servo {shoulder}" in err and "angle" in err, err
     assert not out.exists()
     assert emulator.registers(shoulder)["torque_enable"] == 0
+
+
+def test_an_arm_moving_during_the_read_is_refused(
+    robot: Robot, make_arm, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    signs = [j.tick_sign for j in robot.joints]
+    offsets = [j.tick_offset for j in robot.joints]
+    positions = _true_positions(robot, offsets, signs)
+    emulator = make_arm(positions)
+    wrist = robot.joints[3].servo_id
+    stop = threading.Event()
+
+    def shaky_hand() -> None:  # the wrist drifts 3 ticks every 5 ms while it is read
+        tick = positions[wrist]
+        while not stop.wait(0.005):
+            tick += 3
+            emulator.move_to(wrist, tick)
+
+    hand = threading.Thread(target=shaky_hand)
+
+    def ask(question: Question) -> str | None:
+        if question.kind is QuestionKind.READY:
+            hand.start()
+        return ""
+
+    out = tmp_path / "calibrated.toml"
+    try:
+        status = main(_argv(emulator.path, out, "--yes"), ask=ask)
+    finally:
+        stop.set()
+        hand.join()
+    assert status == 1
+    err = capsys.readouterr().err
+    assert "wrist_pitch: moved" in err and "hold the arm still" in err, err
+    assert not out.exists()
+
+
+def test_sim_on_the_shipped_file_changes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "calibrated.toml"
+    argv = ["--sim", "--out", str(out), "--latency-ms", str(TEST_LATENCY_MS), "--no-sign-check"]
+    assert main(argv, ask=lambda question: None) == 0
+    printed = capsys.readouterr().out
+    assert "is already calibrated" in printed and "not saved" in printed
+    assert not out.exists()
 
 
 def test_rewrite_keeps_everything_but_the_values() -> None:

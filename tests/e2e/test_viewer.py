@@ -216,19 +216,24 @@ def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, s
         stack.stop_all()
 
 
+def _listening(port: int) -> set[str]:
+    """Local addresses listening on a TCP port, from /proc/net/tcp{,6}."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with contextlib.suppress(OSError), open(table) as lines:
+            for line in list(lines)[1:]:
+                local, state = line.split()[1], line.split()[3]
+                address, hex_port = local.rsplit(":", 1)
+                if state == "0A" and int(hex_port, 16) == port:
+                    found.add(address)
+    return found
+
+
 def test_viewer_serves_on_loopback_only(viewer_stack: tuple[Stack, str, str]) -> None:
     _, url, _ = viewer_stack
     port = int(url.rsplit(":", 1)[1].strip("/"))
-    listening = (
-        subprocess.run(
-            ["ss", "-ltnH", f"sport = :{port}"], capture_output=True, text=True, check=False
-        ).stdout
-        if shutil.which("ss")
-        else ""
-    )
-    if listening:
-        addresses = {line.split()[3].rsplit(":", 1)[0] for line in listening.splitlines()}
-        assert addresses == {"127.0.0.1"}, listening
+    # 127.0.0.1 as /proc/net/tcp writes it (little-endian hex); nothing on 0.0.0.0 or ::
+    assert _listening(port) == {"0100007F"}
 
 
 def test_page_shows_table_map_totem_path_and_arm_following_the_driver(
