@@ -6,7 +6,9 @@ down, yellow with the grasp raised, red out of reach, and the grid), the
 totems of the scene, and the arm, whose capsules (the collision model of the
 robot file) follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh.
 A trajectory file (``armplan plan --json``) is drawn as its tool path, the
-tool's recent trace as a line behind it.
+tool's recent trace as a line behind it; any client (the planner, a script)
+may also put a trajectory, or a plan reply holding one, on
+``<prefix>/view/trajectory`` to have its tool path drawn instead.
 
 Why viser: it binds the address it is given (meshcat's web server listens
 on every interface, whatever its ZeroMQ host), runs in this process (no
@@ -40,13 +42,15 @@ from planner.scene import Scene, load_scene
 from planner.trajectory import Trajectory
 from scenes import DEFAULT_SCENE
 
-__all__ = ["COLORS", "ArmView", "ViewerOptions", "main", "tool_path"]
+__all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
 
 log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 HOST = "127.0.0.1"
 """The only address served: the view has no authentication."""
+VIEW_TRAJECTORY_KEY = "view/trajectory"
+"""Under the prefix: a trajectory put here is drawn as the tool path."""
 
 COLORS: dict[str, tuple[int, int, int]] = {
     "green": (30, 165, 50),
@@ -344,6 +348,13 @@ def _parser() -> _Parser:
     return parser
 
 
+def _trajectory_from_json(data: Any) -> Trajectory:
+    """A trajectory object, or a plan reply holding one under ``trajectory``."""
+    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
+        data = data["trajectory"]
+    return Trajectory.from_json(data)
+
+
 def _load_trajectory(path: str) -> Trajectory:
     try:
         data: Any = json.loads(Path(path).read_text())
@@ -351,9 +362,7 @@ def _load_trajectory(path: str) -> Trajectory:
         raise InvalidInput("--trajectory", f"cannot read {path}: {error.strerror}") from None
     except json.JSONDecodeError as error:
         raise InvalidInput("--trajectory", f"{path} is not JSON: {error}") from None
-    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
-        data = data["trajectory"]
-    return Trajectory.from_json(data)
+    return _trajectory_from_json(data)
 
 
 def main(argv: list[str]) -> int:
@@ -406,16 +415,27 @@ def main(argv: list[str]) -> int:
             except (ValueError, TypeError) as error:
                 log.warning("bad state message: %s", error)
 
+        def on_trajectory(sample: Any) -> None:
+            try:
+                trajectory = _trajectory_from_json(json.loads(sample.payload.to_bytes()))
+                view.set_tool_path(tool_path(scene, trajectory))
+            except (ValueError, TypeError, ArmplanError) as error:
+                log.warning("bad trajectory on %s: %s", sample.key_expr, error)
+
         subscriber = session.declare_subscriber(keys.state, on_sample)
+        path_key = f"{keys.prefix}/{VIEW_TRAJECTORY_KEY}"
+        path_subscriber = session.declare_subscriber(path_key, on_trajectory)
         done = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: done.set())
         print(
-            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state}",
+            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state}, "
+            f"paths from {path_key}",
             flush=True,
         )
         done.wait()
         subscriber.undeclare()
+        path_subscriber.undeclare()
         return EXIT_OK
     except ArmplanError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)

@@ -319,6 +319,17 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     assert shown.group(1) == "idle"
     q_shown_deg = [float(v) for v in shown.group(2).split(",")]
     assert abs(q_shown_deg[0] - math.degrees(Q1_TURN)) < 0.5, q_shown_deg
+    # a trajectory put on <prefix>/view/trajectory replaces the drawn path
+    client.put(f"{PREFIX}/view/trajectory", json.dumps(trajectory))
+
+    def new_path() -> dict[str, np.ndarray] | None:
+        classes = _classes(browser.screenshot())
+        path = classes["path"]
+        shared = (path & turned["path"]).sum() / max(1, turned["path"].sum())
+        return classes if path.sum() > 100 and shared < 0.5 else None
+
+    redrawn = wait_for(new_path, 30.0, "the path put on view/trajectory", stack)
+    print(f"path: {int(turned['path'].sum())} px before, {int(redrawn['path'].sum())} px after")
     # the table did not move
     assert abs(int(turned["green"].sum()) - counts["green"]) < 0.25 * counts["green"]
 
