@@ -83,6 +83,8 @@ class CalibrationError(ArmplanError):
 
 
 class QuestionKind(enum.StrEnum):
+    HOLD = "hold"
+    """Torque goes off next: is someone holding the arm? (any answer goes on)."""
     READY = "ready"
     """The arm is in the reference pose (any answer, even none, goes on)."""
     SIGN = "sign"
@@ -342,8 +344,9 @@ def calibrate(
 ) -> CalibrationResult:
     """Measure the offsets (and check the signs) on an opened bus.
 
-    Every servo is pinged and its model checked, then every torque turned
-    off; the arm is read once the user says it is in the reference pose.
+    Every servo is pinged and its model checked; once the user holds the
+    arm every torque is turned off, and the arm is read once the user says
+    it is in the reference pose.
 
     Raises:
         CalibrationError: The arm moved during the reads, a servo did not
@@ -356,6 +359,14 @@ def calibrate(
         model = _again(options.attempts, bus.ping, spec.servo_id)
         if model != expected:
             raise ModelMismatch(spec.servo_id, model, expected)
+    # with torque off a powered arm sags at once: warn before, not after
+    ask(
+        Question(
+            QuestionKind.HOLD,
+            f"{len(bus.servos)} servos answer. Torque goes off on all of them next: "
+            "support the arm, then press Enter. ",
+        )
+    )
     _torque(bus, False, [spec.servo_id for spec in bus.servos], options.attempts)
     q_ref = robot.q_home
     text = "\n".join(
