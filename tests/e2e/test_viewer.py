@@ -200,12 +200,7 @@ def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, s
     client = client_session([stack.driver_ep])
     try:
         wait_for(lambda: f"{PREFIX}/alive/driver" in alive(client), 90.0, "the driver", stack)
-        wait_for(
-            lambda: "armplan view: http://127.0.0.1:" in stack.log("viewer"),
-            90.0,
-            "the viewer",
-            stack,
-        )
+        _wait_viewer(stack)
         stack.client = client  # type: ignore[attr-defined]
         yield stack, f"http://127.0.0.1:{port}/", str(trajectory)
     finally:
@@ -214,6 +209,20 @@ def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, s
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
         stack.stop_all()
+
+
+def _wait_viewer(stack: Stack) -> None:
+    """Until the viewer prints its address; its log if it exits first."""
+    viewer = stack.processes["viewer"]
+    wait_for(
+        lambda: (
+            viewer.poll() is not None or "armplan view: http://127.0.0.1:" in stack.log("viewer")
+        ),
+        90.0,
+        "the viewer",
+        stack,
+    )
+    assert viewer.poll() is None, f"the viewer exited:\n{stack.log('viewer')[-3000:]}"
 
 
 def _listening(port: int) -> set[str]:
@@ -364,12 +373,7 @@ def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Pa
     )
     browser = None
     try:
-        wait_for(
-            lambda: "armplan view: http://127.0.0.1:" in stack.log("viewer"),
-            90.0,
-            "the viewer",
-            stack,
-        )
+        _wait_viewer(stack)
         browser = Browser(tmp_path / "profile")
         browser.call("Page.navigate", url=f"http://127.0.0.1:{port}/")
 
