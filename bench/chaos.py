@@ -1,7 +1,7 @@
 """Chaos: SIGKILL the planner, the driver or the emulator at random moments,
 restart it, and check the stack comes back consistent.
 
-    python bench/chaos.py [--rounds 12] [--max-minutes 14] [--seed 1] [--json F]
+    python bench/chaos.py [--rounds 60] [--max-minutes 14] [--seed 1] [--json F]
 
 The stack is the end-to-end tests' (``tests/e2e/conftest.py``): a driver with
 ``--sim`` (its MX-28 emulator is a child process, found through /proc), a
@@ -310,7 +310,8 @@ def run(rounds: int, max_minutes: float, seed: int, workdir: Path, idle_ticks: i
     stack = start_stack(workdir)
     client = client_session([stack.planner_ep, stack.driver_ep])
     monitor = Monitor(client, idle_ticks)
-    report: dict[str, Any] = {"seed": seed, "rounds_requested": rounds, "rounds": []}
+    report: dict[str, Any] = {"seed": seed, "rounds_requested": rounds, "rounds": [],
+                              "loadavg_start": Path("/proc/loadavg").read_text().split()[:3]}
     try:
         wait_for(lambda: alive(client) >= ALIVE, 120.0, "the stack", stack)
         report["startup_s"] = round(time.monotonic() - started, 1)
@@ -327,6 +328,7 @@ def run(rounds: int, max_minutes: float, seed: int, workdir: Path, idle_ticks: i
                 break
             report["rounds"].append(record)
             print(json.dumps(record, default=str), flush=True)
+        report["loadavg_end"] = Path("/proc/loadavg").read_text().split()[:3]
         report["violations"] = monitor.violations[:50]
         report["violation_count"] = len(monitor.violations)
         report["state_samples"] = monitor.samples
@@ -369,7 +371,7 @@ def check(report: dict[str, Any]) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--rounds", type=int, default=12)
+    parser.add_argument("--rounds", type=int, default=60)
     parser.add_argument("--max-minutes", type=float, default=14.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--idle-ticks", type=int, default=2)

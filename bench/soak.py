@@ -4,18 +4,22 @@
 
 Starts the stack as the end-to-end tests do (``tests/e2e/conftest.py``:
 driver with ``--sim`` and its emulator child, planner service, loopback
-Zenoh), then a plain client sends, N times, ``{"from": "home", "pick": [2, 2],
-"place": [9, 9], "execute": true}`` and waits for the driver to report the
-trajectory finished (idle, ``last_trajectory_id`` equal to the one accepted)
-before the next.
+Zenoh), then a plain client sends, N times, ``{"from": "current", "pick":
+[2, 2], "place": [9, 9], "execute": true}`` and waits for the driver to
+report the trajectory finished (idle, ``last_trajectory_id`` equal to the one
+accepted) before the next. ``current`` rather than ``home``: every task ends
+at home anyway, but a motion cut short by a bus fault (the driver never
+resumes one) would otherwise make every later task fail ``start_mismatch``;
+such tasks are counted (``interrupted_by_fault``), and a ``driver_not_ready``
+answer (the driver in a fault) is counted and retried once the driver is
+idle again.
 
-Why always (2,2) -> (9,9) from home: the planner service plans in its
+Why always (2,2) -> (9,9): the planner service plans in its
 scene file and does not track totems (``Planner.pick_and_place`` checks the
 pick cell against the scene's totems, which never change), so the reverse
 task (9,9) -> (2,2) is refused with ``invalid_input`` ("no totem stands in
 cell (9, 9)"); the soak checks that once, at the start. The emulator has no
-physical totem, so repeating the same task is consistent with it; every
-task ends at home, where the next one starts.
+physical totem, so repeating the same task is consistent with it.
 
 Recorded for the planner, the driver and the emulator process: RSS
 (VmRSS), threads (/proc/PID/status) and open fds (/proc/PID/fd), before the
@@ -49,8 +53,9 @@ from tests.e2e.conftest import (
     wait_for,
 )
 
-TASK = {"version": 1, "from": "home", "pick": [2, 2], "place": [9, 9], "execute": True}
+TASK = {"version": 1, "from": "current", "pick": [2, 2], "place": [9, 9], "execute": True}
 REVERSE = {"version": 1, "from": "home", "pick": [9, 9], "place": [2, 2]}
+"""Refused: the planner's scene still has the totem at (2, 2)."""
 
 
 def children(pid: int) -> list[int]:
@@ -135,10 +140,12 @@ def wait_finished(watch: StateWatch, trajectory_id: int, timeout_s: float) -> di
 
 
 def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
+    sample_every = max(1, tasks // 10)  # ten samples of RSS/fds/threads along the run
     started = time.monotonic()
     stack = start_stack(workdir)
     client = client_session([stack.planner_ep, stack.driver_ep])
-    report: dict[str, Any] = {"tasks_requested": tasks, "task": TASK}
+    report: dict[str, Any] = {"tasks_requested": tasks, "task": TASK,
+                              "loadavg_start": Path("/proc/loadavg").read_text().split()[:3]}
     watch = None
     try:
         wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
@@ -151,6 +158,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
         plan_s, motion_s, task_s = [], [], []
         lost, failures = 0, []
         not_ready: list[dict[str, Any]] = []
+        interrupted: list[dict[str, Any]] = []
         t_tasks = time.monotonic()
         for index in range(tasks):
             t0 = time.monotonic()
@@ -183,17 +191,28 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
             if kind != "ok" or body.get("id") != f"soak-{index}" or not execution.get("accepted"):
                 failures.append({"task": index, "reply": body})
                 continue
+            faults_before = watch.faults
             wait_finished(watch, execution["trajectory_id"], execution["expected_s"] + 30.0)
             t2 = time.monotonic()
+            if watch.faults != faults_before:
+                # a bus fault stopped the motion (never resumed, by design); the next
+                # task starts from where the arm is ("from": "current")
+                interrupted.append({"task": index, "causes": dict(watch.causes)})
             plan_s.append(t1 - t0)
             motion_s.append(t2 - t1)
             task_s.append(t2 - t0)
             if index == 0:
                 report["baseline"] = snapshot(stack)
+            if (index + 1) % sample_every == 0:
+                report.setdefault("samples", []).append(
+                    {"task": index + 1, "t_s": round(t2 - t_tasks, 1), **{
+                        name: {k: v for k, v in stats.items() if k != "pid"}
+                        for name, stats in snapshot(stack).items()}})
             if (index + 1) % 10 == 0:
                 print(f"task {index + 1}/{tasks}: {t2 - t0:.1f} s "
                       f"(elapsed {t2 - t_tasks:.0f} s)", flush=True)
         report["after"] = snapshot(stack)
+        report["loadavg_end"] = Path("/proc/loadavg").read_text().split()[:3]
         report["tasks_s"] = round(time.monotonic() - t_tasks, 1)
         report["tasks_done"] = len(task_s)
         report["lost_requests"] = lost
@@ -201,6 +220,8 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
         report["failure_count"] = len(failures)
         report["driver_not_ready_retries"] = len(not_ready)
         report["driver_not_ready"] = not_ready[:10]
+        report["interrupted_by_fault"] = len(interrupted)
+        report["interrupted"] = interrupted[:10]
         report["fault_samples"] = watch.faults
         report["fault_causes"] = watch.causes
         if task_s:

@@ -3,7 +3,9 @@
 A *target* is a generator of inputs plus a function that runs one input
 through armplan code. The run's outcome is one of:
 
-- accepted: the function returned (its oracle found nothing wrong);
+- accepted: the function returned (its oracle found nothing wrong); a
+  returned string labels the case (``accepted_as``: how the emulator
+  answered, say);
 - rejected: it raised a typed :class:`planner.exceptions.ArmplanError`
   (counted by ``code``);
 - crash: any other exception (a bug: the service would answer ``internal``,
@@ -72,6 +74,7 @@ class Stats:
     target: str
     cases: int = 0
     accepted: int = 0
+    accepted_as: collections.Counter = field(default_factory=collections.Counter)
     rejected: collections.Counter = field(default_factory=collections.Counter)
     findings: dict[str, Finding] = field(default_factory=dict)
     seconds: float = 0.0
@@ -95,6 +98,7 @@ class Stats:
             "target": self.target,
             "cases": self.cases,
             "accepted": self.accepted,
+            "accepted_as": dict(self.accepted_as.most_common()),
             "rejected": dict(self.rejected.most_common()),
             "crashes": self.crashes,
             "escapes": self.escapes,
@@ -150,8 +154,9 @@ def run_target(
                 signal.setitimer(signal.ITIMER_REAL, hang_s)
             kind: str | None = None
             error: BaseException | None = None
+            result = None
             try:
-                target.run(value)
+                result = target.run(value)
             except Hang as caught:
                 kind, error = "hang", caught
             except Escape as caught:
@@ -162,6 +167,8 @@ def run_target(
                 kind, error = "crash", caught
             else:
                 stats.accepted += 1
+                if isinstance(result, str):
+                    stats.accepted_as[result] += 1
             finally:
                 if use_alarm:
                     signal.setitimer(signal.ITIMER_REAL, 0.0)

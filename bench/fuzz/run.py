@@ -56,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
               f"crashes {stats.crashes}  escapes {stats.escapes}  hangs {stats.hangs}  "
               f"{stats.seconds:7.1f} s  slowest {stats.slowest_s * 1e3:.0f} ms", flush=True)
         print(f"{'':20s} rejected: {rejected or '-'}", flush=True)
+        if summary["accepted_as"]:
+            labels = ", ".join(f"{k} {v}" for k, v in summary["accepted_as"].items())
+            print(f"{'':20s} accepted as: {labels}", flush=True)
         for finding in summary["findings"]:
             print(f"  ! {finding['kind']} x{finding['count']}: {finding['where']}")
             print(f"    input: {finding['input'][:400]}")

@@ -487,25 +487,40 @@ _GUARDED = 36
 must not change on a packet with a wrong checksum."""
 
 
-def _run_emulator(chunks: list[bytes]) -> None:
+def _run_emulator(chunks: list[bytes]) -> str:
     from driver.bus_model import BusModel
     from driver.protocol1 import MAX_LENGTH, PacketParser
 
     model = BusModel({i: 2048 for i in range(1, 7)}, now_s=0.0)
     parser = PacketParser()
     now = 0.0
+    seen = {"packets": 0, "bad_checksum": 0, "error_status": 0, "changed": 0}
     for chunk in chunks:
         for packet in parser.feed(chunk):
+            seen["packets"] += 1
             if packet.size != len(packet.params) + 6:
                 raise Escape(f"packet size {packet.size} with {len(packet.params)} params")
             before = [bytes(s.memory[:_GUARDED]) for s in model.servos]
-            model.handle(packet, now)
+            replies = model.handle(packet, now)
             after = [bytes(s.memory[:_GUARDED]) for s in model.servos]
-            if not packet.checksum_ok and before != after:
-                raise Escape(f"a packet with a bad checksum changed registers: {packet!r}")
+            if not packet.checksum_ok:
+                seen["bad_checksum"] += 1
+                if before != after:
+                    raise Escape(f"a packet with a bad checksum changed registers: {packet!r}")
+            seen["changed"] += before != after
+            seen["error_status"] += any(reply[4] for reply, _ in replies)
             now += 0.001
         if parser.pending > MAX_LENGTH + 4:
             raise Escape(f"the parser holds {parser.pending} bytes")
+    if not seen["packets"]:
+        return "no_packet_framed"
+    if seen["changed"]:
+        return "registers_written"
+    if seen["error_status"]:
+        return "error_status_only"
+    if seen["bad_checksum"]:
+        return "bad_checksum_ignored"
+    return "read_or_ignored"
 
 
 # -- Protocol 1.0: the driver's side (dynamixel-sdk on a fake port) ---------------
