@@ -29,6 +29,7 @@ from urllib.request import urlopen
 
 import numpy as np
 import pytest
+import zenoh
 
 from driver.moves import chain
 from planner.model import Robot
@@ -328,10 +329,19 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     assert shown.group(1) == "idle"
     q_shown_deg = [float(v) for v in shown.group(2).split(",")]
     assert abs(q_shown_deg[0] - math.degrees(Q1_TURN)) < 0.5, q_shown_deg
-    # a trajectory put on <prefix>/view/trajectory replaces the drawn path
-    client.put(f"{PREFIX}/view/trajectory", json.dumps(trajectory))
+    # a trajectory put on <prefix>/view/trajectory replaces the drawn path (put
+    # again every few seconds: a put may be dropped under congestion, by design)
+    last_put = [0.0]
 
     def new_path() -> dict[str, np.ndarray] | None:
+        if time.monotonic() - last_put[0] > 3.0:
+            client.put(
+                f"{PREFIX}/view/trajectory",
+                json.dumps(trajectory),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            last_put[0] = time.monotonic()
+            time.sleep(0.5)
         classes = _classes(browser.screenshot())
         path = classes["path"]
         shared = (path & turned["path"]).sum() / max(1, turned["path"].sum())
