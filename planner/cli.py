@@ -295,9 +295,11 @@ def _delegate(module: str, function: str) -> Callable[[list[str]], int]:
 
 
 DELEGATED = {
+    "calibrate": _delegate("driver.calibrate", "main"),
     "demo": _delegate("transport.demo", "main"),
     "driver": _delegate("driver.cli", "main_driver"),
     "emulator": _delegate("driver.cli", "main_emulator"),
+    "view": _delegate("transport.viewer", "main"),
 }
 
 
