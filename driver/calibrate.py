@@ -137,7 +137,7 @@ class CalibrationOptions:
     check_speed_rad_s: float = 0.5
     follow_tolerance_ticks: int = 8
     settle_timeout_s: float = 3.0
-    attempts: int = 3
+    attempts: int = 5
 
 
 @dataclass(frozen=True)
@@ -187,17 +187,21 @@ class CalibrationResult:
 
 
 T = TypeVar("T")
+RETRY_PAUSE_S = 0.02
+"""Pause before a transaction is tried again [s]."""
 
 
 def _again(attempts: int, call: Callable[..., T], *args: Any) -> T:
     """``call(*args)``, tried again on a missing or garbled reply (every
-    transaction here is one idempotent read or write, or a bulk read): one
-    late reply on a loaded machine should not end a calibration."""
+    transaction here is one idempotent read or write, or a bulk read), after
+    a short pause: a late reply or a process stalled for some tens of
+    milliseconds on a loaded machine should not end a calibration."""
     for _ in range(1, max(1, attempts)):
         try:
             return call(*args)
         except CommError as error:
             log.debug("again: %s", error)
+            time.sleep(RETRY_PAUSE_S)
     return call(*args)
 
 
