@@ -19,12 +19,12 @@ from driver.cli import main_driver
 from driver.moves import chain
 from driver.sdk import set_latency_timer
 from planner.model import Robot
-from tests.driver.settings import TEST_LATENCY_MS
+from tests.driver.settings import CLI_COMM_TIMEOUT_S, CLI_LATENCY_MS, TEST_LATENCY_MS
 
 pytestmark = pytest.mark.timeout(40)
 
 ROOT = Path(__file__).resolve().parents[2]
-LATENCY = ["--latency-ms", str(TEST_LATENCY_MS)]
+LATENCY = ["--latency-ms", str(CLI_LATENCY_MS), "--comm-timeout-s", str(CLI_COMM_TIMEOUT_S)]
 
 
 def _write(path: Path, data: object) -> str:
