@@ -83,13 +83,34 @@ class Browser:
         )
         port_file = profile / "DevToolsActivePort"
         wait_for(port_file.is_file, 60.0, "Chromium's DevTools port")
-        port = int(port_file.read_text().split()[0])
-        targets = json.loads(urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
-        page = next(t for t in targets if t["type"] == "page")
+        self.port = int(port_file.read_text().split()[0])
+        self.socket = None
+        self._attach(lambda target: True)
+
+    def _attach(self, wanted) -> None:  # type: ignore[no-untyped-def]
+        """(Re)connect to the page target ``wanted`` picks."""
         from websockets.sync.client import connect
 
+        def find():  # type: ignore[no-untyped-def]
+            targets = json.loads(
+                urlopen(f"http://127.0.0.1:{self.port}/json/list", timeout=10).read()
+            )
+            return next((t for t in targets if t["type"] == "page" and wanted(t)), None)
+
+        page = wait_for(find, 30.0, "a page target")
+        if self.socket is not None:
+            self.socket.close()
         self.socket = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=20)
         self._id = 0
+
+    def navigate(self, url: str, **metrics: Any) -> None:
+        """Open ``url``. Chromium may swap the renderer for a new site and
+        detach the old target ("Not attached to an active page"), so attach
+        to the page showing ``url`` afterwards and set the metrics there."""
+        self.call("Page.navigate", url=url)
+        self._attach(lambda target: target.get("url", "").startswith(url.rstrip("/")))
+        if metrics:
+            self.call("Emulation.setDeviceMetricsOverride", **metrics)
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:
         self._id += 1
@@ -266,14 +287,8 @@ def test_page_shows_table_map_totem_path_and_arm_following_the_driver(
 
     browser = Browser(tmp_path / "profile")
     try:
-        browser.call(
-            "Emulation.setDeviceMetricsOverride",
-            width=WINDOW[0],
-            height=WINDOW[1],
-            deviceScaleFactor=1,
-            mobile=False,
-        )
-        browser.call("Page.navigate", url=url)
+        browser.navigate(url, width=WINDOW[0], height=WINDOW[1], deviceScaleFactor=1,
+                         mobile=False)
         _check_page(browser, stack, client, tmp_path)
     finally:
         browser.close()
@@ -396,7 +411,7 @@ def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Pa
     try:
         _wait_viewer(stack)
         browser = Browser(tmp_path / "profile")
-        browser.call("Page.navigate", url=f"http://127.0.0.1:{port}/")
+        browser.navigate(f"http://127.0.0.1:{port}/")
 
         def page_text() -> str:
             return str(
