@@ -82,6 +82,7 @@ class Monitor:
         self.executing_ids: dict[int, set[int]] = {}
         self.violations: list[str] = []
         self.samples = 0
+        self.idle_pairs = 0
         self.liveliness: list[tuple[float, str, str]] = []
         self._subs = [
             session.declare_subscriber(f"{PREFIX}/state", self._on_state),
@@ -117,6 +118,7 @@ class Monitor:
                         f"driver #{inc} executed {sorted(ids)} but was sent "
                         f"{self.executes_sent.get(inc, 0)} execute requests")
             if before is not None and before["status"] == "idle" and state["status"] == "idle":
+                self.idle_pairs += 1
                 for a, b in zip(before["servos"], state["servos"], strict=False):
                     if abs(a["position_tick"] - b["position_tick"]) > self.idle_ticks:
                         self.violations.append(
@@ -141,12 +143,21 @@ def timed_query(session: Any, key: str, body: Any, timeout: float = QUERY_TIMEOU
     return time.monotonic() - t0, replies
 
 
+_ARGS: dict[str, list[str]] = {}
+
+
+def remember_args(stack: Any) -> None:
+    """The command lines start_stack used (``python -m planner.cli ARGS``), for restarts."""
+    for name in ("driver", "planner"):
+        _ARGS[name] = [str(a) for a in stack.processes[name].args[3:]]
+
+
 def driver_args(stack: Any) -> list[str]:
-    return ["driver", "--sim", "--latency-ms", "16", "--listen", stack.driver_ep]
+    return _ARGS["driver"]
 
 
 def planner_args(stack: Any) -> list[str]:
-    return ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep]
+    return _ARGS["planner"]
 
 
 def emulator_pid(stack: Any) -> int | None:
@@ -308,9 +319,11 @@ def run(rounds: int, max_minutes: float, seed: int, workdir: Path, idle_ticks: i
     rng = random.Random(seed)
     started = time.monotonic()
     stack = start_stack(workdir)
+    remember_args(stack)
     client = client_session([stack.planner_ep, stack.driver_ep])
     monitor = Monitor(client, idle_ticks)
     report: dict[str, Any] = {"seed": seed, "rounds_requested": rounds, "rounds": [],
+                              "commands": dict(_ARGS),
                               "loadavg_start": Path("/proc/loadavg").read_text().split()[:3]}
     try:
         wait_for(lambda: alive(client) >= ALIVE, 120.0, "the stack", stack)
@@ -332,6 +345,9 @@ def run(rounds: int, max_minutes: float, seed: int, workdir: Path, idle_ticks: i
         report["violations"] = monitor.violations[:50]
         report["violation_count"] = len(monitor.violations)
         report["state_samples"] = monitor.samples
+        report["idle_sample_pairs_checked"] = monitor.idle_pairs
+        report["executing_ids_seen"] = sum(len(v) for v in monitor.executing_ids.values())
+        report["execute_requests_sent"] = sum(monitor.executes_sent.values())
         report["liveliness_events"] = len(monitor.liveliness)
         planner_log = "\n".join((workdir / "planner.log").read_text(errors="replace")
                                 .splitlines())

@@ -9,8 +9,9 @@ independent oracle says got past validation) and hangs, then the first
 input and traceback of each distinct finding. Exit status 1 if any target
 had a crash, escape or hang.
 
-``service_plan_real`` runs the real optimizer (0.1-2 s a valid request): it
-is capped by ``--real-cases`` (default 300) and the time budget.
+``service_plan_real`` runs the real optimizer (0.1-2 s a valid request, about
+9 ms a case on average, most being rejected first): ``--real-cases`` caps
+it (default: ``--cases``), as does the time budget.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from bench.fuzz.targets import TARGETS
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--cases", type=int, default=10_000)
-    parser.add_argument("--real-cases", type=int, default=300)
+    parser.add_argument("--real-cases", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--targets", default=",".join(TARGETS))
     parser.add_argument("--time-per-target", type=float, default=600.0)
@@ -46,7 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     for name in args.targets.split(","):
         target = TARGETS[name]
-        cases = args.real_cases if name == "service_plan_real" else args.cases
+        cases = args.cases
+        if name == "service_plan_real" and args.real_cases is not None:
+            cases = args.real_cases
         stats = run_target(target, cases, args.seed, args.time_per_target, args.hang_s)
         summary = stats.to_json()
         results.append(summary)

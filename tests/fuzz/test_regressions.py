@@ -133,36 +133,45 @@ def test_short_status_packet_in_a_bulk_read_is_not_data():
         bus.read_state()
 
 
-def test_executor_survives_a_short_model_number_reply(monkeypatch):
-    import contextlib
-    import time
-
-    import dynamixel_sdk
-
+def _executor_with_one_unexpected_error(monkeypatch, name: str):
+    """An executor on the emulator whose ``driver.bus.<name>`` raises IndexError once."""
+    import driver.bus
     from driver.cli import home_positions
     from driver.emulator import EmulatorConfig
     from driver.emulator_process import EmulatorProcess
     from driver.executor import Executor, ExecutorOptions
 
-    robot = targets._robot()
-    real_ping = dynamixel_sdk.Protocol1PacketHandler.ping
+    real = getattr(driver.bus, name)
     calls = {"n": 0}
 
-    def ping(self, port, servo_id):
+    def once(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] == 1:  # what the SDK does with a model-number reply of < 2 bytes
+        if calls["n"] == 1:  # e.g. the SDK indexing a reply too short (as ping did)
             raise IndexError("list index out of range")
-        return real_ping(self, port, servo_id)
+        return real(*args, **kwargs)
 
-    monkeypatch.setattr(dynamixel_sdk.Protocol1PacketHandler, "ping", ping)
+    monkeypatch.setattr(driver.bus, name, once)
+    robot = targets._robot()
     emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
-    executor = Executor(robot, emulator.path, ExecutorOptions())
+    return Executor(robot, emulator.path, ExecutorOptions()), emulator, calls
+
+
+@pytest.mark.xfail(strict=True, reason="driver/executor.py:300-345: Executor._loop and "
+                   "_recover catch only BusError; any other exception from below (the SDK's "
+                   "IndexError in ping before 81dc529) ends the bus thread, and the driver "
+                   "stays 'connecting' for good")
+def test_executor_survives_an_unexpected_error_during_setup(monkeypatch):
+    import contextlib
+    import time
+
+    executor, emulator, calls = _executor_with_one_unexpected_error(monkeypatch, "ping_model")
     try:
         with contextlib.suppress(Exception):
             executor.start()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and executor.state().status.value != "idle":
             time.sleep(0.1)
+        assert calls["n"] >= 1  # the injected error was reached
         assert executor.state().status.value == "idle"  # one bad reply, then retried
     finally:
         executor.close()

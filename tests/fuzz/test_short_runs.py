@@ -19,15 +19,10 @@ from bench.fuzz.targets import TARGETS
 CASES = 250
 REAL_CASES = 15
 
-KNOWN = [
-    # (target, start of the finding's key): the regression test that pins it
-    ("service_plan", "crash: OverflowError at ['planner', 'model.py']"),
-    ("service_plan_real", "crash: OverflowError at ['planner', 'model.py']"),
-    ("service_ik", "crash: OverflowError at ['planner', 'kinematics.py']"),
-    ("service_ik", "crash: OverflowError at ['transport', 'planner_service.py']"),
-    ("driver_execute", "crash: OverflowError at ['planner', 'trajectory.py']"),
-    ("driver_replies", "crash: IndexError at ['dynamixel_sdk', 'protocol1_packet_handler.py']"),
-    ("driver_replies", "escape: Escape at ['fuzz', 'targets.py']"),  # short status packets
+KNOWN: list[tuple[str, str]] = [
+    # (target, start of the finding's key) of a defect found and not yet fixed; each
+    # has a strict-xfail test in test_regressions.py. Empty: the fuzz-found defects
+    # were fixed in 81dc529 (see docs/reliability.md).
 ]
 
 
