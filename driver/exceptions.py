@@ -29,6 +29,7 @@ __all__ = [
     "TimeNotIncreasing",
     "TrajectoryRejected",
     "TrajectoryShapeError",
+    "UnexpectedBusError",
 ]
 
 
@@ -306,6 +307,26 @@ class BusError(DriverError):
     """The port, the wire or a servo failed."""
 
     code = "bus_error"
+
+
+class UnexpectedBusError(BusError):
+    """An exception from below the bus layer that no check anticipated (the
+    SDK's own IndexError on a malformed reply, say): a fault, not the end of
+    the bus thread.
+
+    Attributes:
+        operation: What the bus was doing.
+        error: The exception's type and words.
+    """
+
+    code = "unexpected_bus_error"
+
+    def __init__(self, operation: str, error: BaseException) -> None:
+        self.operation, self.error = operation, f"{type(error).__name__}: {error}"
+        super().__init__(f"{operation}: unexpected {self.error}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"operation": self.operation, "error": self.error}
 
 
 class PortUnavailable(BusError):

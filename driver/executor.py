@@ -40,6 +40,7 @@ from driver.exceptions import (
     PortUnavailable,
     ServoError,
     TickLimitExceeded,
+    UnexpectedBusError,
 )
 from driver.state import CommandSample, DriverState, Fault, ServoState, Status
 from driver.tracking import Tracker, TrackingError
@@ -313,7 +314,13 @@ class Executor:
                     self._wake.wait(min(self.options.retry_period_s, 0.05))
                     next_s = time.monotonic()
                     continue
-                self._cycle_once(bus)
+                try:
+                    self._cycle_once(bus)
+                except Exception as error:  # a fault, not a dead thread
+                    if not isinstance(error, BusError):
+                        log.exception("unexpected error in a control cycle")
+                        error = UnexpectedBusError("cycle", error)
+                    self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
                 next_s += self.dt_s
                 late = time.monotonic() - next_s
                 if late > self.dt_s:
@@ -339,7 +346,10 @@ class Executor:
             if self._mode is _Mode.FAULT:
                 self._readout = bus.read_state()  # fresh telemetry, and a probe
             readout = bus.setup()
-        except BusError as error:
+        except Exception as error:  # the bus thread must survive anything
+            if not isinstance(error, BusError):
+                log.exception("unexpected error while taking the bus")
+                error = UnexpectedBusError("setup", error)
             if self._mode is _Mode.CONNECTING and self._fault is None:
                 self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
             log.debug("bus not back: %s", error)

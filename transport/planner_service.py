@@ -137,10 +137,11 @@ class PlannerService:
             session.liveliness().declare_subscriber(
                 keys.alive_driver, self._on_driver_liveliness, history=True
             ),
-            session.liveliness().declare_token(keys.alive_planner),
         ]
         if self.options.warm_up:
             self._warm_up()
+        # Alive means ready: the token comes after the warm-up.
+        self._declared.append(session.liveliness().declare_token(keys.alive_planner))
         log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
         return self
 

@@ -156,10 +156,6 @@ def _executor_with_one_unexpected_error(monkeypatch, name: str):
     return Executor(robot, emulator.path, ExecutorOptions()), emulator, calls
 
 
-@pytest.mark.xfail(strict=True, reason="driver/executor.py:300-345: Executor._loop and "
-                   "_recover catch only BusError; any other exception from below (the SDK's "
-                   "IndexError in ping before 81dc529) ends the bus thread, and the driver "
-                   "stays 'connecting' for good")
 def test_executor_survives_an_unexpected_error_during_setup(monkeypatch):
     import contextlib
     import time
