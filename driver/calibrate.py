@@ -22,7 +22,6 @@ argument or file, 1 for a bus or calibration failure, 130 when interrupted.
 
 from __future__ import annotations
 
-import argparse
 import difflib
 import enum
 import logging
@@ -41,6 +40,7 @@ import numpy as np
 from driver.bus import Bus, BusOptions, speed_units
 from driver.control_table import MX28
 from driver.exceptions import CommError, ModelMismatch
+from planner.cli_parser import StrictParser, UsageError
 from planner.exceptions import ArmplanError
 from planner.kinematics import fk, frames
 from planner.model import Robot, load_robot
@@ -455,17 +455,10 @@ def rewrite_robot_text(
 # --- the command -----------------------------------------------------------------
 
 
-class _UsageError(Exception):
-    pass
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _UsageError(message)
-
-
-def _parser() -> _Parser:
-    parser = _Parser(
+def _parser() -> StrictParser:
+    parser = StrictParser(
         prog="armplan calibrate",
         description="Measure the servos' zero offsets in the home pose, check the signs, "
         "and write a calibrated copy of the robot file.",
@@ -529,7 +522,7 @@ def main(argv: list[str], ask: Ask | None = None) -> int:
     ask = ask or _stdin_ask
     try:
         args = _parser().parse_args(argv)
-    except _UsageError as error:
+    except UsageError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     if args.verbose:

@@ -32,6 +32,7 @@ from driver.emulator import EmulatorConfig, PtyEmulator
 from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
 from driver.state import DriverState, Status
+from planner.cli_parser import StrictParser, UsageError
 from planner.exceptions import ArmplanError, InvalidInput
 from planner.model import Robot, load_robot
 from planner.trajectory import Trajectory
@@ -44,15 +45,6 @@ log = logging.getLogger(__name__)
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of printing usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _UsageError(message)
 
 
 class _BusFailed(Exception):
@@ -92,8 +84,8 @@ def home_positions(robot: Robot) -> dict[int, int]:
 # --- armplan driver ------------------------------------------------------------
 
 
-def _driver_parser() -> _Parser:
-    parser = _Parser(
+def _driver_parser() -> StrictParser:
+    parser = StrictParser(
         prog="armplan driver", description="Own the servo bus and stream trajectories."
     )
     where = parser.add_mutually_exclusive_group(required=True)
@@ -204,7 +196,7 @@ def main_driver(argv: list[str]) -> int:
     prog = "armplan driver"
     try:
         args = _driver_parser().parse_args(argv)
-    except _UsageError as error:
+    except UsageError as error:
         return _fail(prog, str(error), EXIT_USAGE)
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -253,8 +245,8 @@ def main_driver(argv: list[str]) -> int:
 # --- armplan emulator ------------------------------------------------------------
 
 
-def _emulator_parser() -> _Parser:
-    parser = _Parser(
+def _emulator_parser() -> StrictParser:
+    parser = StrictParser(
         prog="armplan emulator",
         description="Emulated MX-28 servos (Protocol 1.0) on a pseudo-terminal.",
     )
@@ -276,7 +268,7 @@ def main_emulator(argv: list[str]) -> int:
     prog = "armplan emulator"
     try:
         args = _emulator_parser().parse_args(argv)
-    except _UsageError as error:
+    except UsageError as error:
         return _fail(prog, str(error), EXIT_USAGE)
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.cli_parser import StrictParser, UsageError
 from planner.exceptions import ArmplanError, InvalidInput
 from planner.scene import Scene, load_scene, parse_cell
 from scenes import DEFAULT_SCENE
@@ -30,15 +31,6 @@ EXIT_USER_ERROR = 2
 EXIT_FAILURE = 1
 
 
-class _ArgumentError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of exiting, so errors share one format."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _ArgumentError(message)
 
 
 def _emit(payload: dict[str, Any], stream: Any = None) -> None:
@@ -303,12 +295,12 @@ DELEGATED = {
 }
 
 
-def _parser() -> _Parser:
-    parser = _Parser(prog="armplan", description=__doc__.split("\n")[0])
+def _parser() -> StrictParser:
+    parser = StrictParser(prog="armplan", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=StrictParser)
 
-    def command(name: str, help_text: str) -> _Parser:
+    def command(name: str, help_text: str) -> StrictParser:
         p = sub.add_parser(name, help=help_text)
         p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML file")
         p.add_argument(
@@ -391,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return DELEGATED[first](rest)
     try:
         args = _parser().parse_args(argv)
-    except _ArgumentError as error:
+    except UsageError as error:
         return _fail("usage", str(error), {}, as_json, EXIT_USER_ERROR)
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")

@@ -21,7 +21,6 @@ argument or file, 1 when the server or the session cannot start.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import logging
@@ -36,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.cli_parser import StrictParser, UsageError
 from planner.exceptions import ArmplanError, InvalidInput
 from planner.kinematics import fk, frames
 from planner.scene import Scene, load_scene
@@ -313,17 +313,10 @@ class ArmView:
 # --- the command -----------------------------------------------------------------
 
 
-class _UsageError(Exception):
-    pass
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _UsageError(message)
-
-
-def _parser() -> _Parser:
-    parser = _Parser(
+def _parser() -> StrictParser:
+    parser = StrictParser(
         prog="armplan view",
         description="The arm, the table, the workspace map and a planned tool path in the "
         "browser, following the driver's state (served on 127.0.0.1 only).",
@@ -371,7 +364,7 @@ def main(argv: list[str]) -> int:
     prog = "armplan view"
     try:
         args = _parser().parse_args(argv)
-    except _UsageError as error:
+    except UsageError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     logging.basicConfig(
