@@ -14,7 +14,6 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -106,11 +105,15 @@ def toppra_path(
     name: str,
     options: TimingOptions | None = None,
 ) -> Piece:
-    """Time-optimal timing of a geometric path, rest to rest.
+    """Timing of a geometric path, rest to rest.
 
-    The limits are scaled by ``options.limit_scale``; if the 1 kHz resampled
-    result still exceeds a limit (the spline between TOPP-RA's grid points),
-    the scale is lowered and TOPP-RA runs again (at most three times).
+    TOPP-RA gives the time-optimal timing under velocity and acceleration
+    limits scaled by ``options.limit_scale``. With ``options.jerk_limited``
+    (the default) its duration is kept as the piece's ``optimal_s`` and the
+    executed timing is the jerk-limited one of :func:`_jerk_limited`.
+    Otherwise, if the 1 kHz resampled TOPP-RA result still exceeds a limit
+    (the spline between its grid points), the scale is lowered and TOPP-RA
+    runs again (at most three times).
 
     Raises:
         TimingFailed: TOPP-RA found no parameterization within the limits.
@@ -119,10 +122,11 @@ def toppra_path(
     if path.is_point:
         return hold(robot, path.waypoints[0], 0.0, name)
     scale = options.limit_scale
+    if options.jerk_limited:
+        optimal = _toppra_once(robot, path, name, options, scale)
+        return _jerk_limited(robot, path, name, optimal_s=optimal.duration_s)
     for _ in range(3):
-        piece, _timed = _toppra_once(robot, path, name, options, scale)
-        if options.jerk_limited:
-            return _jerk_limited(robot, path, name, optimal_s=piece.duration_s)
+        piece = _toppra_once(robot, path, name, options, scale)
         report = check_limits(robot, [piece])
         worst = max(report.velocity, report.acceleration)
         if worst <= 1.0:
@@ -136,7 +140,7 @@ def toppra_path(
 
 def _toppra_once(
     robot: Robot, path: GeometricPath, name: str, options: TimingOptions, scale: float
-) -> tuple[Piece, Any]:
+) -> Piece:
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
@@ -163,7 +167,7 @@ def _toppra_once(
         t = np.clip(t, 0.0, timed.duration)
         return timed(t), timed(t, 1), timed(t, 2)
 
-    return Piece(name, float(timed.duration), evaluate), timed
+    return Piece(name, float(timed.duration), evaluate)
 
 
 def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float) -> Piece:
