@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -210,10 +210,10 @@ class Planner:
 
         to_pick, down_pick = self._visit(q_start, pick, before, clock)
         up_pick = _Part("lift", _reverse(down_pick.path), carrying, ALLOW_SET_DOWN)
-        down_pick = _Part(down_pick.name, down_pick.path, before, ALLOW_GRASP, "close")
+        down_pick = replace(down_pick, gripper_after="close")
         q_above_pick = up_pick.path.waypoints[-1]
         to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
-        down_place = _Part(down_place.name, down_place.path, carrying, ALLOW_SET_DOWN, "open")
+        down_place = replace(down_place, gripper_after="open")
         up_place = _Part("retreat", _reverse(down_place.path), after, ALLOW_GRASP)
         home = self._transfer(
             "return", up_place.path.waypoints[-1], self._joint_goal(q_end, after), None,
