@@ -14,7 +14,6 @@ argument, file or trajectory, 1 for a bus that fails, 130 when interrupted.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -22,8 +21,6 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -33,9 +30,9 @@ from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
 from driver.state import DriverState, Status
 from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError, InvalidInput
+from planner.exceptions import ArmplanError
 from planner.model import Robot, load_robot
-from planner.trajectory import Trajectory
+from planner.trajectory import Trajectory, load_trajectory
 from scenes import DEFAULT_ROBOT
 
 __all__ = ["main_driver", "main_emulator"]
@@ -120,18 +117,6 @@ def _driver_parser() -> StrictParser:
     return parser
 
 
-def _load_trajectory(path: str) -> Trajectory:
-    try:
-        data: Any = json.loads(Path(path).read_text())
-    except OSError as error:
-        raise InvalidInput("--run", f"cannot read {path}: {error.strerror}") from None
-    except json.JSONDecodeError as error:
-        raise InvalidInput("--run", f"{path} is not JSON: {error}") from None
-    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
-        data = data["trajectory"]  # a planner reply holding the trajectory
-    return Trajectory.from_json(data)
-
-
 def _run_file(executor: Executor, trajectory: Trajectory, done: threading.Event) -> int:
     robot = executor.robot
     accepted = executor.execute(trajectory)
@@ -208,7 +193,7 @@ def main_driver(argv: list[str]) -> int:
     executor: Executor | None = None
     try:
         robot = load_robot(args.robot)
-        trajectory = _load_trajectory(args.run) if args.run else None
+        trajectory = load_trajectory(args.run, "--run") if args.run else None
         with _until_signal() as done:
             if args.sim:
                 emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))

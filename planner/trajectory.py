@@ -6,8 +6,10 @@ SI units: t [s], q [rad], qd [rad/s], qdd [rad/s^2].
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -148,6 +150,28 @@ class Trajectory:
             },
             **arrays,
         )
+
+
+def trajectory_of(data: Any) -> Trajectory:
+    """A trajectory object, or a plan reply holding one under ``trajectory``."""
+    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
+        data = data["trajectory"]
+    return Trajectory.from_json(data)
+
+
+def load_trajectory(path: str | Path, option: str = "trajectory") -> Trajectory:
+    """Read a trajectory file (``armplan plan --json`` output, or a plan reply).
+
+    Raises:
+        InvalidInput: Named after ``option``: unreadable, not JSON, or malformed.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as error:
+        raise InvalidInput(option, f"cannot read {path}: {error.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InvalidInput(option, f"{path} is not JSON: {error}") from None
+    return trajectory_of(data)
 
 
 def _finite_number(value: Any) -> bool:

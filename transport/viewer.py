@@ -30,16 +30,15 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError, InvalidInput
+from planner.exceptions import ArmplanError
 from planner.kinematics import fk, frames
 from planner.scene import Scene, load_scene
-from planner.trajectory import Trajectory
+from planner.trajectory import Trajectory, load_trajectory, trajectory_of
 from scenes import DEFAULT_SCENE
 
 __all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
@@ -341,23 +340,6 @@ def _parser() -> StrictParser:
     return parser
 
 
-def _trajectory_from_json(data: Any) -> Trajectory:
-    """A trajectory object, or a plan reply holding one under ``trajectory``."""
-    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
-        data = data["trajectory"]
-    return Trajectory.from_json(data)
-
-
-def _load_trajectory(path: str) -> Trajectory:
-    try:
-        data: Any = json.loads(Path(path).read_text())
-    except OSError as error:
-        raise InvalidInput("--trajectory", f"cannot read {path}: {error.strerror}") from None
-    except json.JSONDecodeError as error:
-        raise InvalidInput("--trajectory", f"{path} is not JSON: {error}") from None
-    return _trajectory_from_json(data)
-
-
 def main(argv: list[str]) -> int:
     """``armplan view [--scene FILE] [--port N] [--trajectory FILE] [--no-map]
     [Zenoh options]``: serve until SIGINT or SIGTERM; returns the exit status."""
@@ -375,7 +357,7 @@ def main(argv: list[str]) -> int:
         return EXIT_USAGE
     try:
         scene = load_scene(args.scene)
-        trajectory = _load_trajectory(args.trajectory) if args.trajectory else None
+        trajectory = load_trajectory(args.trajectory, "--trajectory") if args.trajectory else None
     except ArmplanError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
@@ -410,7 +392,7 @@ def main(argv: list[str]) -> int:
 
         def on_trajectory(sample: Any) -> None:
             try:
-                trajectory = _trajectory_from_json(json.loads(sample.payload.to_bytes()))
+                trajectory = trajectory_of(json.loads(sample.payload.to_bytes()))
                 view.set_tool_path(tool_path(scene, trajectory))
             except (ValueError, TypeError, ArmplanError) as error:
                 log.warning("bad trajectory on %s: %s", sample.key_expr, error)
