@@ -240,6 +240,7 @@ def _session_settings(args: argparse.Namespace, listen: list[str], connect: list
 
 
 def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
+    import faulthandler
     import signal
     import threading
 
@@ -247,23 +248,27 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
 
+    # A crash in native code (CasADi, IPOPT, FCL) leaves its Python stack in the log.
+    faulthandler.enable()
     if not args.verbose:  # a service logs its events (driver gone, failures)
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         logging.getLogger("toppra").setLevel(logging.WARNING)
     session = open_session(
         _session_settings(args, [DEFAULT_PLANNER_ENDPOINT], [DEFAULT_DRIVER_ENDPOINT])
     )
-    service = PlannerService(
-        scene, session, Keys.for_robot(scene.robot.name, args.prefix),
-        ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
-    ).start()
-    done = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: done.set())
-    print(f"armplan serve: {service.keys.prefix}/{{plan,ik,map}} ready", flush=True)
-    done.wait()
-    service.close()
-    session.close()
+    try:
+        service = PlannerService(
+            scene, session, Keys.for_robot(scene.robot.name, args.prefix),
+            ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
+        ).start()
+        done = threading.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: done.set())
+        print(f"armplan serve: {service.keys.prefix}/{{plan,ik,map}} ready", flush=True)
+        done.wait()
+        service.close()
+    finally:
+        session.close()
     return 0
 
 

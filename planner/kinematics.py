@@ -4,14 +4,15 @@ A transform is held as a 3x4 nested list of entries (the last row is always
 0 0 0 1). Entries are Python floats where the DH table makes them constant,
 and numpy arrays (batched over configurations) or CasADi expressions where
 they depend on q. The same :func:`frame_chain` therefore gives the batched
-numeric FK and the symbolic FK the optimizer differentiates; Pinocchio is
+numeric FK and the symbolic FK the optimizer differentiates
+(:mod:`planner.symbolic`); Pinocchio is
 built from the same constant DH factors in :mod:`planner.pinocchio_model`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,10 +22,8 @@ from planner.model import Robot
 __all__ = [
     "dh_constant",
     "fk",
-    "fk_casadi",
     "frame_chain",
     "frames",
-    "frames_casadi",
     "tool_down_rotation",
 ]
 
@@ -171,30 +170,6 @@ def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
         robot, list(np.moveaxis(np.cos(q), -1, 0)), list(np.moveaxis(np.sin(q), -1, 0))
     )
     return _to_numpy(chain[-1], q.shape[:-1])
-
-
-def _casadi_matrix(transform: Transform) -> Any:
-    import casadi as ca
-
-    rows = [ca.horzcat(*row) for row in transform]
-    return ca.vertcat(*rows, ca.horzcat(0.0, 0.0, 0.0, 1.0))
-
-
-def frames_casadi(robot: Robot, q: Any) -> list[Any]:
-    """All frames of the chain as CasADi 4x4 expressions of ``q`` (SX or MX)."""
-    import casadi as ca
-
-    cos_q = [ca.cos(q[i]) for i in range(robot.dof)]
-    sin_q = [ca.sin(q[i]) for i in range(robot.dof)]
-    return [_casadi_matrix(t) for t in frame_chain(robot, cos_q, sin_q)]
-
-
-def fk_casadi(robot: Robot) -> Callable[..., Any]:
-    """A CasADi Function ``q (dof) -> T (4x4)`` of the tool pose."""
-    import casadi as ca
-
-    q = ca.SX.sym("q", robot.dof)
-    return ca.Function("fk", [q], [frames_casadi(robot, q)[-1]], ["q"], ["T"])
 
 
 def tool_down_rotation(yaw_rad: np.ndarray | float) -> np.ndarray:

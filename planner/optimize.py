@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -25,7 +26,6 @@ import casadi as ca
 import numpy as np
 
 from planner.exceptions import InvalidInput
-from planner.kinematics import frames_casadi
 from planner.model import Robot
 from planner.spheres import (
     Sphere,
@@ -34,6 +34,7 @@ from planner.spheres import (
     cylinder_distance,
     sphere_centres,
 )
+from planner.symbolic import CASADI_LOCK, frames_casadi
 
 __all__ = ["GoalKind", "OptimizerOptions", "ProblemShape", "Solution", "TrajectoryOptimizer"]
 
@@ -140,6 +141,8 @@ class TrajectoryOptimizer:
         self.table_z_m = table_z_m
         self.options = options or OptimizerOptions()
         self._problems: dict[ProblemShape, _Problem] = {}
+        # One thread at a time in this optimizer's solvers (see planner.symbolic).
+        self._solve_lock = threading.Lock()
         self.builds = 0
         self.solves = 0
 
@@ -156,12 +159,18 @@ class TrajectoryOptimizer:
         return spheres
 
     def _problem(self, shape: ProblemShape) -> _Problem:
-        if shape not in self._problems:
-            start = time.perf_counter()
-            self._problems[shape] = self._build(shape)
-            self.builds += 1
-            log.info("built NLP %s in %.0f ms", shape, 1e3 * (time.perf_counter() - start))
-        return self._problems[shape]
+        problem = self._problems.get(shape)
+        if problem is None:
+            # Building is CasADi construction: one thread in the process at a time.
+            with CASADI_LOCK:
+                problem = self._problems.get(shape)
+                if problem is None:
+                    start = time.perf_counter()
+                    problem = self._problems[shape] = self._build(shape)
+                    self.builds += 1
+                    log.info("built NLP %s in %.0f ms", shape,
+                             1e3 * (time.perf_counter() - start))
+        return problem
 
     def _build(self, shape: ProblemShape) -> _Problem:
         robot, opts = self.robot, self.options
@@ -290,14 +299,15 @@ class TrajectoryOptimizer:
         p = np.concatenate([q_start, goal_vector, xy.ravel(), rh.ravel(), margins.ravel()])
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
-        started = time.perf_counter()
-        self.solves += 1
-        result = problem.solver(
-            x0=np.clip(seed.ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
-            lbg=problem.lbg, ubg=problem.ubg,
-        )
-        solve_ms = 1e3 * (time.perf_counter() - started)
-        stats = problem.solver.stats()
+        with self._solve_lock:
+            started = time.perf_counter()
+            self.solves += 1
+            result = problem.solver(
+                x0=np.clip(seed.ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
+                lbg=problem.lbg, ubg=problem.ubg,
+            )
+            solve_ms = 1e3 * (time.perf_counter() - started)
+            stats = problem.solver.stats()
         g = np.array(result["g"]).ravel()
         violation = max(
             float(np.max(problem.lbg - g, initial=0.0)),

@@ -17,8 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner.kinematics import frames_casadi
 from planner.model import Robot
+from planner.symbolic import frames_casadi
 
 __all__ = [
     "SMOOTH_EPS_M",

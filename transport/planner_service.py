@@ -35,7 +35,13 @@ from transport.messages import (
     parse_request,
 )
 
-__all__ = ["DriverUnavailable", "PlannerService", "ServiceOptions", "StaleState"]
+__all__ = [
+    "DriverUnavailable",
+    "PlannerService",
+    "ServiceOptions",
+    "ServiceStartFailed",
+    "StaleState",
+]
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +84,19 @@ class DriverUnavailable(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"reason": self.reason}
+
+
+class ServiceStartFailed(ArmplanError):
+    """The service could not get ready (its warm-up failed); nothing is declared."""
+
+    code = "start_failed"
+
+    def __init__(self, stage: str, reason: str) -> None:
+        self.stage, self.reason = stage, reason
+        super().__init__(f"the planner service failed to start ({stage}): {reason}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"stage": self.stage, "reason": self.reason}
 
 
 @dataclass(frozen=True)
@@ -128,6 +147,12 @@ class PlannerService:
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> PlannerService:
+        """Declare the queryables, warm up, then declare ``alive/planner``.
+
+        Raises:
+            ServiceStartFailed: The warm-up failed; everything declared so
+                far is undeclared again, so no client sees a half service.
+        """
         keys, session = self.keys, self.session
         self._declared = [
             session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
@@ -139,7 +164,12 @@ class PlannerService:
             ),
         ]
         if self.options.warm_up:
-            self._warm_up()
+            try:
+                self._warm_up()
+            except Exception as error:
+                log.exception("warm-up failed")
+                self.close()
+                raise ServiceStartFailed("warm-up", f"{type(error).__name__}: {error}") from error
         # Alive means ready: the token comes after the warm-up.
         self._declared.append(session.liveliness().declare_token(keys.alive_planner))
         log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)

@@ -39,6 +39,8 @@ class Stack:
     driver_ep: str
     workdir: Path
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+    killed: set[str] = field(default_factory=set)
+    """Processes a test killed on purpose (their exit is no failure)."""
 
     def spawn(self, name: str, *args: str) -> subprocess.Popen:
         log = (self.workdir / f"{name}.log").open("ab")
@@ -48,6 +50,7 @@ class Stack:
             env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)},
         )
         self.processes[name] = process
+        self.killed.discard(name)
         return process
 
     def log(self, name: str) -> str:
@@ -55,6 +58,7 @@ class Stack:
 
     def kill(self, name: str) -> None:
         process = self.processes[name]
+        self.killed.add(name)
         if process.poll() is None:
             process.send_signal(signal.SIGKILL)
             process.wait(10)
@@ -72,16 +76,23 @@ class Stack:
 
 
 def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None):  # type: ignore[no-untyped-def]
+    """Poll ``predicate`` until it is truthy; fail at once if a stack process died."""
     deadline = time.monotonic() + timeout_s
+    failure = f"timed out waiting for {what}"
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
+        dead = {n: p.returncode for n, p in (stack.processes if stack else {}).items()
+                if n not in stack.killed and p.poll() is not None}
+        if dead:
+            failure = f"{what}: processes exited {dead}"
+            break
         time.sleep(0.2)
     logs = ""
     if stack is not None:
         logs = "\n".join(f"--- {n}\n{stack.log(n)[-2000:]}" for n in stack.processes)
-    raise AssertionError(f"timed out waiting for {what}\n{logs}")
+    raise AssertionError(f"{failure}\n{logs}")
 
 
 def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> Stack:

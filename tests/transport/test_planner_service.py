@@ -100,3 +100,26 @@ def test_from_current_uses_the_published_state(service):
     kind, body = ask(client, KEYS.plan, {"version": 1, "from": "current", "to_cell": [9, 9]})[0]
     assert kind == "ok", body
     assert np.allclose(body["trajectory"]["q"][0], q_now, atol=1e-9)
+
+
+def test_a_failed_warm_up_is_a_typed_start_failure_and_declares_nothing(
+    scene, endpoint, session_factory, monkeypatch
+):
+    from planner.plan import Planner
+    from transport.planner_service import ServiceStartFailed
+
+    def broken(self):  # type: ignore[no-untyped-def]
+        raise MemoryError("no room for the NLP")
+
+    monkeypatch.setattr(Planner, "warm_up", broken)
+    session = session_factory(listen=[endpoint])
+    client = session_factory(connect=[endpoint])
+    service = PlannerService(scene, session, KEYS, ServiceOptions(workers=2))
+    with pytest.raises(ServiceStartFailed) as failure:
+        service.start()
+    assert failure.value.code == "start_failed"
+    assert failure.value.detail() == {"stage": "warm-up",
+                                      "reason": "MemoryError: no room for the NLP"}
+    time.sleep(0.3)
+    assert list(client.liveliness().get(f"{KEYS.prefix}/alive/**", timeout=1.0)) == []
+    assert ask(client, KEYS.plan, {"version": 1, "to_cell": [9, 9]}, timeout=1.0) == []
