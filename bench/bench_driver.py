@@ -37,13 +37,13 @@ from typing import Any
 import numpy as np
 
 from driver.bus import Bus
-from driver.cli import home_positions
 from driver.control_table import MX28
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
 from driver.exceptions import CommError
-from planner.model import Robot, load_robot
 from scenes import DEFAULT_ROBOT
+from scenes.model import Robot, load_robot
+from transport.driver_cli import home_positions
 
 BYTE_S = 10e-6  # [s] per byte at 1 Mbps (8N1)
 

@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from planner.ik import solve_ik_batch
-from planner.kinematics import fk, tool_down_rotation
-from planner.scene import load_scene
 from scenes import DEFAULT_SCENE
+from scenes.kinematics import fk, tool_down_rotation
+from scenes.scene import load_scene
 
 
 def _median_us_per_target(run, count: int, repeats: int) -> float:

@@ -4,37 +4,26 @@ report's method (IK + quintic joint interpolation) at the same limits.
 Not a test: ``python bench/bench_plan.py [--json F]``. Home -> every
 reachable cell, and pick -> place pairs; median and p95 per stage.
 The report's motion is timed as its quintic blend would have to be to stay
-under the same velocity and acceleration limits (the quintic's peak
-velocity is 15/8 of the mean, its peak acceleration 10/sqrt(3) x/T^2).
+under the same velocity, acceleration and jerk limits
+(``driver.moves.quintic_duration``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 
 import numpy as np
 
+from bench.stats import summary
 from collision.checker import WorldState
+from driver.moves import quintic_duration, quintic_path
 from planner.ik import solve_ik
 from planner.plan import Planner
-from planner.scene import load_scene
 from planner.workspace import Reach
 from scenes import DEFAULT_SCENE
-
-
-def quintic_duration(robot, q_from, q_to) -> float:
-    """Shortest duration of a quintic blend under the velocity/acc limits."""
-    travel = np.abs(q_to - q_from)
-    t_velocity = 15.0 / 8.0 * travel / robot.velocity
-    t_acceleration = np.sqrt(10.0 / math.sqrt(3.0) * travel / robot.acceleration)
-    return float(np.max(np.maximum(t_velocity, t_acceleration)))
-
-
-def _stats(values) -> dict[str, float]:
-    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))}
+from scenes.scene import load_scene
 
 
 def main() -> None:
@@ -57,16 +46,15 @@ def main() -> None:
         for key, value in result.timing_ms.items():
             stages[key].append(value)
         q_goal = solve_ik(robot, planner.grasp_point(cell), q_ref=robot.q_home)[0].q
-        tau = np.linspace(0.0, 1.0, 51)
-        quintic = robot.q_home + (10 * tau**3 - 15 * tau**4 + 6 * tau**5)[:, None] * (
-            q_goal - robot.q_home)
+        quintic = quintic_path(robot.q_home, q_goal, 51)
         # The same world the planner has: a totem in the goal cell is the one
         # being grasped (the fingers may touch it).
         here = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
         check = planner.checker.check_path(quintic, here, allowed={("fingers", "grasped_totem")})
         if not check.collision_free:
             collisions += 1
-        ratio.append(result.trajectory.duration_s / quintic_duration(robot, robot.q_home, q_goal))
+        report_s = quintic_duration(robot, robot.q_home, q_goal, margin=0.0)
+        ratio.append(result.trajectory.duration_s / report_s)
     rng = np.random.default_rng(0)
     free = [c for c in cells if scene.totem_at(c) is None and c != (2, 2)]
     pair_ms = []
@@ -76,9 +64,9 @@ def main() -> None:
         pair_ms.append(1e3 * (time.perf_counter() - started))
     report = {
         "cells": len(cells),
-        "stage_ms": {k: _stats(v) for k, v in stages.items()},
-        "pick_place_ms": _stats(pair_ms),
-        "duration_ratio_planner_over_quintic": _stats(ratio),
+        "stage_ms": {k: summary(v) for k, v in stages.items()},
+        "pick_place_ms": summary(pair_ms),
+        "duration_ratio_planner_over_quintic": summary(ratio),
         "quintic_cells_in_collision": collisions,
     }
     print(f"home -> {len(cells)} reachable cells")

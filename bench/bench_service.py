@@ -45,7 +45,7 @@ def main() -> None:
     args = parser.parse_args()
     endpoint = f"tcp/127.0.0.1:{args.port}"
     server = subprocess.Popen(
-        [sys.executable, "-m", "planner.cli", "serve", "--listen", endpoint,
+        [sys.executable, "-m", "transport.cli", "serve", "--listen", endpoint,
          "--connect", "tcp/127.0.0.1:1"],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         env={**os.environ, "PYTHONPATH": str(REPO)},

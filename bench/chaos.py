@@ -147,7 +147,7 @@ _ARGS: dict[str, list[str]] = {}
 
 
 def remember_args(stack: Any) -> None:
-    """The command lines start_stack used (``python -m planner.cli ARGS``), for restarts."""
+    """The command lines start_stack used (``python -m transport.cli ARGS``), for restarts."""
     for name in ("driver", "planner"):
         _ARGS[name] = [str(a) for a in stack.processes[name].args[3:]]
 

@@ -1,6 +1,10 @@
-"""armplan collision package: FCL-backed models of the arm and the table
-world, and a checker for configurations and whole paths (see
-:mod:`collision.checker`). Knows nothing of the optimizer or of Zenoh."""
+"""Collision models of the arm and the table world and the checker of
+configurations and whole paths (:mod:`collision.checker`): exact closed-form
+distances in numpy, python-fcl where FCL is exact and the closed forms are
+not (the tilted carried totem). Knows nothing of the optimizer or of Zenoh.
+
+May import: scenes.
+"""
 
 import logging
 

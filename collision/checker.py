@@ -55,10 +55,10 @@ from collision.pairs import (
     self_collision_pairs,
 )
 from collision.world import WorldState
-from planner.exceptions import InvalidInput
-from planner.kinematics import frames as chain_frames
-from planner.model import validate_configuration
-from planner.scene import Scene, Totem
+from scenes.exceptions import InvalidInput
+from scenes.kinematics import frames as chain_frames
+from scenes.model import validate_configuration
+from scenes.scene import Scene, Totem
 
 __all__ = [
     "CheckerOptions",

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from planner.exceptions import InvalidInput
+from scenes.exceptions import InvalidInput
 
 __all__ = ["InvalidWorld", "UnknownCollisionName"]
 

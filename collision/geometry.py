@@ -24,8 +24,8 @@ import fcl
 import numpy as np
 
 from collision.constants import TABLE_THICKNESS_M
-from planner.model import Robot
-from planner.scene import Cell, Scene, Totem
+from scenes.model import Robot
+from scenes.scene import Cell, Scene, Totem
 
 __all__ = [
     "GRASPED_TOTEM",
@@ -58,7 +58,7 @@ class Body:
 
     Attributes:
         name: Link name, or ``grasped_totem``.
-        frame: Index into :func:`planner.kinematics.frames`: 0 the base
+        frame: Index into :func:`scenes.kinematics.frames`: 0 the base
             plate, k the frame of joint k, dof + 1 the tool.
         from_m: Segment start in that frame, shape (3,) [m].
         to_m: Segment end in that frame, shape (3,) [m].

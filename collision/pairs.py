@@ -29,8 +29,8 @@ import itertools
 
 from collision.distance import segment_segment
 from collision.geometry import TableBox, arm_bodies, pose_bodies
-from planner.kinematics import frames as chain_frames
-from planner.model import Robot
+from scenes.kinematics import frames as chain_frames
+from scenes.model import Robot
 
 __all__ = [
     "carried_excluded_links",

@@ -52,7 +52,7 @@ from driver.sdk import (
     read_exact,
     set_latency_timer,
 )
-from planner.model import Robot
+from scenes.model import Robot
 
 __all__ = [
     "Bus",
@@ -67,6 +67,24 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+RETRY_PAUSE_S = 0.02
+"""Pause before a transaction is tried again [s]."""
+
+
+def again(attempts: int, call: Callable[..., T], *args: Any) -> T:
+    """``call(*args)``, tried up to ``attempts`` times on a missing or garbled
+    reply, a short pause apart. Only for idempotent transactions (a read, a
+    write of one register, a bulk read): a late reply, or a process stalled
+    for some tens of milliseconds on a loaded machine, should not end a setup
+    or a calibration."""
+    for attempt in range(1, max(1, attempts)):
+        try:
+            return call(*args)
+        except CommError as error:
+            log.debug("retry %d of %s: %s", attempt, error.operation, error)
+            time.sleep(RETRY_PAUSE_S)
+    return call(*args)
 
 STATE_ADDRESS = MX28.present_position.address
 STATE_LENGTH = MX28.present_temperature.address + 1 - STATE_ADDRESS
@@ -358,15 +376,7 @@ class Bus:
         return self._again(self.read_state)
 
     def _again(self, call: Callable[..., T], *args: Any) -> T:
-        """``call(*args)``, tried again on a missing or garbled reply (reads
-        and writes of one register are idempotent)."""
-        attempts = max(1, self.options.setup_attempts)
-        for attempt in range(1, attempts):
-            try:
-                return call(*args)
-            except CommError as error:
-                log.debug("retry %d of %s: %s", attempt, error.operation, error)
-        return call(*args)
+        return again(self.options.setup_attempts, call, *args)
 
     def _write_if_different(self, servo_id: int, register: Register, value: int) -> None:
         if self._again(self.read, servo_id, register) != value:

@@ -1,4 +1,5 @@
-"""``armplan calibrate``: the servos' zero offsets, measured on the arm.
+"""The servos' zero offsets and signs, measured on the arm (``armplan calibrate``;
+its command line is :mod:`transport.calibrate_cli`).
 
 With every torque off, the user holds the arm in the reference pose; the
 present ticks of every joint servo then give its zero offset,
@@ -16,37 +17,32 @@ arm is stretched horizontally with the gripper pointing down and its
 fingertips at z = -0.001 m, i.e. in the table; home is clear of the table
 and inside every servo's tick range.
 
-Errors are one line on stderr and a non-zero exit status: 2 for a bad
-argument or file, 1 for a bus or calibration failure, 130 when interrupted.
 """
 
 from __future__ import annotations
 
-import difflib
 import enum
 import logging
 import math
 import re
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
-from driver.bus import Bus, BusOptions, speed_units
+from driver.bus import Bus, again, speed_units
 from driver.control_table import MX28
-from driver.exceptions import CommError, ModelMismatch
-from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError
-from planner.kinematics import fk, frames
-from planner.model import Robot, load_robot
-from scenes import DEFAULT_ROBOT
+from driver.exceptions import ModelMismatch
+from scenes.exceptions import ArmplanError
+from scenes.kinematics import fk, frames
+from scenes.model import Robot, load_robot
 
 __all__ = [
+    "Ask",
     "CalibrationError",
     "CalibrationOptions",
     "CalibrationResult",
@@ -54,14 +50,13 @@ __all__ = [
     "QuestionKind",
     "calibrate",
     "describe_pose",
-    "main",
     "offsets_from_ticks",
     "rewrite_robot_text",
+    "validate_robot_text",
 ]
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class CalibrationError(ArmplanError):
@@ -186,28 +181,9 @@ class CalibrationResult:
     sign_checks: tuple[SignCheck, ...]
 
 
-T = TypeVar("T")
-RETRY_PAUSE_S = 0.02
-"""Pause before a transaction is tried again [s]."""
-
-
-def _again(attempts: int, call: Callable[..., T], *args: Any) -> T:
-    """``call(*args)``, tried again on a missing or garbled reply (every
-    transaction here is one idempotent read or write, or a bulk read), after
-    a short pause: a late reply or a process stalled for some tens of
-    milliseconds on a loaded machine should not end a calibration."""
-    for _ in range(1, max(1, attempts)):
-        try:
-            return call(*args)
-        except CommError as error:
-            log.debug("again: %s", error)
-            time.sleep(RETRY_PAUSE_S)
-    return call(*args)
-
-
 def _torque(bus: Bus, enabled: bool, servo_ids: Sequence[int], attempts: int) -> None:
     for servo_id in servo_ids:
-        _again(attempts, bus.write, servo_id, MX28.torque_enable, int(enabled))
+        again(attempts, bus.write, servo_id, MX28.torque_enable, int(enabled))
 
 
 def offsets_from_ticks(
@@ -277,7 +253,7 @@ def _read_ticks(
     for n in range(max(1, options.reads)):
         if n:
             time.sleep(options.read_interval_s)
-        readout = _again(options.attempts, bus.read_state)
+        readout = again(options.attempts, bus.read_state)
         samples.append([readout.by_id(j.servo_id).position_tick for j in robot.joints])
     array = np.array(samples)
     return np.median(array, axis=0), array.max(axis=0) - array.min(axis=0)
@@ -288,8 +264,8 @@ def _settle(bus: Bus, servo_id: int, timeout_s: float, attempts: int) -> int:
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
-        tick = _again(attempts, bus.read, servo_id, MX28.present_position)
-        moving = _again(attempts, bus.read, servo_id, MX28.moving)
+        tick = again(attempts, bus.read, servo_id, MX28.present_position)
+        moving = again(attempts, bus.read, servo_id, MX28.moving)
         if (not moving and tick == last) or time.monotonic() > deadline:
             return tick
         last = tick
@@ -303,7 +279,7 @@ def _check_sign(
     joint = robot.joints[k]
     sid = joint.servo_id
     n = options.attempts
-    start = _again(n, bus.read, sid, MX28.present_position)
+    start = again(n, bus.read, sid, MX28.present_position)
     step_ticks = round(options.check_step_rad / robot.rad_per_tick)
     # the file's sign says +q is +sign ticks; go the other way near the range's end
     step_rad = options.check_step_rad
@@ -315,11 +291,11 @@ def _check_sign(
         raise CalibrationError(
             joint.name, f"at {start} ticks, no room for a check move within its tick range"
         )
-    _again(n, bus.write, sid, MX28.moving_speed, speed_units(options.check_speed_rad_s))
-    _again(n, bus.write, sid, MX28.goal_position, start)
+    again(n, bus.write, sid, MX28.moving_speed, speed_units(options.check_speed_rad_s))
+    again(n, bus.write, sid, MX28.goal_position, start)
     _torque(bus, True, [sid], n)
     try:
-        _again(n, bus.write, sid, MX28.goal_position, goal)
+        again(n, bus.write, sid, MX28.goal_position, goal)
         moved = _settle(bus, sid, options.settle_timeout_s, n) - start
         if moved * commanded <= 0 or abs(moved - commanded) > options.follow_tolerance_ticks:
             raise CalibrationError(
@@ -336,7 +312,7 @@ def _check_sign(
         answer = None if answer is None else answer.strip().lower()[:1] or None
         if answer not in (None, "y", "n"):
             answer = None
-        _again(n, bus.write, sid, MX28.goal_position, start)
+        again(n, bus.write, sid, MX28.goal_position, start)
         _settle(bus, sid, options.settle_timeout_s, n)
     finally:
         _torque(bus, False, [sid], n)
@@ -360,7 +336,7 @@ def calibrate(
     options = options or CalibrationOptions()
     expected = robot.servo.model_number
     for spec in bus.servos:
-        model = _again(options.attempts, bus.ping, spec.servo_id)
+        model = again(options.attempts, bus.ping, spec.servo_id)
         if model != expected:
             raise ModelMismatch(spec.servo_id, model, expected)
     # with torque off a powered arm sags at once: warn before, not after
@@ -452,151 +428,18 @@ def rewrite_robot_text(
     return "".join(lines)
 
 
-# --- the command -----------------------------------------------------------------
 
 
 
 
-def _parser() -> StrictParser:
-    parser = StrictParser(
-        prog="armplan calibrate",
-        description="Measure the servos' zero offsets in the home pose, check the signs, "
-        "and write a calibrated copy of the robot file.",
-    )
-    where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", help="serial device of the bus (e.g. /dev/armplan-bus)")
-    where.add_argument("--sim", action="store_true", help="start the MX-28 emulator and use it")
-    parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
-    parser.add_argument(
-        "--out", default=None, help="calibrated copy (default: <robot stem>.calibrated.toml here)"
-    )
-    parser.add_argument("--yes", action="store_true", help="save without asking")
-    parser.add_argument("--no-sign-check", action="store_true", help="do not move any joint")
-    parser.add_argument(
-        "--latency-ms",
-        type=float,
-        default=BusOptions().latency_timer_ms,
-        metavar="MS",
-        help="the SDK's LATENCY_TIMER (reply timeouts)",
-    )
-    parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
-    return parser
+def validate_robot_text(text: str, out: Path) -> None:
+    """Load a rewritten robot file as the driver will (joint ranges still overlap...).
 
-
-def _stdin_ask(question: Question) -> str | None:
-    print(question.text, end="", flush=True)
-    line = sys.stdin.readline() if sys.stdin is not None else ""
-    if sys.stdin is None or not sys.stdin.isatty():
-        print(flush=True)  # no echo of the answer to end the line
-    if not line:
-        print("(no answer: stdin is closed)", flush=True)
-        return None
-    return line.rstrip("\n")
-
-
-def _report(robot: Robot, result: CalibrationResult) -> None:
-    print("joint         ticks  spread  offset (old -> new)  sign (old -> new)")
-    for k, joint in enumerate(robot.joints):
-        print(
-            f"{joint.name:<12} {result.ticks[k]:>6} {result.spread_ticks[k]:>7}  "
-            f"{result.old_offsets[k]:>6} -> {result.new_offsets[k]:<6}      "
-            f"{result.old_signs[k]:+d} -> {result.new_signs[k]:+d}"
-        )
-    for check in result.sign_checks:
-        verdict = {"y": "confirmed", "n": "FLIPPED"}.get(check.answer or "", "not confirmed")
-        print(
-            f"sign of {check.joint}: goal {check.commanded_ticks:+d} ticks, "
-            f"moved {check.moved_ticks:+d}: {verdict}"
-        )
-
-
-def main(argv: list[str], ask: Ask | None = None) -> int:
-    """``armplan calibrate (--port DEV | --sim) [--robot FILE] [--out FILE]
-    [--yes] [--no-sign-check]``; returns the exit status.
-
-    Args:
-        argv: Arguments after ``calibrate``.
-        ask: Who answers the questions (default: stdin).
+    Raises:
+        ConfigError: The text is not a valid robot file (named as ``out``).
     """
-    prog = "armplan calibrate"
-    ask = ask or _stdin_ask
-    try:
-        args = _parser().parse_args(argv)
-    except UsageError as error:
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    if args.verbose:
-        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    from driver.cli import home_positions
-    from driver.emulator import EmulatorConfig
-    from driver.emulator_process import EmulatorProcess
-
-    emulator: EmulatorProcess | None = None
-    bus: Bus | None = None
-    try:
-        robot_path = Path(args.robot)
-        robot = load_robot(robot_path)
-        out = Path(args.out) if args.out else Path.cwd() / f"{robot_path.stem}.calibrated.toml"
-        if args.sim:
-            emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
-        port = emulator.path if emulator is not None else args.port
-        bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
-        bus.open()
-        options = CalibrationOptions(check_signs=not args.no_sign_check)
-        result = calibrate(bus, robot, ask, options)
-        _report(robot, result)
-        old_text = robot_path.read_text()
-        new_text = rewrite_robot_text(
-            old_text, robot.joint_names, result.new_offsets, result.new_signs
-        )
-        _validate(new_text, out)
-        diff = "".join(
-            difflib.unified_diff(
-                old_text.splitlines(keepends=True),
-                new_text.splitlines(keepends=True),
-                fromfile=str(robot_path),
-                tofile=str(out),
-            )
-        )
-        print(diff if diff else f"no change: {robot_path} is already calibrated", flush=True)
-        save = args.yes
-        if not save:
-            answer = ask(Question(QuestionKind.SAVE, f"Save {out}? [y/N] "))
-            save = answer is not None and answer.strip().lower() == "y"
-        if save:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(new_text)
-            print(f"saved {out}: use it with --robot {out}", flush=True)
-        else:
-            print(f"not saved ({out} unchanged)", flush=True)
-        return EXIT_OK
-    except CalibrationError as error:
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return EXIT_FAILURE
-    except ArmplanError as error:
-        failure = EXIT_USAGE if error.code == "bad_config" else EXIT_FAILURE
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return failure
-    except (TimeoutError, OSError) as error:
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    finally:
-        if bus is not None:
-            bus.close()
-        if emulator is not None:
-            emulator.stop()
-
-
-def _validate(text: str, out: Path) -> None:
-    """Load the new file as the driver will (joint ranges still overlap...)."""
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / out.name
         path.write_text(text)
         load_robot(path)
 
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

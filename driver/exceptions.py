@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from planner.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError
 
 __all__ = [
     "BusError",

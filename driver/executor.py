@@ -42,11 +42,12 @@ from driver.exceptions import (
     TickLimitExceeded,
     UnexpectedBusError,
 )
+from driver.run import TrajectoryRun
 from driver.state import CommandSample, DriverState, Fault, ServoState, Status
 from driver.tracking import Tracker, TrackingError
-from driver.validation import CheckedTrajectory, ValidationOptions, validate_trajectory
-from planner.model import Robot
-from planner.trajectory import Trajectory
+from driver.validation import ValidationOptions, validate_trajectory
+from scenes.model import Robot
+from scenes.trajectory import Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
@@ -116,25 +117,6 @@ class _Mode(Enum):
     CONNECTING = "connecting"
 
 
-@dataclass
-class _Run:
-    """The trajectory being executed and where in it the executor is.
-
-    Attributes:
-        t_s: Trajectory time the last command stands for [s].
-        next_event: Index of the next gripper event.
-        hold_cycles: Cycles left standing still for the gripper.
-        approaching: Still moving to the first sample's state.
-    """
-
-    trajectory_id: int
-    plan: CheckedTrajectory
-    t_s: float = 0.0
-    next_event: int = 0
-    hold_cycles: int = 0
-    approaching: bool = True
-
-
 class Executor:
     """Streams trajectories to the servo bus from a thread of its own.
 
@@ -163,13 +145,13 @@ class Executor:
         self._thread: threading.Thread | None = None
         self._ids = itertools.count(1)
         # shared with callers, under _lock
-        self._pending: _Run | None = None
+        self._pending: TrajectoryRun | None = None
         self._stop_requested = False
         self._accepted_id: int | None = None
         self._state = DriverState.empty(robot)
         # owned by the bus thread
         self._mode = _Mode.CONNECTING
-        self._run: _Run | None = None
+        self._run: TrajectoryRun | None = None
         self._gripper_tick = robot.gripper.open_tick
         self._gripper_speed_rad_s = 1.0
         self._fault: Fault | None = None
@@ -272,7 +254,7 @@ class Executor:
         plan = validate_trajectory(self.robot, trajectory, q_now, self.options.validation)
         hold_s = len(plan.gripper) * self._hold_cycles() * self.dt_s
         with self._lock:
-            run = _Run(next(self._ids), plan)
+            run = TrajectoryRun(next(self._ids), plan, self._hold_cycles())
             self._pending = run
             self._accepted_id = run.trajectory_id
             self._stop_requested = False
@@ -412,7 +394,7 @@ class Executor:
         elif stop and self._mode is _Mode.EXECUTING:
             self._mode = _Mode.STOPPING
 
-    def _start_run(self, run: _Run) -> None:
+    def _start_run(self, run: TrajectoryRun) -> None:
         """Take a trajectory over (from rest or from any motion)."""
         self._run = run
         self._taken_id = run.trajectory_id
@@ -466,42 +448,12 @@ class Executor:
 
     def _advance_run(self) -> bool:
         """One cycle along the trajectory; True once it is finished."""
-        run = self._run
-        tracker = self._tracker
-        if run is None:
-            return tracker.brake()
-        plan = run.plan
-        if run.approaching:
-            # join the first sample's state first; the clock waits meanwhile
-            run.approaching = not tracker.reach(plan.q[0], plan.qd[0], plan.qdd[0])
-            return False
-        if run.hold_cycles > 0:
-            run.hold_cycles -= 1
-            self._track_at(run, run.t_s, rest=True)
-            return False
-        t_next = min(run.t_s + self.dt_s, plan.duration_s)
-        event_t = (
-            plan.gripper[run.next_event].t_s if run.next_event < len(plan.gripper) else math.inf
-        )
-        if event_t <= t_next:
-            # stand at the event's sample while the gripper moves
-            run.t_s = event_t
-            run.next_event += 1
-            self._actuate_gripper(plan.gripper[run.next_event - 1].action)
-            run.hold_cycles = self._hold_cycles() - 1
-            self._track_at(run, event_t, rest=True)
-            return False
-        t_target = min(run.t_s + tracker.lookahead_s, event_t, plan.duration_s)
-        run.t_s = t_next
-        reached = self._track_at(run, t_target, rest=t_target >= min(event_t, plan.duration_s))
-        return bool(t_next >= plan.duration_s and reached)
-
-    def _track_at(self, run: _Run, t_s: float, rest: bool) -> bool:
-        """Track the trajectory's state at ``t_s`` (at rest: zero derivatives)."""
-        q, qd, qdd = run.plan.sample(t_s)
-        if rest:
-            qd, qdd = np.zeros_like(q), np.zeros_like(q)
-        return self._tracker.track(q, qd, qdd)
+        if self._run is None:
+            return self._tracker.brake()
+        done, action = self._run.advance(self._tracker, self.dt_s)
+        if action is not None:
+            self._actuate_gripper(action)
+        return done
 
     def _actuate_gripper(self, action: str) -> None:
         gripper = self.robot.gripper

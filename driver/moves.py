@@ -14,10 +14,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planner.model import Robot
-from planner.trajectory import GripperEvent, Trajectory
+from scenes.model import Robot
+from scenes.trajectory import GripperEvent, Trajectory
 
-__all__ = ["chain", "point_to_point", "quintic_duration"]
+__all__ = ["chain", "point_to_point", "quintic_duration", "quintic_path"]
 
 # peaks of the minimum-jerk profile s(x) = 10x^3 - 15x^4 + 6x^5 over a unit move
 _PEAK_VELOCITY = 1.875
@@ -38,15 +38,29 @@ def quintic_duration(
     return float(np.max(np.maximum(np.maximum(t_v, t_a), t_j))) * (1.0 + margin)
 
 
+def _blend(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """s(x) = 10x^3 - 15x^4 + 6x^5 and its first two derivatives in x."""
+    return (
+        10 * x**3 - 15 * x**4 + 6 * x**5,
+        30 * x**2 - 60 * x**3 + 30 * x**4,
+        60 * x - 180 * x**2 + 120 * x**3,
+    )
+
+
+def quintic_path(q_from: np.ndarray, q_to: np.ndarray, steps: int = 51) -> np.ndarray:
+    """The lab report's ``jtraj``: the quintic blend at ``steps`` evenly spaced
+    instants, rest to rest, shape (steps, dof) [rad]."""
+    q_from, q_to = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
+    s, _, _ = _blend(np.linspace(0.0, 1.0, steps))
+    return q_from + s[:, None] * (q_to - q_from)
+
+
 def _segment(
     q_start: np.ndarray, q_goal: np.ndarray, duration_s: float, times: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    x = (times / duration_s)[:, None]
+    s, ds, dds = _blend((times / duration_s)[:, None])
     dq = (q_goal - q_start)[None, :]
-    s = 10 * x**3 - 15 * x**4 + 6 * x**5
-    ds = (30 * x**2 - 60 * x**3 + 30 * x**4) / duration_s
-    dds = (60 * x - 180 * x**2 + 120 * x**3) / duration_s**2
-    return q_start + s * dq, ds * dq, dds * dq
+    return q_start + s * dq, ds / duration_s * dq, dds / duration_s**2 * dq
 
 
 def point_to_point(

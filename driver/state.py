@@ -17,8 +17,8 @@ from dynamixel_sdk import robotis_def
 
 from driver.bus import ServoReading
 from driver.exceptions import CommError, PortUnavailable, ServoError
-from planner.exceptions import ArmplanError
-from planner.model import Robot
+from scenes.exceptions import ArmplanError
+from scenes.model import Robot
 
 __all__ = ["CommandSample", "DriverState", "Fault", "ServoState", "Status"]
 

@@ -25,7 +25,7 @@ import logging
 import numpy as np
 import ruckig
 
-from planner.model import Robot
+from scenes.model import Robot
 
 __all__ = ["Tracker", "TrackingError"]
 

@@ -30,8 +30,8 @@ from driver.exceptions import (
     TimeNotIncreasing,
     TrajectoryShapeError,
 )
-from planner.model import Robot
-from planner.trajectory import GripperEvent, Trajectory
+from scenes.model import Robot
+from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["CheckedTrajectory", "ValidationOptions", "validate_trajectory"]
 

@@ -1,7 +1,11 @@
-"""armplan's planner: robot and scene model, kinematics, IK, optimization.
+"""The planner: closed-form IK, the CasADi/IPOPT trajectory optimization,
+TOPP-RA/Ruckig timing, pick-and-place planning, batch plans and workspace
+maps, the URDF export and the plots.
 
 Importing this package is cheap: CasADi, Pinocchio and TOPP-RA load only
 with the modules that need them.
+
+May import: scenes, collision.
 """
 
 import logging

@@ -30,11 +30,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from planner.exceptions import ArmplanError, InvalidInput
 from planner.ik import solve_ik
 from planner.plan import Planner, PlanResult
-from planner.scene import Cell, Scene, Totem, load_scene
 from planner.workspace import Reach, ik_map, ik_map_to_json
+from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.scene import Cell, Scene, Totem, load_scene
 
 __all__ = [
     "BATCH_VERSION",
@@ -114,7 +114,7 @@ def _planner(ref: SceneRef) -> tuple[Planner, threading.Lock]:
         if ref.key not in _PLANNERS:
             scene = load_scene(ref.path)
             if _digest(scene) != ref.digest:
-                from planner.exceptions import ConfigError
+                from scenes.exceptions import ConfigError
 
                 raise ConfigError(ref.path, "scene", "this worker's copy differs from the "
                                   "file the batch was started with")

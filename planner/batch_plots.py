@@ -17,8 +17,8 @@ from matplotlib.colors import Colormap
 from matplotlib.patches import Patch, Rectangle
 
 from planner.plots import COLOURS, draw_grid
-from planner.scene import Scene
 from planner.workspace import CellReach, Reach
+from scenes.scene import Scene
 
 __all__ = ["plot_map", "plot_pairs", "plot_sweep"]
 

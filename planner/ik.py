@@ -25,14 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner import constants
-from planner.exceptions import (
-    ApproachNotInPlane,
-    BeyondJointLimits,
-    ConfigError,
-    InvalidInput,
-    OutOfReach,
-)
-from planner.model import Robot
+from planner.exceptions import ApproachNotInPlane, BeyondJointLimits, OutOfReach
+from scenes.exceptions import ConfigError, InvalidInput
+from scenes.model import Robot
 
 __all__ = ["IkBatch", "IkSolution", "IkStatus", "solve_ik", "solve_ik_batch"]
 

@@ -4,13 +4,15 @@ The decision variables are K + 1 joint knots q_0..q_K. Constraints: q_0 is
 the start; the goal is either a joint vector or a pointing-down tool
 position (through the symbolic FK: q2 + q3 + q4 = 0 is pointing down);
 joint limits at every knot; a bounded step between knots; and at every knot
-and every knot midpoint, distance >= margin between the arm's spheres (and a
-carried totem's) and the table and each totem. The objective is smoothness
+after the start, distance >= margin between the arm's spheres (and a
+carried totem's) and the table and each totem (what falls between knots is
+the collision check's and the re-solve loop's). The objective is smoothness
 (squared second differences) plus path length (squared first differences).
 
 The NLP is built once per :class:`ProblemShape` and then reused with
 parameters (start, goal, totem positions, per-pair margins). Margins are
-per (body, object) parameters so that a contact found by FCL can be answered
+per (body, object) parameters so that a contact found by the collision
+checker can be answered
 by raising that one margin and solving again, with no rebuild.
 """
 
@@ -25,8 +27,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from planner.exceptions import InvalidInput
-from planner.model import Robot
 from planner.spheres import (
     Sphere,
     arm_spheres,
@@ -35,6 +35,8 @@ from planner.spheres import (
     sphere_centres,
 )
 from planner.symbolic import CASADI_LOCK, frames_casadi
+from scenes.exceptions import InvalidInput
+from scenes.model import Robot
 
 __all__ = ["GoalKind", "OptimizerOptions", "ProblemShape", "Solution", "TrajectoryOptimizer"]
 
@@ -59,9 +61,6 @@ class OptimizerOptions:
     max_step_rad: float = 0.3
     weight_smooth: float = 10.0
     weight_length: float = 1.0
-    check_midpoints: bool = False
-    """Also constrain the knot midpoints (twice the constraints; FCL and the
-    re-solve loop catch what falls between knots either way)."""
     max_iter: int = 200
     tol: float = 1e-6
     goal_tol_m: float = 1e-5
@@ -75,8 +74,17 @@ class ProblemShape:
     totem_slots: int
     carrying: bool
     goal: GoalKind
-    carried_radius_m: float = 0.015
-    carried_height_m: float = 0.065
+    carried_radius_m: float = 0.0
+    """Size of the carried totem [m]; given exactly when ``carrying``."""
+    carried_height_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        sized = self.carried_radius_m > 0.0 and self.carried_height_m > 0.0
+        unsized = self.carried_radius_m == 0.0 and self.carried_height_m == 0.0
+        if not (sized if self.carrying else unsized):
+            raise InvalidInput(
+                "shape", "a carried totem's radius and height are given exactly when carrying"
+            )
 
 
 @dataclass(frozen=True)
@@ -107,11 +115,11 @@ class _Problem:
 TABLE_PRUNE_M = 0.03
 """A sphere whose lowest point over 20,000 sampled configurations stays this
 far above the table [m] gets no table constraint (the upper arm, the base):
-FCL still checks every body against the table."""
+the collision checker still checks every body against the table."""
 
 
 def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> list[bool]:
-    from planner.kinematics import frames
+    from scenes.kinematics import frames
 
     rng = np.random.default_rng(0)
     q = rng.uniform(robot.lower, robot.upper, size=(20_000, robot.dof))
@@ -201,7 +209,7 @@ class TrajectoryOptimizer:
             lbg.extend([lo] * expr.numel())
             ubg.extend([hi] * expr.numel())
 
-        add(q[0] - q_start, 0.0, 0.0)
+        # q[0] = q_start is fixed by its bounds (lbx = ubx in solve), not by a row.
         for k in range(knots):
             add(q[k + 1] - q[k], -opts.max_step_rad, opts.max_step_rad)
         if shape.goal is GoalKind.JOINTS:
@@ -215,10 +223,7 @@ class TrajectoryOptimizer:
         near_table = _can_reach_table(robot, spheres, self.table_z_m)
         distance_start = sum(e.numel() for e in g)
         pairs: list[tuple[str, int]] = []
-        samples = list(q)
-        if opts.check_midpoints:
-            samples += [0.5 * (q[k] + q[k + 1]) for k in range(knots)]
-        for config in samples[1:]:
+        for config in q[1:]:
             centres = sphere_centres(robot, config, spheres)
             for sphere, centre in zip(spheres, centres, strict=True):
                 b = bodies.index(sphere.body)

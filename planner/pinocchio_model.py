@@ -2,7 +2,7 @@
 
 Used for link placements, Jacobians and gravity torques (TOPP-RA's torque
 constraint). Each joint is a revolute about its local z axis placed by the
-constant DH factor RotX(alpha) TransX(a) TransZ(d) of :mod:`planner.kinematics`;
+constant DH factor RotX(alpha) TransX(a) TransZ(d) of :mod:`scenes.kinematics`;
 one frame per joint and one for the tool tip.
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from planner.kinematics import dh_constant
-from planner.model import Robot
+from scenes.kinematics import dh_constant
+from scenes.model import Robot
 
 __all__ = ["TOOL_FRAME", "build_model", "gravity_torques"]
 

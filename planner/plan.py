@@ -1,11 +1,11 @@
-"""The planner: IK seeds -> IPOPT transfer -> FCL verification -> timing.
+"""The planner: IK seeds -> IPOPT transfer -> collision check -> timing.
 
 A *motion* is a list of parts. Transfers (free-space moves) are optimized by
 :class:`~planner.optimize.TrajectoryOptimizer`; approaches and retreats are
 straight vertical tool lines solved in closed form by the IK on the branch
 the transfer arrived on (the line fixes the configuration, so there is
 nothing left to optimize). Every part's dense geometric path is verified by
-FCL; a contact the sphere model missed raises that (body, object) margin and
+the collision checker (:mod:`collision.checker`); a contact the sphere model missed raises that (body, object) margin and
 the transfer is solved again, a bounded number of rounds.
 """
 
@@ -18,19 +18,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from collision.checker import CheckerOptions, CollisionChecker, WorldState
+from collision import TABLE, CheckerOptions, CollisionChecker, WorldState
 from planner.exceptions import (
     CollisionNotResolved,
     GoalInCollision,
-    InvalidInput,
     NoSolutionFound,
     StartInCollision,
 )
 from planner.ik import solve_ik, solve_ik_batch
-from planner.kinematics import fk, tool_down_rotation
-from planner.model import validate_configuration
 from planner.optimize import GoalKind, OptimizerOptions, ProblemShape, TrajectoryOptimizer
-from planner.scene import Cell, Scene, Totem
 from planner.timing import (
     GeometricPath,
     Piece,
@@ -40,8 +36,12 @@ from planner.timing import (
     hold,
     toppra_path,
 )
-from planner.trajectory import Trajectory
 from planner.workspace import CellReach, Reach, ik_map
+from scenes.exceptions import InvalidInput
+from scenes.kinematics import fk, tool_down_rotation
+from scenes.model import validate_configuration
+from scenes.scene import Cell, Scene, Totem
+from scenes.trajectory import Trajectory
 
 __all__ = ["PlanResult", "Planner", "PlannerOptions"]
 
@@ -66,9 +66,9 @@ class PlannerOptions:
     max_seeds: int = 2
     """IK branches tried as seeds per transfer (nearest first); best wins."""
     max_rounds: int = 3
-    """Re-solves after FCL finds a contact the sphere model missed."""
+    """Re-solves after the checker finds a contact the sphere model missed."""
     check_samples: int = 120
-    """Dense samples of each part's spline for the FCL check (the checker
+    """Dense samples of each part's spline for the collision check (the checker
     also bounds the motion between samples)."""
     line_samples: int = 11
     """IK points along a straight vertical approach or retreat."""
@@ -76,7 +76,7 @@ class PlannerOptions:
     """Extra margin added to a pair, beyond its deficit, on each re-solve."""
     model_margin_m: float | None = None
     """The sphere model's starting margin [m]; None: the scene's clearance.
-    (A smaller one makes FCL's re-solve loop do the work: tests use it.)"""
+    (A smaller one makes the checker's re-solve loop do the work: tests use it.)"""
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class _Part:
     world: WorldState
     allowed: frozenset[tuple[str, str]]
     gripper_after: str | None = None
-    rounds: int = 0  # re-solves after an FCL contact
+    rounds: int = 0  # re-solves after a checker contact
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,9 @@ class PlanResult:
 
     trajectory: Trajectory
     branches: list[list[float]]
+    waypoints: tuple[np.ndarray, ...]
+    """Each part's geometric path as timed (its spline's knots), in the
+    order of ``trajectory.segments``' motions, each shape (n, dof) [rad]."""
     rounds: int
     timing_ms: dict[str, float]
     min_clearance_m: float
@@ -179,8 +182,7 @@ class Planner:
             cell if self.scene.totem_at(cell) is not None and world.attached is None else None
         )
         world_here = WorldState(world.totems, grasped, world.attached)
-        parts = self._visit(q_start, cell, world_here, clock)
-        return self._finish(parts[:2], clock)
+        return self._finish(list(self._visit(q_start, cell, world_here, clock)), clock)
 
     def pick_and_place(
         self, q_start: np.ndarray, pick: Cell, place: Cell, q_end: np.ndarray | None = None
@@ -325,7 +327,7 @@ class Planner:
         clock: _Clock,
         seeds: list[np.ndarray] | None = None,
     ) -> _Part:
-        """Optimize a free-space move; verify with FCL; re-solve on contact."""
+        """Optimize a free-space move; verify with the checker; re-solve on contact."""
         opts = self.options
         knots = opts.optimizer.knots
         totems = world.totems
@@ -333,14 +335,14 @@ class Planner:
             totem_slots=len(totems),
             carrying=world.attached is not None,
             goal=GoalKind.JOINTS if q_goal is not None else GoalKind.DOWN,
-            carried_radius_m=world.attached.radius_m if world.attached else 0.015,
-            carried_height_m=world.attached.height_m if world.attached else 0.065,
+            carried_radius_m=world.attached.radius_m if world.attached else 0.0,
+            carried_height_m=world.attached.height_m if world.attached else 0.0,
         )
         xyrh = np.array(
             [[*self.scene.cell_center(t.cell)[:2], t.radius_m, t.height_m] for t in totems]
         ).reshape(len(totems), 4)
         bodies = self.optimizer.bodies(shape)
-        objects = ["table"] + [_totem_name(t, world) for t in totems]
+        objects = [TABLE, *world.standing()]
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None
                         else opts.model_margin_m)
         margins = np.full((len(bodies), len(objects)), start_margin)
@@ -382,7 +384,7 @@ class Planner:
                 deficit = self.scene.clearance_m - contact.distance_m
                 local_margins[b, o] += deficit + opts.margin_step_m
                 seed = solution.q
-                log.info("%s: FCL contact %s-%s (%.1f mm), re-solving", name, contact.link,
+                log.info("%s: checker contact %s-%s (%.1f mm), re-solving", name, contact.link,
                          contact.obj, contact.distance_m * 1e3)
         feasible = [c for c in candidates if math.isfinite(c[0])]
         if feasible:
@@ -427,6 +429,7 @@ class Planner:
         return PlanResult(
             trajectory=trajectory,
             branches=[part.path.waypoints[-1].tolist() for part in parts],
+            waypoints=tuple(part.path.waypoints.copy() for part in parts),
             rounds=sum(part.rounds for part in parts),
             timing_ms=dict(clock.ms),
             min_clearance_m=minimum,
@@ -441,9 +444,3 @@ def _reverse(path: GeometricPath) -> GeometricPath:
 
 def _cell_name(cell: Cell) -> str:
     return f"({cell[0]},{cell[1]})"
-
-
-def _totem_name(totem: Totem, world: WorldState) -> str:
-    if world.grasped == totem.cell:
-        return "grasped_totem"
-    return f"totem({totem.cell[0]},{totem.cell[1]})"

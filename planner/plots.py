@@ -10,10 +10,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Patch, Rectangle
 
-from planner.model import Robot
-from planner.scene import Scene
-from planner.trajectory import Trajectory
 from planner.workspace import CellReach, Reach
+from scenes.model import Robot
+from scenes.scene import Scene
+from scenes.trajectory import Trajectory
 
 __all__ = ["draw_grid", "plot_ik_map", "plot_tracking", "plot_trajectory"]
 

@@ -4,8 +4,8 @@ Each collision capsule of the robot file is covered by spheres of its
 radius, spaced at most one radius apart along its axis; a carried totem by
 spheres along the tool axis below the tip. Distances to the table (a
 half-space) and to the totems (vertical cylinders) are smooth CasADi
-expressions of q, so IPOPT can keep them above the clearance margin. FCL
-(:mod:`collision`) then verifies the exact geometry of the dense result.
+expressions of q, so IPOPT can keep them above the clearance margin. The
+collision checker (:mod:`collision`) then verifies the exact geometry of the dense result.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner.model import Robot
 from planner.symbolic import frames_casadi
+from scenes.model import Robot
 
 __all__ = [
     "SMOOTH_EPS_M",

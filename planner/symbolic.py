@@ -27,8 +27,8 @@ from typing import Any
 
 import casadi as ca
 
-from planner.kinematics import frame_chain
-from planner.model import Robot
+from scenes.kinematics import frame_chain
+from scenes.model import Robot
 
 __all__ = ["CASADI_LOCK", "fk_casadi", "frames_casadi"]
 

@@ -5,7 +5,7 @@ TOPP-RA gives the time-optimal timing of a fixed path under joint velocity
 and acceleration limits (and optionally gravity torques against the servos'
 stall torque). Ruckig gives jerk-limited time-optimal joint moves between
 rest states. Both produce :class:`Piece` objects that :func:`assemble`
-samples at the driver's rate into a :class:`~planner.trajectory.Trajectory`.
+samples at the driver's rate into a :class:`~scenes.trajectory.Trajectory`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.exceptions import TimingFailed
-from planner.model import Robot
-from planner.trajectory import GripperEvent, Segment, Trajectory
+from scenes.model import Robot
+from scenes.trajectory import GripperEvent, Segment, Trajectory
 
 __all__ = [
     "GeometricPath",
@@ -170,6 +170,30 @@ def _toppra_once(
     return Piece(name, float(timed.duration), evaluate)
 
 
+def _ruckig_rest_to_rest(start, target, v_max, a_max, j_max, name: str):  # type: ignore[no-untyped-def]
+    """Ruckig's time-optimal jerk-limited profile from rest to rest, one
+    entry per degree of freedom.
+
+    Raises:
+        TimingFailed: Ruckig found no profile.
+    """
+    from ruckig import InputParameter, Result, Ruckig
+    from ruckig import Trajectory as RuckigTrajectory
+
+    dof = len(start)
+    request = InputParameter(dof)
+    request.current_position = [float(x) for x in start]
+    request.target_position = [float(x) for x in target]
+    request.max_velocity = [float(x) for x in v_max]
+    request.max_acceleration = [float(x) for x in a_max]
+    request.max_jerk = [float(x) for x in j_max]
+    profile = RuckigTrajectory(dof)
+    status = Ruckig(dof).calculate(request, profile)
+    if status not in (Result.Working, Result.Finished):
+        raise TimingFailed(f"Ruckig found no profile for {name!r}: {status}")
+    return profile
+
+
 def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float) -> Piece:
     """A jerk-limited rest-to-rest timing of the path with every joint limit.
 
@@ -183,22 +207,14 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float
     ``optimal_s`` (TOPP-RA's time-optimal duration without a jerk limit) is
     kept on the piece for comparison.
     """
-    from ruckig import InputParameter, Result, Ruckig
-    from ruckig import Trajectory as RuckigTrajectory
-
     spline = path.spline
     cubic = spline.cspl  # the scipy CubicSpline under TOPP-RA's interpolator
     tangent = np.abs(np.asarray(cubic(np.linspace(0.0, 1.0, 2001), 1))).max(axis=0)
     tangent = np.maximum(tangent, 1e-9)
-    request = InputParameter(1)
-    request.current_position, request.target_position = [0.0], [1.0]
-    request.max_velocity = [float(np.min(robot.velocity / tangent))]
-    request.max_acceleration = [float(np.min(robot.acceleration / tangent))]
-    request.max_jerk = [float(np.min(robot.jerk / tangent))]
-    profile = RuckigTrajectory(1)
-    status = Ruckig(1).calculate(request, profile)
-    if status not in (Result.Working, Result.Finished):
-        raise TimingFailed(f"Ruckig found no profile for {name!r}: {status}")
+    profile = _ruckig_rest_to_rest(
+        [0.0], [1.0], [np.min(robot.velocity / tangent)],
+        [np.min(robot.acceleration / tangent)], [np.min(robot.jerk / tangent)], name,
+    )
     # A dense table of (s, s', s'') against time, interpolated below.
     t_table = np.linspace(0.0, profile.duration, max(200, int(profile.duration / 1e-3)))
     table = np.array([[v[0] for v in profile.at_time(float(t))] for t in t_table])
@@ -256,21 +272,8 @@ def ruckig_move(robot: Robot, q_from: np.ndarray, q_to: np.ndarray, name: str) -
     Raises:
         TimingFailed: Ruckig rejected the input.
     """
-    from ruckig import InputParameter, Result, Ruckig
-    from ruckig import Trajectory as RuckigTrajectory
-
-    dof = robot.dof
-    generator = Ruckig(dof)
-    request = InputParameter(dof)
-    request.current_position = list(map(float, q_from))
-    request.target_position = list(map(float, q_to))
-    request.max_velocity = list(map(float, robot.velocity))
-    request.max_acceleration = list(map(float, robot.acceleration))
-    request.max_jerk = list(map(float, robot.jerk))
-    move = RuckigTrajectory(dof)
-    result = generator.calculate(request, move)
-    if result not in (Result.Working, Result.Finished):
-        raise TimingFailed(f"Ruckig rejected {name!r}: {result}")
+    move = _ruckig_rest_to_rest(q_from, q_to, robot.velocity, robot.acceleration, robot.jerk,
+                                name)
 
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         states = [move.at_time(float(ti)) for ti in np.clip(t, 0.0, move.duration)]

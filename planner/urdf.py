@@ -1,7 +1,7 @@
 """URDF and SRDF of the arm, generated from the robot file.
 
 The URDF carries the kinematics (each joint placed by its constant DH factor
-RotX(alpha) TransX(a) TransZ(d), as in :mod:`planner.kinematics`), the
+RotX(alpha) TransX(a) TransZ(d), as in :mod:`scenes.kinematics`), the
 limits, the inertias of :mod:`planner.pinocchio_model`, and the collision
 capsules of the robot file (URDF has no capsule: a cylinder and two end
 spheres each). The SRDF disables collisions between the link pairs the
@@ -15,7 +15,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from planner.model import CollisionCapsule, Robot
+from scenes.model import CollisionCapsule, Robot
 
 __all__ = ["link_name", "to_srdf", "to_urdf"]
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from planner.ik import solve_ik_batch
-from planner.scene import Cell, Scene
+from scenes.scene import Cell, Scene
 
 __all__ = ["CellReach", "Reach", "ik_map", "ik_map_to_json"]
 

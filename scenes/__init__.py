@@ -1,5 +1,10 @@
-"""Robot and scene files shipped with armplan (data, found from a checkout
-and from an installed copy alike)."""
+"""The ground: the robot and scene files (TOML, SI units) and the code that
+reads and represents them: the strict TOML loader, the robot and scene
+models, forward kinematics in numpy (one DH code path that the planner also
+evaluates in CasADi), the ``Trajectory`` type and the base error types.
+
+May import: nothing of armplan's (numpy and the standard library only).
+"""
 
 from pathlib import Path
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from planner.model import Robot
-from planner.scene import Scene, load_scene
 from scenes import DEFAULT_SCENE
+from scenes.model import Robot
+from scenes.scene import Scene, load_scene
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ import pytest
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "planner.cli", *args],
+        [sys.executable, "-m", "transport.cli", *args],
         capture_output=True,
         text=True,
         timeout=120,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import zenoh
 
-from planner.exceptions import ConfigError
+from scenes.exceptions import ConfigError
 
 __all__ = [
     "DEFAULT_DRIVER_ENDPOINT",

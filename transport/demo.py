@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.trajectory import Trajectory
+from scenes.trajectory import Trajectory
 from transport.config import SessionSettings, open_session
 from transport.keys import Keys
 
@@ -65,7 +65,7 @@ class _Process:
 def _spawn(name: str, args: list[str], log_dir: Path) -> _Process:
     out = (log_dir / f"{name}.log").open("wb")
     popen = subprocess.Popen(
-        [sys.executable, "-m", "planner.cli", *args],
+        [sys.executable, "-m", "transport.cli", *args],
         stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
@@ -201,9 +201,9 @@ def _tracking_error(trajectory: Trajectory, samples, trajectory_id: int) -> floa
 
 
 def _plots(trajectory: Trajectory, samples, trajectory_id: int, out: Path) -> None:  # type: ignore[no-untyped-def]
-    from planner.model import load_robot
     from planner.plots import plot_tracking, plot_trajectory
     from scenes import DEFAULT_ROBOT
+    from scenes.model import load_robot
 
     robot = load_robot(DEFAULT_ROBOT)
     plot_trajectory(robot, trajectory, out / "trajectory.png")

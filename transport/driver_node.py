@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from planner.trajectory import Trajectory
+from scenes.trajectory import Trajectory
 from transport.keys import Keys
 from transport.messages import VERSION, dumps, error_payload, parse_request
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import jsonschema
 
-from planner.exceptions import ArmplanError, InvalidInput
+from scenes.exceptions import ArmplanError, InvalidInput
 
 __all__ = [
     "MAX_REQUEST_BYTES",

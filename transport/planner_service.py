@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from planner.exceptions import ArmplanError, InvalidInput
-from planner.model import validate_configuration
-from planner.scene import Scene
+from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.model import validate_configuration
+from scenes.scene import Scene
 from transport.keys import Keys
 from transport.messages import (
     VERSION,
@@ -324,7 +324,7 @@ class PlannerService:
 
     def _ik(self, request: dict[str, Any]) -> dict[str, Any]:
         from planner.ik import solve_ik
-        from planner.kinematics import tool_down_rotation
+        from scenes.kinematics import tool_down_rotation
 
         scene = self.scene
         if "cell" in request:

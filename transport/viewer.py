@@ -34,12 +34,12 @@ from typing import Any
 
 import numpy as np
 
-from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError
-from planner.kinematics import fk, frames
-from planner.scene import Scene, load_scene
-from planner.trajectory import Trajectory, load_trajectory, trajectory_of
 from scenes import DEFAULT_SCENE
+from scenes.exceptions import ArmplanError
+from scenes.kinematics import fk, frames
+from scenes.scene import Scene, load_scene
+from scenes.trajectory import Trajectory, load_trajectory, trajectory_of
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
 

@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from planner.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError
 
 __all__ = ["Escape", "Finding", "Hang", "Stats", "Target", "run_target"]
 

@@ -55,7 +55,7 @@ _cache: dict[str, Any] = {}
 
 def _scene():  # type: ignore[no-untyped-def]
     if "scene" not in _cache:
-        from planner.scene import load_scene
+        from scenes.scene import load_scene
 
         _cache["scene"] = load_scene(SCENE_FILE)
     return _cache["scene"]
@@ -168,7 +168,7 @@ class RecordingPlanner:
     it (the planner's contract) and runs only the planner's cheap input checks."""
 
     def __init__(self, scene: Any) -> None:
-        from planner.trajectory import Trajectory
+        from scenes.trajectory import Trajectory
 
         self.scene = scene
         traj = synthetic_trajectory((0.01, 0, 0, 0, 0), 0.2, 0.1, gripper=False)
@@ -312,7 +312,7 @@ def independent_check(robot: Any, checked: Any, q_present: np.ndarray) -> None:
 
 def _run_driver_execute(payload: bytes) -> None:
     from driver.validation import validate_trajectory
-    from planner.trajectory import Trajectory
+    from scenes.trajectory import Trajectory
     from transport.messages import parse_request
 
     robot = _robot()
@@ -323,7 +323,7 @@ def _run_driver_execute(payload: bytes) -> None:
 
 
 def _mutated_trajectory(rng: random.Random) -> tuple[Any, np.ndarray]:
-    from planner.trajectory import GripperEvent, Trajectory
+    from scenes.trajectory import GripperEvent, Trajectory
 
     robot = _robot()
     seed = _trajectory_seed(rng)
@@ -402,7 +402,7 @@ def _tmpdir() -> Path:
 
 
 def _run_robot_toml(text: str) -> None:
-    from planner.model import load_robot
+    from scenes.model import load_robot
 
     path = _tmpdir() / "robot.toml"
     path.write_text(text, encoding="utf-8", errors="surrogateescape")
@@ -422,7 +422,7 @@ def _scene_input(rng: random.Random) -> tuple[str, str]:
 
 
 def _run_scene_toml(case: tuple[str, str]) -> None:
-    from planner.scene import load_scene
+    from scenes.scene import load_scene
 
     scene_text, robot_text = case
     directory = _tmpdir()

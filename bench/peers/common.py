@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from planner.kinematics import fk
-from planner.model import Robot
+from scenes.kinematics import fk
+from scenes.model import Robot
 
 __all__ = [
     "BRANCH_TOL_RAD",

@@ -29,9 +29,9 @@ from bench.peers.common import (
 from bench.peers.pin_dls_ik import DlsIk
 from bench.peers.rtb_ik import FREE_YAW_MASK, FULL_MASK, RtbIk
 from planner.ik import IkStatus, solve_ik_batch
-from planner.kinematics import fk, tool_down_rotation
-from planner.scene import load_scene
 from scenes import DEFAULT_SCENE
+from scenes.kinematics import fk, tool_down_rotation
+from scenes.scene import load_scene
 
 __all__ = ["run"]
 

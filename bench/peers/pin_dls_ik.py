@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from planner.model import Robot
 from planner.pinocchio_model import TOOL_FRAME, build_model
+from scenes.model import Robot
 
 __all__ = ["DlsIk", "DlsOptions"]
 

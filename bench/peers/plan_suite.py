@@ -4,14 +4,14 @@ Every method moves from home to the grasp point of every reachable (green
 or yellow) cell of the lab scene, in the same world: the standing totems,
 the one in the goal cell being the grasped one (the fingers may touch it,
 as the scene allows). Every result is judged by the same check, armplan's
-collision checker (FCL / exact distances between samples, the scene's
+collision checker (exact numpy distances, FCL for the tilted carried totem between samples, the scene's
 5 mm clearance), on the motion's own samples.
 
-- ours: ``Planner.plan_to_cell`` (IK seeds, IPOPT, FCL verify, TOPP-RA):
+- ours: ``Planner.plan_to_cell`` (IK seeds, IPOPT, collision check, timing):
   transfer to 5 cm above the cell, then straight down.
 - report: IK (the branch nearest home), then a quintic joint blend in 51
-  steps; its duration is the shortest quintic within the same velocity and
-  acceleration limits (``bench.bench_plan.quintic_duration``).
+  steps; its duration is the shortest quintic within the same velocity,
+  acceleration and jerk limits (``driver.moves.quintic_duration``).
 - pyroboplan: RRT-Connect to the report's IK goal, shortcutting, its
   trapezoidal-velocity timing at the same limits.
 """
@@ -23,36 +23,23 @@ import time
 
 import numpy as np
 
-from bench.bench_plan import quintic_duration
 from bench.peers.common import approach_deviation
+from bench.stats import summary
 from collision.checker import WorldState
+from driver.moves import quintic_duration, quintic_path
 from planner.ik import solve_ik
-from planner.plan import Planner, _Clock
-from planner.scene import Scene, load_scene
+from planner.plan import Planner
 from planner.workspace import Reach
 from scenes import DEFAULT_SCENE
+from scenes.scene import Scene, load_scene
 
 __all__ = ["run_plan", "run_rrt"]
 
 QUINTIC_STEPS = 51
 
 
-def _stats(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "p95": None, "max": None, "n": 0}
-    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)),
-            "max": float(np.max(values)), "n": len(values)}
-
-
 def _world(scene: Scene, cell: tuple[int, int]) -> WorldState:
     return WorldState(scene.totems, cell if scene.totem_at(cell) is not None else None, None)
-
-
-def quintic(q_from: np.ndarray, q_to: np.ndarray, steps: int = QUINTIC_STEPS) -> np.ndarray:
-    """The report's jtraj: a quintic blend, rest to rest, shape (steps, dof)."""
-    tau = np.linspace(0.0, 1.0, steps)
-    blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    return q_from + blend[:, None] * (q_to - q_from)
 
 
 def run_plan(paths_file: str) -> dict:
@@ -104,11 +91,8 @@ def run_plan(paths_file: str) -> dict:
             ours["peak_jerk"].append(float(np.max(jerk / robot.jerk)))
             saved[f"duration_{key}"] = np.array(trajectory.duration_s)
             # The transfer's geometric path as the planner timed it (its
-            # waypoints rebuild the same spline), for the timing section:
-            # planned once more through the planner's own building block,
-            # outside the timed plan.
-            transfer_part, _ = planner._visit(robot.q_home, cell, world, _Clock())
-            saved[f"transfer_{key}"] = transfer_part.path.waypoints
+            # waypoints rebuild the same spline), for the timing section.
+            saved[f"transfer_{key}"] = result.waypoints[0]
             segment = trajectory.segments[0]
             saved[f"transfer_s_{key}"] = np.array(segment.t1_s - segment.t0_s)
         # --- the report's method: IK, then the quintic
@@ -118,17 +102,17 @@ def run_plan(paths_file: str) -> dict:
         except Exception as error:
             report["failures"].append(f"{cell}: {type(error).__name__}: {error}")
             continue
-        path = quintic(robot.q_home, q_goal)
+        path = quintic_path(robot.q_home, q_goal, QUINTIC_STEPS)
         report["plan_us"].append(1e6 * (time.perf_counter() - started))
         saved[f"goal_{key}"] = q_goal
-        duration = quintic_duration(robot, robot.q_home, q_goal)
+        duration = quintic_duration(robot, robot.q_home, q_goal, margin=0.0)
         report["duration_s"].append(duration)
         # A quintic rest-to-rest blend over T has its peak jerk 60 dq / T^3 at the ends.
         report["peak_jerk"].append(float(np.max(
             60.0 * np.abs(q_goal - robot.q_home) / duration**3 / robot.jerk)))
         check = checker.check_path(path, world)
         report["min_clearance_m"].append(check.min_clearance.distance_m)
-        xy, tilt = approach_deviation(robot, quintic(robot.q_home, q_goal, 501),
+        xy, tilt = approach_deviation(robot, quintic_path(robot.q_home, q_goal, 501),
                                       planner.grasp_point(cell), scene.approach_m)
         report["approach_xy_m"].append(xy)
         report["approach_tilt_rad"].append(tilt)
@@ -147,32 +131,32 @@ def run_plan(paths_file: str) -> dict:
         "jerk_rad_s3": [float(v) for v in robot.jerk],
         "warmup_ms": warmup_ms,
         "ours": {
-            "plan_ms": _stats(ours["plan_ms"]),
-            "stage_ms": {k: _stats(v) for k, v in ours["stage_ms"].items()},
-            "duration_s": _stats(ours["duration_s"]),
+            "plan_ms": summary(ours["plan_ms"]),
+            "stage_ms": {k: summary(v) for k, v in ours["stage_ms"].items()},
+            "duration_s": summary(ours["duration_s"]),
             "planned": len(ours["plan_ms"]),
             "failures": ours["failures"],
             "collisions": ours["collisions"],
             "collision_rate": ours["collisions"] / n,
             "min_clearance_m": min(ours["min_clearance_m"], default=None),
-            "approach_xy_m": _stats(ours["approach_xy_m"]),
-            "approach_tilt_rad": _stats(ours["approach_tilt_rad"]),
-            "peak_jerk_over_limit": _stats(ours["peak_jerk"]),
+            "approach_xy_m": summary(ours["approach_xy_m"]),
+            "approach_tilt_rad": summary(ours["approach_tilt_rad"]),
+            "peak_jerk_over_limit": summary(ours["peak_jerk"]),
         },
         "report": {
-            "plan_us": _stats(report["plan_us"]),
-            "duration_s": _stats(report["duration_s"]),
+            "plan_us": summary(report["plan_us"]),
+            "duration_s": summary(report["duration_s"]),
             "planned": len(report["plan_us"]),
             "failures": report["failures"],
             "collisions": report["collisions"],
             "collision_rate": report["collisions"] / n,
             "collided_cells": report["collided_cells"],
             "min_clearance_m": min(report["min_clearance_m"], default=None),
-            "approach_xy_m": _stats(report["approach_xy_m"]),
-            "approach_tilt_rad": _stats(report["approach_tilt_rad"]),
-            "peak_jerk_over_limit": _stats(report["peak_jerk"]),
+            "approach_xy_m": summary(report["approach_xy_m"]),
+            "approach_tilt_rad": summary(report["approach_tilt_rad"]),
+            "peak_jerk_over_limit": summary(report["peak_jerk"]),
         },
-        "ratio_duration_ours_over_report": _stats(ratio_duration),
+        "ratio_duration_ours_over_report": summary(ratio_duration),
         "ratio_plan_time_ours_over_report": (
             statistics.median(ours["plan_ms"]) * 1e3 / statistics.median(report["plan_us"])
             if ours["plan_ms"] and report["plan_us"] else None),
@@ -246,7 +230,8 @@ def run_rrt(paths_file: str, max_planning_time_s: float = 5.0) -> dict:
             contact = check.first_contact
             collided.append(f"{cell}: {contact.link}-{contact.obj} "
                             f"{1e3 * contact.distance_m:.1f} mm")
-        ratio_vs_report.append(result.duration_s / quintic_duration(robot, robot.q_home, q_goal))
+        report_s = quintic_duration(robot, robot.q_home, q_goal, margin=0.0)
+        ratio_vs_report.append(result.duration_s / report_s)
         xy, tilt = approach_deviation(robot, result.samples, goals[f"grasp_{key[5:]}"],
                                       scene.approach_m)
         approach_xy.append(xy)
@@ -265,14 +250,14 @@ def run_rrt(paths_file: str, max_planning_time_s: float = 5.0) -> dict:
         "collisions": len(collided),
         "collision_rate": len(collided) / n if n else 0.0,
         "collided_cells": collided,
-        "plan_ms": _stats(plan_ms),
-        "rrt_ms": _stats(rrt_ms),
-        "shortcut_ms": _stats(shortcut_ms),
-        "duration_s": _stats(durations),
-        "waypoints_after_shortcut": _stats([float(w) for w in waypoints]),
-        "ratio_duration_over_report": _stats(ratio_vs_report),
-        "approach_xy_m": _stats(approach_xy),
-        "approach_tilt_rad": _stats(approach_tilt),
-        "ratio_duration_ours_over_rrt": _stats(ratio_vs_ours),
+        "plan_ms": summary(plan_ms),
+        "rrt_ms": summary(rrt_ms),
+        "shortcut_ms": summary(shortcut_ms),
+        "duration_s": summary(durations),
+        "waypoints_after_shortcut": summary([float(w) for w in waypoints]),
+        "ratio_duration_over_report": summary(ratio_vs_report),
+        "approach_xy_m": summary(approach_xy),
+        "approach_tilt_rad": summary(approach_tilt),
+        "ratio_duration_ours_over_rrt": summary(ratio_vs_ours),
         "model_agreement": _model_agreement(scene),
     }

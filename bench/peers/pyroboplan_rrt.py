@@ -24,10 +24,10 @@ from pyroboplan.planning.path_shortcutting import shortcut_path
 from pyroboplan.planning.rrt import RRTPlanner, RRTPlannerOptions
 from pyroboplan.trajectory.trapezoidal_velocity import TrapezoidalVelocityTrajectory
 
-from collision.geometry import TableBox, arm_bodies, segment_transform
+from collision.geometry import TableBox, arm_bodies, segment_transform, totem_name
 from collision.pairs import mounted_on_table, self_collision_pairs
 from planner.pinocchio_model import build_model
-from planner.scene import Cell, Scene
+from scenes.scene import Cell, Scene
 
 __all__ = ["PyroboplanPeer", "RrtResult", "build_collision_model"]
 
@@ -69,12 +69,12 @@ def build_collision_model(
     for totem in scene.totems:
         pose = np.eye(4)
         pose[:3, 3] = scene.cell_center(totem.cell) + [0.0, 0.0, totem.height_m / 2.0]
-        name = f"totem({totem.cell[0]},{totem.cell[1]})"
+        name = totem_name(totem.cell)
         shape = coal.Cylinder(totem.radius_m + inflate_m, totem.height_m + 2.0 * inflate_m)
         obstacles.append((name, geometry.addGeometryObject(
             pin.GeometryObject(name, 0, _se3(pose), shape))))
     mounted = mounted_on_table(robot, table)
-    grasped_name = None if grasped is None else f"totem({grasped[0]},{grasped[1]})"
+    grasped_name = None if grasped is None else totem_name(grasped)
     allowed = {(c.link, grasped_name) for c in scene.allowed_contacts}
     for link, lid in links:
         for obj, oid in obstacles:

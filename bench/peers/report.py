@@ -147,7 +147,7 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         "a yellow cell's grasp point raised as the workspace map says), in the lab scene "
         "(one totem, in (2, 2); in a goal cell with a totem the fingers may touch it, as "
         "the scene allows). Every motion is judged by the same check: armplan's collision "
-        "checker (FCL / exact distances, bounded motion between samples, 5 mm clearance) on "
+        "checker (exact numpy distances, FCL for the tilted carried totem, bounded motion between samples, 5 mm clearance) on "
         "the motion's own samples. Durations are at the same joint velocity and "
         "acceleration limits (those of the robot file, listed under Timing); the "
         "planner's timing is its own (see Timing), the others' as stated below. **Approach**: "
@@ -175,7 +175,7 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         ]
 
     rows = [
-        row("armplan planner (IK seeds, IPOPT, FCL verify, timing)", ours, ours["planned"],
+        row("armplan planner (IK seeds, IPOPT, collision check, timing)", ours, ours["planned"],
             ours["plan_ms"]),
         row("lab report: IK + quintic, 51 steps", report, report["planned"],
             report["plan_us"], 1e-3),

@@ -17,7 +17,7 @@ import numpy as np
 import roboticstoolbox as rtb
 from spatialmath import SE3
 
-from planner.model import Robot
+from scenes.model import Robot
 
 __all__ = ["FREE_YAW_MASK", "FULL_MASK", "RtbIk", "RtbOptions", "build_dh_robot"]
 

@@ -29,10 +29,11 @@ import time
 
 import numpy as np
 
+from bench.stats import summary
 from planner.exceptions import TimingFailed
-from planner.scene import load_scene
 from planner.timing import GeometricPath, TimingOptions, ruckig_move, toppra_path
 from scenes import DEFAULT_SCENE
+from scenes.scene import load_scene
 
 __all__ = ["bang_bang_s", "run"]
 
@@ -64,14 +65,6 @@ def _plain_toppra_s(robot, path: GeometricPath, grid: int, scale: float) -> floa
     )
     timed = instance.compute_trajectory(0.0, 0.0)
     return float("nan") if timed is None else float(timed.duration)
-
-
-def _stats(values: list[float]) -> dict[str, float | None]:
-    values = [v for v in values if np.isfinite(v)]
-    if not values:
-        return {"median": None, "p95": None, "min": None, "max": None, "n": 0}
-    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)),
-            "min": float(np.min(values)), "max": float(np.max(values)), "n": len(values)}
 
 
 def run(paths_file: str) -> dict:
@@ -141,5 +134,5 @@ def run(paths_file: str) -> dict:
         "acceleration_rad_s2": [float(v) for v in robot.acceleration],
         "dense_gridpoints": DENSE_GRID,
         "failures": failures,
-        **{k: _stats(v) for k, v in rows.items()},
+        **{k: summary(v) for k, v in rows.items()},
     }

@@ -9,9 +9,9 @@ import pytest
 
 from collision.checker import CollisionChecker
 from planner.ik import solve_ik
-from planner.kinematics import fk
-from planner.model import Robot
-from planner.scene import Scene
+from scenes.kinematics import fk
+from scenes.model import Robot
+from scenes.scene import Scene
 
 
 @pytest.fixture(scope="session")

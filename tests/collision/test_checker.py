@@ -12,9 +12,9 @@ from collision.checker import CheckerOptions, CollisionChecker, PathCheck, World
 from collision.distance import cylinder_sdf, cylinder_surface_points
 from collision.exceptions import UnknownCollisionName
 from collision.geometry import arm_bodies, carried_totem_body
-from planner.exceptions import InvalidInput
-from planner.kinematics import frames
-from planner.scene import Totem
+from scenes.exceptions import InvalidInput
+from scenes.kinematics import frames
+from scenes.scene import Totem
 
 CELLS = [(2, 2), (9, 5), (1, 5), (9, 9)]
 

@@ -21,7 +21,7 @@ from collision.geometry import (
     segment_transform,
     totem_name,
 )
-from planner.kinematics import frames
+from scenes.kinematics import frames
 
 
 def _sphere(centre: np.ndarray, radius: float) -> fcl.CollisionObject:

@@ -17,7 +17,7 @@ from collision.pairs import (
     mounted_on_table,
     self_collision_pairs,
 )
-from planner.kinematics import frames
+from scenes.kinematics import frames
 
 RNG_SEED = 3
 FOLDED = np.array([0.0, -0.3, -1.9, -0.2, 0.0])  # elbow folded back: gripper meets base

@@ -6,8 +6,8 @@ import pytest
 
 from collision.exceptions import InvalidWorld
 from collision.world import WorldState
-from planner.exceptions import ArmplanError, InvalidInput
-from planner.scene import Totem
+from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.scene import Totem
 
 A = Totem((2, 2), 0.015, 0.065)
 B = Totem((8, 3), 0.015, 0.065)

@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 
 from driver.bus import Bus
-from driver.cli import home_positions
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
-from planner.model import Robot
+from scenes.model import Robot
 from tests.driver.settings import TEST_BUS
+from transport.driver_cli import home_positions
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ from driver.exceptions import (
     TickLimitExceeded,
 )
 from driver.sdk import Protocol1BulkRead, set_latency_timer
-from planner.model import Robot
+from scenes.model import Robot
 from tests.driver.settings import TEST_BUS, TEST_LATENCY_MS
 
 pytestmark = pytest.mark.timeout(30)

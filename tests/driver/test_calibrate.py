@@ -25,14 +25,14 @@ from driver.calibrate import (
     CalibrationError,
     Question,
     QuestionKind,
-    main,
     rewrite_robot_text,
 )
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
-from planner.model import Robot, load_robot
 from scenes import DEFAULT_ROBOT
+from scenes.model import Robot, load_robot
 from tests.driver.settings import TEST_LATENCY_MS
+from transport.calibrate_cli import main
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -328,12 +328,12 @@ def test_systemd_unit_restarts_runs_as_its_user_and_uses_deploy_configs(path: Pa
     assert (ROOT / "deploy" / "zenoh" / Path(config).name).is_file()
     # the command line is one the CLI accepts
     if argv[1] == "driver":
-        from driver.cli import _driver_parser
+        from transport.driver_cli import _driver_parser
 
         args = _driver_parser().parse_args(argv[2:])
         assert args.port == "/dev/armplan-bus"
     else:
-        from planner.cli import _parser
+        from transport.cli import _parser
 
         assert _parser().parse_args(argv[1:]).command == "serve"
 

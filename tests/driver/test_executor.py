@@ -31,8 +31,8 @@ from driver.executor import Executor, ExecutorOptions
 from driver.moves import chain, point_to_point
 from driver.state import Status
 from driver.validation import validate_trajectory
-from planner.model import Robot
-from planner.trajectory import Trajectory
+from scenes.model import Robot
+from scenes.trajectory import Trajectory
 from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
 
 pytestmark = pytest.mark.timeout(40)

@@ -23,8 +23,8 @@ from driver.exceptions import (
 )
 from driver.moves import chain, point_to_point, quintic_duration
 from driver.validation import ValidationOptions, validate_trajectory
-from planner.model import Robot
-from planner.trajectory import GripperEvent, Trajectory
+from scenes.model import Robot
+from scenes.trajectory import GripperEvent, Trajectory
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -200,8 +200,8 @@ def test_start_tolerance_is_per_joint(robot: Robot) -> None:
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5), st.integers(0, 2**31))
 def test_any_quintic_within_the_limits_is_accepted(fractions: list[float], seed: int) -> None:
-    from planner.model import load_robot
     from scenes import DEFAULT_ROBOT
+    from scenes.model import load_robot
 
     robot = load_robot(DEFAULT_ROBOT)
     goal = robot.lower + np.array(fractions) * (robot.upper - robot.lower)

@@ -45,7 +45,7 @@ class Stack:
     def spawn(self, name: str, *args: str) -> subprocess.Popen:
         log = (self.workdir / f"{name}.log").open("ab")
         process = subprocess.Popen(
-            [sys.executable, "-m", "planner.cli", *args], cwd=self.workdir,
+            [sys.executable, "-m", "transport.cli", *args], cwd=self.workdir,
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)},
         )

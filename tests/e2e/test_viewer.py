@@ -32,7 +32,7 @@ import pytest
 import zenoh
 
 from driver.moves import chain
-from planner.model import Robot
+from scenes.model import Robot
 from tests.e2e.conftest import (
     PREFIX,
     REPO,

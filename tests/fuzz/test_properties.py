@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from driver.bus_model import BusModel
 from driver.protocol1 import MAX_LENGTH, PacketParser
-from planner.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError
 from transport.messages import SCHEMAS, parse_request
 
 KINDS = ["plan_request", "ik_request", "map_request", "trajectory"]

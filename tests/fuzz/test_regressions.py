@@ -10,7 +10,7 @@ import pytest
 
 from bench.fuzz import targets
 from driver.protocol1 import encode_status
-from planner.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError
 from transport.messages import error_payload, parse_request
 
 HUGE = "1" + "0" * 400  # a JSON integer: Python keeps it exact, float() overflows
@@ -75,7 +75,7 @@ def _trajectory_text(replace: str, value: str) -> bytes:
 
 
 def test_trajectory_huge_integer_sample_is_typed():
-    from planner.trajectory import Trajectory
+    from scenes.trajectory import Trajectory
 
     data = _loads(_trajectory_text('"t": [0.0', f'"t": [{HUGE}').decode())
     with pytest.raises(ArmplanError):
@@ -83,7 +83,7 @@ def test_trajectory_huge_integer_sample_is_typed():
 
 
 def test_trajectory_huge_integer_gripper_time_is_typed():
-    from planner.trajectory import Trajectory
+    from scenes.trajectory import Trajectory
 
     payload = _trajectory_text('"gripper": [{"t": ', f'"gripper": [{{"t": {HUGE}, "x": ')
     data = _loads(payload.decode())
@@ -136,10 +136,10 @@ def test_short_status_packet_in_a_bulk_read_is_not_data():
 def _executor_with_one_unexpected_error(monkeypatch, name: str):
     """An executor on the emulator whose ``driver.bus.<name>`` raises IndexError once."""
     import driver.bus
-    from driver.cli import home_positions
     from driver.emulator import EmulatorConfig
     from driver.emulator_process import EmulatorProcess
     from driver.executor import Executor, ExecutorOptions
+    from transport.driver_cli import home_positions
 
     real = getattr(driver.bus, name)
     calls = {"n": 0}

@@ -17,15 +17,15 @@ import threading
 import numpy as np
 
 from planner.optimize import GoalKind, ProblemShape, TrajectoryOptimizer
-from planner.scene import load_scene
 from planner.symbolic import fk_casadi
 from scenes import DEFAULT_SCENE
+from scenes.scene import load_scene
 
 SHAPES = [
     ProblemShape(1, False, GoalKind.DOWN),
-    ProblemShape(0, True, GoalKind.DOWN),
+    ProblemShape(0, True, GoalKind.DOWN, 0.015, 0.065),
     ProblemShape(1, False, GoalKind.JOINTS),
-    ProblemShape(2, True, GoalKind.JOINTS),
+    ProblemShape(2, True, GoalKind.JOINTS, 0.015, 0.065),
 ]
 
 

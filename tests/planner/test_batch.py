@@ -24,12 +24,12 @@ from planner.batch import (
     sweep,
 )
 from planner.batch_plots import plot_map, plot_pairs, plot_sweep
-from planner.exceptions import ConfigError, InvalidInput
-from planner.kinematics import fk
 from planner.plan import RAISE_SLACK_M
-from planner.scene import load_scene
 from planner.workspace import ik_map
 from scenes import DEFAULT_SCENE
+from scenes.exceptions import ConfigError, InvalidInput
+from scenes.kinematics import fk
+from scenes.scene import load_scene
 
 DATA = Path(__file__).parents[1] / "data"
 SMALL = DATA / "batch_small.toml"

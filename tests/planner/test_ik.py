@@ -9,16 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.exceptions import (
-    ApproachNotInPlane,
-    BeyondJointLimits,
-    InvalidInput,
-    OutOfReach,
-)
+from planner.exceptions import ApproachNotInPlane, BeyondJointLimits, OutOfReach
 from planner.ik import IkStatus, solve_ik, solve_ik_batch
-from planner.kinematics import fk, tool_down_rotation
-from planner.model import load_robot
 from scenes import DEFAULT_ROBOT
+from scenes.exceptions import InvalidInput
+from scenes.kinematics import fk, tool_down_rotation
+from scenes.model import load_robot
 
 ROBOT = load_robot(DEFAULT_ROBOT)
 

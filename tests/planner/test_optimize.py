@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from planner.ik import solve_ik
-from planner.kinematics import fk
 from planner.optimize import GoalKind, ProblemShape, TrajectoryOptimizer
+from scenes.kinematics import fk
 
 
 @pytest.fixture(scope="module")

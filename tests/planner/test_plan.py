@@ -10,19 +10,14 @@ import numpy as np
 import pytest
 
 from collision.checker import WorldState
-from planner.exceptions import (
-    BeyondJointLimits,
-    CellOutOfGrid,
-    GoalInCollision,
-    InvalidInput,
-    OutOfReach,
-    StartInCollision,
-)
+from driver.moves import quintic_path
+from planner.exceptions import BeyondJointLimits, GoalInCollision, OutOfReach, StartInCollision
 from planner.ik import solve_ik
-from planner.kinematics import fk
 from planner.plan import Planner, PlannerOptions
-from planner.scene import load_scene
 from planner.workspace import Reach
+from scenes.exceptions import CellOutOfGrid, InvalidInput
+from scenes.kinematics import fk
+from scenes.scene import load_scene
 
 DATA = Path(__file__).parents[1] / "data"
 
@@ -72,13 +67,6 @@ def test_every_reachable_cell_from_home(scene, planner):
     assert planner.optimizer.builds == 1
 
 
-def _quintic(q_from, q_to, steps=51):
-    """The lab report's trajectory: jtraj's quintic blend in joint space."""
-    tau = np.linspace(0.0, 1.0, steps)
-    blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    return q_from + blend[:, None] * (q_to - q_from)
-
-
 def test_regression_scene_quintic_hits_planner_does_not():
     scene = load_scene(DATA / "totem_in_the_way.toml")
     planner = Planner(scene)
@@ -86,7 +74,7 @@ def test_regression_scene_quintic_hits_planner_does_not():
     q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
     q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
     world = WorldState(scene.totems, None, None)
-    baseline = planner.checker.check_path(_quintic(q_from, q_to), world)
+    baseline = planner.checker.check_path(quintic_path(q_from, q_to), world)
     assert not baseline.collision_free
     assert baseline.min_clearance.distance_m < 0.0  # a real contact, not a near miss
     assert baseline.min_clearance.obj == "totem(9,5)"

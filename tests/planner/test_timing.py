@@ -101,7 +101,7 @@ def test_assemble_samples_at_rate_and_keeps_events(robot, waypoints):
     assert trajectory.gripper[0].t_s == pytest.approx(pieces[0].duration_s)
     assert np.allclose(trajectory.q[-1], waypoints[0], atol=1e-9)
     # Round trip through JSON.
-    from planner.trajectory import Trajectory
+    from scenes.trajectory import Trajectory
 
     again = Trajectory.from_json(trajectory.to_json())
     assert np.array_equal(again.q, trajectory.q)

@@ -10,8 +10,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner.kinematics import fk, frames
 from planner.urdf import link_name, to_srdf, to_urdf
+from scenes.kinematics import fk, frames
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_srdf(robot):
 
 
 def test_cli_prints_urdf():
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "urdf"], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "transport.cli", "urdf"], capture_output=True,
                             text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     assert ET.fromstring(result.stdout).tag == "robot"

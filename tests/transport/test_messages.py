@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError
 from transport.messages import (
     MAX_REQUEST_BYTES,
     SCHEMAS,

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from planner.kinematics import fk
+from scenes.kinematics import fk
 from tests.zenoh_client import query as ask
 from transport.keys import Keys
 from transport.messages import MAX_REQUEST_BYTES

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.model import Robot
+from scenes.model import Robot
 
 __all__ = [
     "dh_constant",

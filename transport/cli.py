@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError, InvalidInput
-from planner.scene import Scene, load_scene, parse_cell
 from scenes import DEFAULT_SCENE
+from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.scene import Scene, load_scene, parse_cell
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["main"]
 
@@ -57,7 +57,7 @@ def _floats(values: Sequence[str], name: str) -> np.ndarray:
 
 
 def _joints_arg(text: str, scene: Scene, name: str) -> np.ndarray:
-    from planner.model import validate_configuration
+    from scenes.model import validate_configuration
 
     return validate_configuration(scene.robot, _floats(text.split(","), name), name)
 
@@ -66,8 +66,8 @@ def _joints_arg(text: str, scene: Scene, name: str) -> np.ndarray:
 
 
 def _cmd_fk(args: argparse.Namespace, scene: Scene) -> int:
-    from planner.kinematics import fk
-    from planner.model import validate_configuration
+    from scenes.kinematics import fk
+    from scenes.model import validate_configuration
 
     robot = scene.robot if args.tool is None else scene.robot.with_tool(args.tool)
     q = validate_configuration(robot, _floats(args.q, "q"), "q")
@@ -83,7 +83,7 @@ def _cmd_fk(args: argparse.Namespace, scene: Scene) -> int:
 
 def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
     from planner.ik import solve_ik
-    from planner.kinematics import tool_down_rotation
+    from scenes.kinematics import tool_down_rotation
 
     if args.cell is not None:
         if args.xyz:
@@ -292,10 +292,10 @@ def _delegate(module: str, function: str) -> Callable[[list[str]], int]:
 
 
 DELEGATED = {
-    "calibrate": _delegate("driver.calibrate", "main"),
+    "calibrate": _delegate("transport.calibrate_cli", "main"),
     "demo": _delegate("transport.demo", "main"),
-    "driver": _delegate("driver.cli", "main_driver"),
-    "emulator": _delegate("driver.cli", "main_emulator"),
+    "driver": _delegate("transport.driver_cli", "main_driver"),
+    "emulator": _delegate("transport.driver_cli", "main_emulator"),
     "view": _delegate("transport.viewer", "main"),
 }
 

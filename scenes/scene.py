@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planner._toml import load_toml
-from planner.exceptions import CellOutOfGrid, InvalidInput
-from planner.model import Robot, load_robot
+from scenes._toml import load_toml
+from scenes.exceptions import CellOutOfGrid, InvalidInput
+from scenes.model import Robot, load_robot
 
 __all__ = ["AllowedContact", "Cell", "Scene", "Totem", "load_scene", "parse_cell"]
 

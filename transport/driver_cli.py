@@ -29,11 +29,11 @@ from driver.emulator import EmulatorConfig, PtyEmulator
 from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
 from driver.state import DriverState, Status
-from planner.cli_parser import StrictParser, UsageError
-from planner.exceptions import ArmplanError
-from planner.model import Robot, load_robot
-from planner.trajectory import Trajectory, load_trajectory
 from scenes import DEFAULT_ROBOT
+from scenes.exceptions import ArmplanError
+from scenes.model import Robot, load_robot
+from scenes.trajectory import Trajectory, load_trajectory
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["main_driver", "main_emulator"]
 

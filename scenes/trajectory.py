@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.exceptions import InvalidInput
+from scenes.exceptions import InvalidInput
 
 __all__ = ["TRAJECTORY_VERSION", "GripperEvent", "Segment", "Trajectory"]
 

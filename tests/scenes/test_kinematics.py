@@ -9,9 +9,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner.kinematics import fk, frames, tool_down_rotation
 from planner.pinocchio_model import TOOL_FRAME, build_model, gravity_torques
 from planner.symbolic import fk_casadi
+from scenes.kinematics import fk, frames, tool_down_rotation
 
 
 def _report_fk(q: np.ndarray, a2: float, a3: float, d5: float, b: float, e: float):

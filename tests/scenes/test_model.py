@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.exceptions import CellOutOfGrid, ConfigError, InvalidInput
-from planner.model import load_robot, validate_configuration
-from planner.scene import load_scene, parse_cell
 from scenes import DEFAULT_ROBOT, DEFAULT_SCENE
+from scenes.exceptions import CellOutOfGrid, ConfigError, InvalidInput
+from scenes.model import load_robot, validate_configuration
+from scenes.scene import load_scene, parse_cell
 
 
 def test_lab_scene_numbers(scene):

@@ -15,11 +15,11 @@ import dynamixel_sdk
 import numpy as np
 import pytest
 
-from driver.cli import main_driver
 from driver.moves import chain
 from driver.sdk import set_latency_timer
-from planner.model import Robot
+from scenes.model import Robot
 from tests.driver.settings import CLI_COMM_TIMEOUT_S, CLI_LATENCY_MS, TEST_LATENCY_MS
+from transport.driver_cli import main_driver
 
 pytestmark = pytest.mark.timeout(40)
 
@@ -47,7 +47,7 @@ def test_run_a_trajectory_file_on_the_emulator(trajectory_file: str, capsys) -> 
 
 
 def test_the_armplan_command_dispatches_here(trajectory_file: str, capsys) -> None:
-    from planner.cli import main
+    from transport.cli import main
 
     assert main(["driver", "--sim", *LATENCY, "--run", trajectory_file]) == 0
     assert "trajectory 1 done" in capsys.readouterr().out
@@ -123,7 +123,7 @@ def _python(code: str) -> subprocess.Popen[str]:
 def test_emulator_process_prints_its_pty_and_stops_on_sigterm(tmp_path: Path) -> None:
     link = tmp_path / "ttyEMU"
     process = _python(
-        "import sys; from driver.cli import main_emulator; "
+        "import sys; from transport.driver_cli import main_emulator; "
         f"sys.exit(main_emulator(['--link', {str(link)!r}]))"
     )
     try:
@@ -152,7 +152,7 @@ def _free_port() -> int:
 def test_driver_serves_until_sigint() -> None:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     process = _python(
-        "import sys; from driver.cli import main_driver; "
+        "import sys; from transport.driver_cli import main_driver; "
         f"sys.exit(main_driver(['--sim', '--listen', {endpoint!r}]))"
     )
     try:

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner._toml import Table, load_toml
-from planner.exceptions import InvalidInput
+from scenes._toml import Table, load_toml
+from scenes.exceptions import InvalidInput
 
 __all__ = [
     "CollisionCapsule",

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from planner.exceptions import ConfigError
+from scenes.exceptions import ConfigError
 
 __all__ = ["Table", "load_toml"]
 
