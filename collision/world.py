@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 
 from collision.exceptions import InvalidWorld
 from collision.geometry import GRASPED_TOTEM, totem_name
-from planner.scene import Cell, Scene, Totem
+from scenes.scene import Cell, Scene, Totem
 
 __all__ = ["WorldState"]
 
