@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -44,9 +45,10 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     endpoint = f"tcp/127.0.0.1:{args.port}"
+    world_file = Path(tempfile.mkdtemp(prefix="armplan-bench-")) / "world.json"
     server = subprocess.Popen(
         [sys.executable, "-m", "transport.cli", "serve", "--listen", endpoint,
-         "--connect", "tcp/127.0.0.1:1"],
+         "--connect", "tcp/127.0.0.1:1", "--world-file", str(world_file)],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )

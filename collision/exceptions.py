@@ -5,27 +5,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from scenes.exceptions import InvalidInput
+from scenes.exceptions import InvalidInput, InvalidWorld
 
 __all__ = ["InvalidWorld", "UnknownCollisionName"]
-
-
-class InvalidWorld(InvalidInput):
-    """A world state that cannot exist (two totems in one cell, ...).
-
-    Attributes:
-        field: Which part of the world state.
-        reason: What is wrong with it.
-    """
-
-    code = "invalid_world"
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        super().__init__(f"world.{field}", reason)
-
-    def detail(self) -> dict[str, Any]:
-        return {"field": self.field, "reason": self.reason}
 
 
 class UnknownCollisionName(InvalidInput):

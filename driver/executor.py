@@ -165,6 +165,7 @@ class Executor:
         self._next_retry_s = 0.0
         self._readout: BusReadout | None = None
         self._taken_id: int | None = None
+        self._finished_id: int | None = None
         self._log: collections.deque[CommandSample] = collections.deque(maxlen=200_000)
 
     # -- the caller's side ----------------------------------------------------
@@ -472,6 +473,7 @@ class Executor:
             return
         if self._mode is _Mode.EXECUTING and self._run is not None:
             log.info("trajectory %d done", self._run.trajectory_id)
+            self._finished_id = self._run.trajectory_id
         elif self._mode is _Mode.STOPPING:
             log.info("stopped")
         self._mode = _Mode.IDLE
@@ -555,6 +557,7 @@ class Executor:
             gripper_tick=self._gripper_tick,
             trajectory_id=None if run is None else run.trajectory_id,
             last_trajectory_id=self._taken_id,
+            finished_trajectory_id=self._finished_id,
             progress_s=None if run is None else run.t_s,
             duration_s=None if run is None else run.plan.duration_s,
             fault=self._fault,

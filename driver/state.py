@@ -209,6 +209,8 @@ class DriverState:
         gripper_tick: The gripper's goal [tick].
         trajectory_id: The trajectory being executed (None when not).
         last_trajectory_id: The last one taken over by the bus thread.
+        finished_trajectory_id: The last one run to its end (a stop, a fault
+            or a take-over ends one without finishing it).
         progress_s: Time along it [s].
         duration_s: Its duration [s].
         fault: The current fault (None unless ``fault``).
@@ -229,6 +231,7 @@ class DriverState:
     gripper_tick: int
     trajectory_id: int | None
     last_trajectory_id: int | None
+    finished_trajectory_id: int | None
     progress_s: float | None
     duration_s: float | None
     fault: Fault | None
@@ -252,6 +255,7 @@ class DriverState:
             gripper_tick=robot.gripper.open_tick,
             trajectory_id=None,
             last_trajectory_id=None,
+            finished_trajectory_id=None,
             progress_s=None,
             duration_s=None,
             fault=None,
@@ -274,6 +278,7 @@ class DriverState:
             "gripper_tick": self.gripper_tick,
             "trajectory_id": self.trajectory_id,
             "last_trajectory_id": self.last_trajectory_id,
+            "finished_trajectory_id": self.finished_trajectory_id,
             "progress_s": self.progress_s,
             "duration_s": self.duration_s,
             "fault": None if self.fault is None else self.fault.to_json(),

@@ -5,8 +5,9 @@ A *motion* is a list of parts. Transfers (free-space moves) are optimized by
 straight vertical tool lines solved in closed form by the IK on the branch
 the transfer arrived on (the line fixes the configuration, so there is
 nothing left to optimize). Every part's dense geometric path is verified by
-the collision checker (:mod:`collision.checker`); a contact the sphere model missed raises that (body, object) margin and
-the transfer is solved again, a bounded number of rounds.
+the collision checker (:mod:`collision.checker`); a contact the sphere model
+missed raises that (body, object) margin and the transfer is solved again, a
+bounded number of rounds.
 """
 
 from __future__ import annotations
@@ -178,37 +179,45 @@ class Planner:
         q_start = self._start(q_start, world)
         cell = self.scene.check_cell(cell)
         clock = _Clock()
+        standing = any(t.cell == cell for t in world.totems)
         grasped = world.grasped if world.grasped is not None else (
-            cell if self.scene.totem_at(cell) is not None and world.attached is None else None
+            cell if standing and world.attached is None else None
         )
         world_here = WorldState(world.totems, grasped, world.attached)
         return self._finish(list(self._visit(q_start, cell, world_here, clock)), clock)
 
     def pick_and_place(
-        self, q_start: np.ndarray, pick: Cell, place: Cell, q_end: np.ndarray | None = None
+        self,
+        q_start: np.ndarray,
+        pick: Cell,
+        place: Cell,
+        q_end: np.ndarray | None = None,
+        totems: tuple[Totem, ...] | None = None,
     ) -> PlanResult:
         """Pick the totem in ``pick``, place it in ``place``, return to ``q_end``.
 
         start -> above pick -> down -> close -> up -> above place -> down ->
         open -> up -> q_end (default home). The carried totem travels with
-        the gripper and then stands in its new cell.
+        the gripper and then stands in its new cell. ``totems`` is the table
+        as it stands now (default: the scene file's).
         """
         scene = self.scene
+        totems = scene.totems if totems is None else tuple(totems)
         pick, place = scene.check_cell(pick), scene.check_cell(place)
-        totem = scene.totem_at(pick)
+        totem = next((t for t in totems if t.cell == pick), None)
         if totem is None:
             raise InvalidInput("pick", f"no totem stands in cell {pick}")
-        if scene.totem_at(place) is not None:
+        if any(t.cell == place for t in totems):
             raise InvalidInput("place", f"cell {place} is already occupied")
         if place == scene.robot_cell or pick == place:
             raise InvalidInput("place", f"cannot place in {place}")
-        others = tuple(t for t in scene.totems if t.cell != pick)
-        q_start = self._start(q_start, WorldState(scene.totems, pick, None))
+        others = tuple(t for t in totems if t.cell != pick)
+        q_start = self._start(q_start, WorldState(totems, pick, None))
         q_end = self.robot.q_home if q_end is None else q_end
         clock = _Clock()
-        before = WorldState(scene.totems, pick, None)
+        before = WorldState(totems, pick, None)
         carrying = WorldState(others, None, totem)
-        after = WorldState((*others, Totem(place, totem.radius_m, totem.height_m)), place, None)
+        after = WorldState((*others, replace(totem, cell=place)), place, None)
 
         to_pick, down_pick = self._visit(q_start, pick, before, clock)
         up_pick = _Part("lift", _reverse(down_pick.path), carrying, ALLOW_SET_DOWN)

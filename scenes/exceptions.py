@@ -14,6 +14,10 @@ __all__ = [
     "CellOutOfGrid",
     "ConfigError",
     "InvalidInput",
+    "InvalidWorld",
+    "TotemNotAvailable",
+    "UnknownTotem",
+    "WorldConflict",
 ]
 
 
@@ -75,3 +79,71 @@ class CellOutOfGrid(InvalidInput):
 
     def detail(self) -> dict[str, Any]:
         return {"cell": list(self.cell), "rows": self.rows, "cols": self.cols}
+
+
+class InvalidWorld(InvalidInput):
+    """A world state that cannot exist (two totems in one cell, ...).
+
+    Attributes:
+        field: Which part of the world state.
+        reason: What is wrong with it.
+    """
+
+    code = "invalid_world"
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        super().__init__(f"world.{field}", reason)
+
+    def detail(self) -> dict[str, Any]:
+        return {"field": self.field, "reason": self.reason}
+
+
+class WorldConflict(ArmplanError):
+    """A world edit made against a revision that is no longer current.
+
+    Attributes:
+        expected: The revision the writer read.
+        current: The revision the service holds.
+    """
+
+    code = "conflict"
+
+    def __init__(self, expected: int, current: int) -> None:
+        self.expected, self.current = expected, current
+        super().__init__(
+            f"the world changed: the edit expected revision {expected}, it is at {current}; "
+            "get the world again and retry"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {"expected_revision": self.expected, "revision": self.current}
+
+
+class UnknownTotem(InvalidInput):
+    """A request names a totem id the world does not hold."""
+
+    code = "unknown_totem"
+
+    def __init__(self, totem_id: str, known: Sequence[str]) -> None:
+        self.totem_id, self.known = totem_id, sorted(known)
+        super().__init__("totem", f"no totem {totem_id!r} in the world; known: {self.known}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"totem": self.totem_id, "known": self.known}
+
+
+class TotemNotAvailable(ArmplanError):
+    """A pick of a totem whose place the service does not know for sure
+    (``unknown`` after an aborted execution, ``moving`` while one runs)."""
+
+    code = "totem_not_available"
+
+    def __init__(self, totem_id: str, status: str) -> None:
+        self.totem_id, self.status = totem_id, status
+        advice = ("put the world with its true place first" if status == "unknown"
+                  else "wait for the running execution to finish")
+        super().__init__(f"totem {totem_id!r} is {status}: {advice}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"totem": self.totem_id, "status": self.status}

@@ -6,6 +6,7 @@ rest of armplan works with positions in the base frame [m].
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,18 +16,24 @@ from scenes._toml import load_toml
 from scenes.exceptions import CellOutOfGrid, InvalidInput
 from scenes.model import Robot, load_robot
 
-__all__ = ["AllowedContact", "Cell", "Scene", "Totem", "load_scene", "parse_cell"]
+__all__ = ["TOTEM_ID", "AllowedContact", "Cell", "Scene", "Totem", "load_scene", "parse_cell"]
 
 Cell = tuple[int, int]
+
+TOTEM_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+"""What a totem id may be: short, and safe in a key expression or a file."""
 
 
 @dataclass(frozen=True)
 class Totem:
-    """A vertical cylinder standing on the table [m]."""
+    """A vertical cylinder standing on the table [m], and its name."""
 
     cell: Cell
     radius_m: float
     height_m: float
+    id: str = ""
+    """The totem's name in the world (``[[totems]] id``; ``t1``, ``t2``, ... in
+    file order when not given)."""
 
 
 @dataclass(frozen=True)
@@ -140,13 +147,19 @@ def load_scene(path: str | Path) -> Scene:
     height = totem_defaults.number("height_m", positive=True, hi=1.0)
     totem_defaults.close()
     totems = []
-    for t in root.tables("totems", required=False):
+    for index, t in enumerate(root.tables("totems", required=False)):
         cell = t.int_pair("cell")
+        totem_id = t.string("id", default=f"t{index + 1}")
+        if not TOTEM_ID.fullmatch(totem_id):
+            raise t.error("id", f"{totem_id!r} is not 1-32 letters, digits, '_' or '-'")
+        if any(other.id == totem_id for other in totems):
+            raise t.error("id", f"{totem_id!r} names an earlier totem too")
         totems.append(
             Totem(
                 cell,
                 t.number("radius_m", positive=True, hi=pitch, default=radius),
                 t.number("height_m", positive=True, hi=1.0, default=height),
+                totem_id,
             )
         )
         t.close()

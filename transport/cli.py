@@ -247,6 +247,7 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     from transport.config import DEFAULT_DRIVER_ENDPOINT, DEFAULT_PLANNER_ENDPOINT, open_session
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
+    from transport.world_store import WorldStore, default_world_file
 
     # A crash in native code (CasADi, IPOPT, FCL) leaves its Python stack in the log.
     faulthandler.enable()
@@ -257,9 +258,12 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
         _session_settings(args, [DEFAULT_PLANNER_ENDPOINT], [DEFAULT_DRIVER_ENDPOINT])
     )
     try:
+        world_file = Path(args.world_file) if args.world_file else default_world_file(scene)
+        world = WorldStore(scene, world_file)
+        print(f"armplan serve: world revision {world.get().revision} ({world_file})", flush=True)
         service = PlannerService(
             scene, session, Keys.for_robot(scene.robot.name, args.prefix),
-            ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
+            ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight), world,
         ).start()
         done = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -362,6 +366,9 @@ def _parser() -> StrictParser:
     _zenoh_options(p)
     p.add_argument("--workers", type=int, default=2, help="planning threads")
     p.add_argument("--max-in-flight", type=int, default=8, help="busy beyond this")
+    p.add_argument("--world-file", default=None,
+                   help="the world's state file (default: "
+                   "$XDG_STATE_HOME/armplan/<robot>-<scene>.world.json)")
     p.set_defaults(run=_cmd_serve)
 
     for name in DELEGATED:

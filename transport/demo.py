@@ -62,6 +62,11 @@ class _Process:
         return int(self.popen.returncode)
 
 
+def _fresh(path: Path) -> Path:
+    path.unlink(missing_ok=True)
+    return path
+
+
 def _spawn(name: str, args: list[str], log_dir: Path) -> _Process:
     out = (log_dir / f"{name}.log").open("wb")
     popen = subprocess.Popen(
@@ -87,7 +92,9 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
         # The SDK's default 16 ms reply timeout: the emulator shares the cores.
         _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
                           "--listen", driver_ep], out),
-        _spawn("planner", ["serve", "--listen", planner_ep, "--connect", driver_ep], out),
+        # The demo's table is the scene file's every run: a world of its own.
+        _spawn("planner", ["serve", "--listen", planner_ep, "--connect", driver_ep,
+                           "--world-file", str(_fresh(out / "world.json"))], out),
     ]
     session = open_session(SessionSettings(connect=[planner_ep, driver_ep]))
     states: list[tuple[float, dict[str, Any]]] = []

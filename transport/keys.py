@@ -1,10 +1,11 @@
 """Key expressions of the armplan protocol, under one prefix.
 
 Default prefix ``armplan/<robot name>``. Queryables: ``plan``, ``ik``,
-``map`` (planner), ``execute`` (driver). Topics: ``stop`` (driver
+``map``, ``world`` (planner), ``execute`` (driver). Topics: ``stop`` (driver
 subscribes), ``state`` (driver publishes at 50 Hz), ``status`` (driver
-publishes on change and at 1 Hz). Liveliness tokens: ``alive/planner`` and
-``alive/driver``.
+publishes on change and at 1 Hz), ``world/changes`` (planner publishes every
+new world revision), ``tasks/progress`` (planner publishes each task of a
+chain as it ends). Liveliness tokens: ``alive/planner`` and ``alive/driver``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,18 @@ class Keys:
     @property
     def map(self) -> str:
         return self._key("map")
+
+    @property
+    def world(self) -> str:
+        return self._key("world")
+
+    @property
+    def world_changes(self) -> str:
+        return self._key("world/changes")
+
+    @property
+    def task_progress(self) -> str:
+        return self._key("tasks/progress")
 
     @property
     def execute(self) -> str:

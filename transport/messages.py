@@ -86,6 +86,26 @@ _CELL = {"type": "array", "items": {"type": "integer"}, "minItems": 2, "maxItems
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
 _JOINTS = {**_NUMBERS, "minItems": 1, "maxItems": 16}
 _VERSION = {"const": VERSION}
+_TOTEM_ID = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"}
+_PICK = {"oneOf": [_CELL, _TOTEM_ID]}
+_TASK = {
+    "type": "object",
+    "required": ["pick", "place"],
+    "additionalProperties": False,
+    "properties": {"pick": _PICK, "place": _CELL},
+}
+_WORLD_TOTEM = {
+    "type": "object",
+    "required": ["cell"],
+    "additionalProperties": False,
+    "properties": {
+        "id": _TOTEM_ID,
+        "cell": _CELL,
+        "radius_m": {"type": "number", "description": "[m], default the scene's"},
+        "height_m": {"type": "number", "description": "[m], default the scene's"},
+        "status": {"enum": ["known", "moving", "unknown"]},
+    },
+}
 _ERROR = {
     "type": "object",
     "required": ["version", "error"],
@@ -117,14 +137,23 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "from": {"oneOf": [{"enum": ["home", "current"]}, _JOINTS]},
             "to_cell": _CELL,
             "to_joints": _JOINTS,
-            "pick": _CELL,
+            "pick": {**_PICK, "description": "the cell of the totem to pick, or its id"},
             "place": _CELL,
+            "tasks": {
+                "type": "array",
+                "minItems": 1,
+                "maxItems": 64,
+                "description": "pick-and-place tasks, planned (and with execute run) in "
+                "order, each against the world the previous one left",
+                "items": _TASK,
+            },
             "execute": {"type": "boolean"},
         },
         "oneOf": [
-            _only(["to_cell"], ["to_joints", "pick", "place"]),
-            _only(["to_joints"], ["to_cell", "pick", "place"]),
-            _only(["pick", "place"], ["to_cell", "to_joints"]),
+            _only(["to_cell"], ["to_joints", "pick", "place", "tasks"]),
+            _only(["to_joints"], ["to_cell", "pick", "place", "tasks"]),
+            _only(["pick", "place"], ["to_cell", "to_joints", "tasks"]),
+            _only(["tasks"], ["to_cell", "to_joints", "pick", "place"]),
         ],
     },
     "ik_request": {
@@ -141,6 +170,36 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "cell": _CELL,
         },
         "oneOf": [{"required": ["position"]}, {"required": ["cell"]}],
+    },
+    "world_request": {
+        "title": "world request",
+        "description": "Without totems: get the world. With totems: replace every totem "
+        "(ids default to t1, t2, ... by position, sizes to the scene's, status to known); "
+        "with expected_revision the edit is refused (conflict) unless the world is still "
+        "at that revision. The reply is the world after the request.",
+        "type": "object",
+        "required": ["version"],
+        "additionalProperties": False,
+        "properties": {
+            "version": _VERSION,
+            "totems": {"type": "array", "maxItems": 80, "items": _WORLD_TOTEM},
+            "expected_revision": {"type": "integer", "minimum": 0},
+        },
+        "dependentRequired": {"expected_revision": ["totems"]},
+    },
+    "world": {
+        "title": "world",
+        "description": "The table as the planner knows it: the world reply, and what "
+        "<prefix>/world/changes publishes on every new revision.",
+        "type": "object",
+        "required": ["version", "revision", "totems"],
+        "properties": {
+            "version": _VERSION,
+            "revision": {"type": "integer", "minimum": 0},
+            "totems": {"type": "array", "items": {**_WORLD_TOTEM,
+                                                  "required": ["id", "cell", "radius_m",
+                                                               "height_m", "status"]}},
+        },
     },
     "map_request": {
         "title": "map request",
@@ -193,10 +252,38 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "version": _VERSION,
             "id": {"type": "string"},
             "trajectory": {"$ref": "trajectory.json"},
+            "world_revision": {"type": "integer",
+                               "description": "the world revision it was planned against"},
             "execution": {
                 "type": "object",
                 "description": "Present when execute was requested: the driver's answer.",
             },
+            "tasks": {
+                "type": "array",
+                "description": "Present for a tasks request: one entry per task run, in "
+                "order; a task that failed ends the list with its error.",
+                "items": {"$ref": "task_progress.json"},
+            },
+        },
+    },
+    "task_progress": {
+        "title": "task progress",
+        "description": "One task of a chain as it ended; also published on "
+        "<prefix>/tasks/progress. status: planned (no execute), done (executed, the world "
+        "updated), failed (error says why; the chain stops there).",
+        "type": "object",
+        "required": ["version", "index", "status"],
+        "properties": {
+            "version": _VERSION,
+            "id": {"type": "string"},
+            "index": {"type": "integer", "minimum": 0},
+            "pick": _PICK,
+            "place": _CELL,
+            "status": {"enum": ["planned", "done", "failed"]},
+            "world_revision": {"type": "integer"},
+            "trajectory": {"$ref": "trajectory.json"},
+            "execution": {"type": "object"},
+            "error": _ERROR["properties"]["error"],
         },
     },
     "state": {
@@ -212,7 +299,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 _VALIDATORS = {
     name: jsonschema.Draft202012Validator(schema)
     for name, schema in SCHEMAS.items()
-    if name != "plan_reply"
+    if name not in ("plan_reply", "task_progress")
 }
 
 

@@ -1,4 +1,4 @@
-"""The planner service: ``plan``, ``ik`` and ``map`` queryables over Zenoh.
+"""The planner service: ``plan``, ``ik``, ``map`` and ``world`` queryables over Zenoh.
 
 Requests are parsed and validated on Zenoh's thread and answered at once
 when malformed; valid ones take a slot of a bounded pool (``busy`` beyond
@@ -6,8 +6,15 @@ it, never an unbounded queue) and are planned by worker threads, each with
 its own :class:`~planner.plan.Planner` (the NLPs are built once per worker
 and reused). A request may start ``"from": "current"``, the driver's latest
 published state; with ``"execute": true`` the planner sends the trajectory
-to the driver's ``execute`` queryable and reports its answer. No request
-can stop the service: every exception becomes an error reply.
+to the driver's ``execute`` queryable and reports its answer.
+
+The service owns the world (:mod:`transport.world_store`): every plan is
+made against its current revision and names it, picks may name a totem by
+id, and an executed pick-and-place moves the totem only once the driver
+reports the trajectory finished (:mod:`transport.executions`). A ``tasks``
+request runs a chain of pick-and-place tasks, each against the world the
+previous one left, publishing each task's end on ``tasks/progress``. No
+request can stop the service: every exception becomes an error reply.
 """
 
 from __future__ import annotations
@@ -23,9 +30,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from collision.world import WorldState
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.model import validate_configuration
 from scenes.scene import Scene
+from scenes.world import World, WorldTotem
+from transport.executions import ExecutionTracker, Pending
 from transport.keys import Keys
 from transport.messages import (
     VERSION,
@@ -34,6 +44,7 @@ from transport.messages import (
     error_payload,
     parse_request,
 )
+from transport.world_store import WorldStore
 
 __all__ = [
     "DriverUnavailable",
@@ -111,6 +122,10 @@ class ServiceOptions:
     """Build every worker's NLPs at start, so the first request is fast."""
     state_max_age_s: float = 0.5
     execute_timeout_s: float = 5.0
+    """How long the driver may take to answer an execute request [s]."""
+    finish_slack_s: float = 30.0
+    """A chained task waits for its execution's end this much beyond the
+    driver's expected time before it gives up on the chain [s]."""
 
 
 class PlannerService:
@@ -129,11 +144,14 @@ class PlannerService:
         session: zenoh.Session,
         keys: Keys | None = None,
         options: ServiceOptions | None = None,
+        world: WorldStore | None = None,
     ) -> None:
         self.scene = scene
         self.session = session
         self.keys = keys or Keys.for_robot(scene.robot.name)
         self.options = options or ServiceOptions()
+        self.world = world or WorldStore(scene)
+        self.executions = ExecutionTracker(self.world)
         self._pool = ThreadPoolExecutor(self.options.workers, thread_name_prefix="plan")
         self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
         self._local = threading.local()
@@ -154,10 +172,16 @@ class PlannerService:
                 far is undeclared again, so no client sees a half service.
         """
         keys, session = self.keys, self.session
+        world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
+        self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
+        self.world.listen(lambda world: world_changes.put(_world_message(world)))
         self._declared = [
+            world_changes,
+            self._progress,
             session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
             session.declare_queryable(keys.ik, self._on_query("ik_request", self._ik)),
             session.declare_queryable(keys.map, self._on_query("map_request", self._map)),
+            session.declare_queryable(keys.world, self._on_world),
             session.declare_subscriber(keys.state, self._on_state),
             session.liveliness().declare_subscriber(
                 keys.alive_driver, self._on_driver_liveliness, history=True
@@ -194,6 +218,7 @@ class PlannerService:
                 log.debug("undeclare failed", exc_info=True)
         self._declared = []
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self.executions.close()
 
     # --- Zenoh callbacks (Zenoh's threads: quick, never raise) -------------------
 
@@ -229,10 +254,28 @@ class PlannerService:
         if isinstance(state, dict):
             with self._state_lock:
                 self._state = (time.monotonic(), state)
+            self.executions.on_state(state)
 
     def _on_driver_liveliness(self, sample: zenoh.Sample) -> None:
         self.driver_alive = sample.kind == zenoh.SampleKind.PUT
         log.warning("driver %s", "alive" if self.driver_alive else "gone")
+        if not self.driver_alive:
+            self.executions.on_driver_gone()
+
+    def _on_world(self, query: zenoh.Query) -> None:
+        """Get or put the world: a lock and a small file write, so answered here."""
+        self._count("requests")
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = parse_request("world_request", payload or b'{"version": 1}')
+            if "totems" in request:
+                world = self.world.put(request["totems"], request.get("expected_revision"))
+            else:
+                world = self.world.get()
+            query.reply(query.key_expr, _world_message(world), encoding=JSON)
+            self._count("replies")
+        except Exception as error:
+            self._reply_error(query, error)
 
     # --- work (pool threads) ---------------------------------------------------------
 
@@ -287,25 +330,102 @@ class PlannerService:
         return validate_configuration(self.scene.robot, start, "from")
 
     def _plan(self, request: dict[str, Any]) -> dict[str, Any]:
+        if "tasks" in request:
+            return self._tasks(request)
         planner = self._planner()
+        world = self.world.get()
         q_start = self._start(request)
+        obstacles = WorldState(world.standing())
+        moves: tuple[WorldTotem, tuple[int, int]] | None = None
         if "to_cell" in request:
-            result = planner.plan_to_cell(q_start, tuple(request["to_cell"]))
+            result = planner.plan_to_cell(q_start, tuple(request["to_cell"]), obstacles)
         elif "to_joints" in request:
             q_goal = validate_configuration(self.scene.robot, request["to_joints"], "to_joints")
-            result = planner.plan_to_joints(q_start, q_goal)
+            result = planner.plan_to_joints(q_start, q_goal, obstacles)
         else:
-            result = planner.pick_and_place(
-                q_start, tuple(request["pick"]), tuple(request["place"])
-            )
-        reply: dict[str, Any] = {"trajectory": result.trajectory.to_json()}
+            totem = _pick(world, request["pick"])
+            place = self.scene.check_cell(tuple(request["place"]))
+            result = planner.pick_and_place(q_start, totem.cell, place,
+                                            totems=world.standing())
+            moves = (totem, place)
+        reply: dict[str, Any] = {"trajectory": result.trajectory.to_json(),
+                                 "world_revision": world.revision}
         if "id" in request:
             reply["id"] = request["id"]
         if request.get("execute"):
-            reply["execution"] = self._execute(reply["trajectory"])
+            reply["execution"], _ = self._execute(reply["trajectory"], moves)
         return reply
 
-    def _execute(self, trajectory: dict[str, Any]) -> dict[str, Any]:
+    def _tasks(self, request: dict[str, Any]) -> dict[str, Any]:
+        """A chain of pick-and-place tasks, in order, each against the world the
+        previous one left; the first failure ends it (the world stays true)."""
+        planner = self._planner()
+        execute = bool(request.get("execute"))
+        world = self.world.get()
+        q_start = self._start(request)
+        results: list[dict[str, Any]] = []
+        for index, task in enumerate(request["tasks"]):
+            entry: dict[str, Any] = {"version": VERSION, "index": index, "pick": task["pick"],
+                                     "place": task["place"]}
+            if "id" in request:
+                entry["id"] = request["id"]
+            try:
+                if execute and index > 0:
+                    world, q_start = self.world.get(), self.current_q()
+                totem = _pick(world, task["pick"])
+                place = self.scene.check_cell(tuple(task["place"]))
+                result = planner.pick_and_place(q_start, totem.cell, place,
+                                                totems=world.standing())
+                entry["world_revision"] = world.revision
+                entry["trajectory"] = result.trajectory.to_json()
+                if execute:
+                    execution, pending = self._execute(entry["trajectory"], (totem, place))
+                    entry["execution"] = execution
+                    outcome = self._finished(execution, pending)
+                    entry["status"] = "done" if outcome == "done" else "failed"
+                    if outcome != "done":
+                        entry["error"] = {"code": "execution_failed",
+                                          "message": f"task {index}: the execution {outcome}",
+                                          "detail": {"outcome": outcome}}
+                    entry["world_revision"] = self.world.get().revision
+                else:
+                    entry["status"] = "planned"
+                    world = World(world.revision, tuple(
+                        WorldTotem(t.id, place, t.radius_m, t.height_m, t.status)
+                        if t.id == totem.id else t for t in world.totems))
+                    q_start = result.trajectory.q[-1]
+            except ArmplanError as error:
+                entry["status"] = "failed"
+                entry["error"] = json.loads(error_payload(error))["error"]
+            results.append(entry)
+            self._progress.put(dumps(entry))
+            if entry["status"] == "failed":
+                break
+        reply: dict[str, Any] = {"tasks": results, "world_revision": self.world.get().revision}
+        if "id" in request:
+            reply["id"] = request["id"]
+        return reply
+
+    def _finished(self, execution: dict[str, Any], pending: Pending | None) -> str:
+        """How an execution of a chained task ended: ``done``, ``aborted``,
+        ``rejected`` (the driver refused it) or ``timed out``."""
+        if pending is None:
+            return "rejected"
+        wait_s = float(execution.get("expected_s", 0.0)) + self.options.finish_slack_s
+        return pending.wait(wait_s) or "timed out"
+
+    def _execute(
+        self, trajectory: dict[str, Any], moves: tuple[WorldTotem, tuple[int, int]] | None
+    ) -> tuple[dict[str, Any], Pending | None]:
+        """Send a trajectory to the driver: its answer, and for one that moves
+        a totem and was accepted, the pending change of the world."""
+        answer = self._send_execute(trajectory)
+        if moves is None or not answer.get("accepted"):
+            return answer, None
+        totem, place = moves
+        return answer, self.executions.started(int(answer["trajectory_id"]), totem.id, place)
+
+    def _send_execute(self, trajectory: dict[str, Any]) -> dict[str, Any]:
         """Send a trajectory to the driver; its answer, or why there is none."""
         try:
             replies = self.session.get(
@@ -351,3 +471,21 @@ class PlannerService:
         payload = ik_map_to_json(self.scene, ik_map(self.scene))
         payload.pop("version", None)
         return payload
+
+
+def _pick(world: World, pick: Any) -> WorldTotem:
+    """The totem a request picks, by id or by cell, if its place is known.
+
+    Raises:
+        UnknownTotem, TotemNotAvailable, InvalidInput.
+    """
+    if isinstance(pick, str):
+        return world.pickable(world.totem(pick))
+    totem = world.at(tuple(pick))
+    if totem is None:
+        raise InvalidInput("pick", f"no totem stands in cell {tuple(pick)}")
+    return world.pickable(totem)
+
+
+def _world_message(world: World) -> bytes:
+    return dumps({"version": VERSION, **world.to_json()})

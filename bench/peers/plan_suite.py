@@ -4,8 +4,9 @@ Every method moves from home to the grasp point of every reachable (green
 or yellow) cell of the lab scene, in the same world: the standing totems,
 the one in the goal cell being the grasped one (the fingers may touch it,
 as the scene allows). Every result is judged by the same check, armplan's
-collision checker (exact numpy distances, FCL for the tilted carried totem between samples, the scene's
-5 mm clearance), on the motion's own samples.
+collision checker (exact numpy distances, FCL for the tilted carried totem,
+bounded motion between samples, the scene's 5 mm clearance), on the motion's
+own samples.
 
 - ours: ``Planner.plan_to_cell`` (IK seeds, IPOPT, collision check, timing):
   transfer to 5 cm above the cell, then straight down.

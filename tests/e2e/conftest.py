@@ -103,7 +103,8 @@ def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> S
     # The driver only listens; the planner connects to it (see deploy/zenoh).
     driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
                    "--listen", stack.driver_ep]
-    planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep]
+    planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep,
+                    "--world-file", str(workdir / "world.json")]
     if "driver" in configs:
         driver_args += ["--zenoh-config", configs["driver"]]
     if "planner" in configs:

@@ -3,10 +3,18 @@
 test reads the child's exit status).
 
 ``python -m tests.planner.casadi_stress builds``: four threads at once build
-the optimizer's NLPs while two others build the symbolic FK over and over;
-the way ``armplan serve``'s workers warm up and first requests of new shapes
-arrive. ``... solves``: two threads solve on one shared optimizer, checked
-against the same solves run serially.
+the optimizer's NLPs (as ``armplan serve``'s workers warm up, or meet a new
+problem shape on a first request) while two other threads keep building
+CasADi expressions full of constants, each inside ``CASADI_LOCK`` as the
+rule of :mod:`planner.symbolic` asks of every CasADi user. Constant folding
+in two threads at once is the race that corrupts the heap (CasADi's SX
+constant nodes are shared, counted without atomics, and cached in global
+maps: two unlocked threads doing ``sumsqr(x * 0 + 0.5)`` crash in under a
+second). Through the optimizer's builds alone the overlap is rare (measured
+on the old code: 1 crash in 77 runs of such stresses, 3 in 20 service
+starts), which is why ``test_symbolic_threads`` also checks the exclusion
+itself. ``... solves``: two threads solve on one shared optimizer, checked
+against the same solves run serially (5 of 5 runs crashed before the fix).
 """
 
 from __future__ import annotations
@@ -14,10 +22,11 @@ from __future__ import annotations
 import sys
 import threading
 
+import casadi as ca
 import numpy as np
 
 from planner.optimize import GoalKind, ProblemShape, TrajectoryOptimizer
-from planner.symbolic import fk_casadi
+from planner.symbolic import CASADI_LOCK, fk_casadi
 from scenes import DEFAULT_SCENE
 from scenes.scene import load_scene
 
@@ -39,6 +48,9 @@ def builds() -> None:
 
     def churn() -> None:
         while not done.is_set():
+            with CASADI_LOCK:
+                x = ca.SX.sym("x", 40)
+                ca.sumsqr(x * 0 + 0.5)
             fk_casadi(robot)(robot.q_home)
 
     churners = [threading.Thread(target=churn) for _ in range(2)]

@@ -123,3 +123,90 @@ def test_a_failed_warm_up_is_a_typed_start_failure_and_declares_nothing(
     time.sleep(0.3)
     assert list(client.liveliness().get(f"{KEYS.prefix}/alive/**", timeout=1.0)) == []
     assert ask(client, KEYS.plan, {"version": 1, "to_cell": [9, 9]}, timeout=1.0) == []
+
+
+def test_world_get_put_and_a_plan_against_it(service):
+    svc, client = service
+    changes = []
+    subscriber = client.declare_subscriber(
+        KEYS.world_changes, lambda s: changes.append(json.loads(s.payload.to_bytes())))
+    time.sleep(0.2)
+    (kind, world), = ask(client, KEYS.world, {"version": 1})
+    assert kind == "ok" and world["revision"] == 0
+    assert world["totems"] == [{"id": "t1", "cell": [2, 2], "radius_m": 0.015,
+                                "height_m": 0.065, "status": "known"}]
+    (kind, world), = ask(client, KEYS.world, {"version": 1, "expected_revision": 0, "totems": [
+        {"id": "red", "cell": [2, 2]}, {"id": "blue", "cell": [2, 3]}]})
+    assert kind == "ok" and world["revision"] == 1
+    # A pick by id, planned against revision 1: the neighbour in (2, 3) is in the world.
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "blue", "place": [9, 9]})
+    assert kind == "ok", body
+    assert body["world_revision"] == 1
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": [2, 2], "place": [2, 3]})
+    assert (kind, body["error"]["code"]) == ("err", "invalid_input")
+    assert "(2, 3) is already occupied" in body["error"]["message"]
+    deadline = time.monotonic() + 5
+    while not changes and time.monotonic() < deadline:
+        time.sleep(0.05)
+    subscriber.undeclare()
+    assert [c["revision"] for c in changes] == [1]
+
+
+@pytest.mark.parametrize(("request_body", "code"), [
+    ({"version": 1, "totems": [{"cell": [3, 3]}, {"cell": [3, 3]}]}, "invalid_world"),
+    ({"version": 1, "totems": [{"cell": [10, 3]}]}, "invalid_world"),
+    ({"version": 1, "totems": [{"cell": [3, 3], "radius_m": 0.0}]}, "invalid_world"),
+    (b'{"version": 1, "totems": [{"cell": [3, 3], "radius_m": NaN}]}', "malformed_request"),
+    ({"version": 1, "totems": [{"cell": [3, 3]}], "expected_revision": 41}, "conflict"),
+    ({"version": 1, "expected_revision": 0}, "malformed_request"),
+    ({"version": 1, "totems": "all"}, "malformed_request"),
+])
+def test_bad_world_input_is_refused_and_changes_nothing(service, request_body, code):
+    _, client = service
+    (_, before), = ask(client, KEYS.world, {"version": 1})
+    (kind, body), = ask(client, KEYS.world, request_body)
+    assert (kind, body["error"]["code"]) == ("err", code), body
+    (_, after), = ask(client, KEYS.world, {"version": 1})
+    assert after == before
+    (kind, _), = ask(client, KEYS.plan, {"version": 1, "to_cell": [9, 9]})
+    assert kind == "ok"  # still serving
+
+
+def test_a_pick_of_a_totem_whose_place_is_unknown_is_refused(service):
+    svc, client = service
+    from scenes.world import TotemStatus
+
+    svc.world.marked(["t1"], TotemStatus.UNKNOWN)
+    for pick in ("t1", [2, 2]):
+        (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": pick, "place": [9, 9]})
+        assert (kind, body["error"]["code"]) == ("err", "totem_not_available")
+        assert body["error"]["detail"] == {"totem": "t1", "status": "unknown"}
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "t7", "place": [9, 9]})
+    assert (kind, body["error"]["code"]) == ("err", "unknown_totem")
+
+
+def test_chained_tasks_without_execute_plan_against_the_world_each_leaves(service):
+    _, client = service
+    tasks = [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [8, 3]},
+             {"pick": "t1", "place": [2, 2]}, {"pick": [2, 2], "place": [5, 5]}]
+    progress = []
+    subscriber = client.declare_subscriber(
+        KEYS.task_progress, lambda s: progress.append(json.loads(s.payload.to_bytes())))
+    time.sleep(0.2)
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "tasks": tasks, "id": "chain"},
+                        timeout=120)
+    assert kind == "ok", body
+    statuses = [t["status"] for t in body["tasks"]]
+    assert statuses == ["planned", "planned", "planned", "failed"]
+    assert body["tasks"][3]["error"]["code"] == "invalid_input"  # the robot's cell
+    first, second = body["tasks"][0]["trajectory"], body["tasks"][1]["trajectory"]
+    assert second["q"][0] == first["q"][-1]  # each task starts where the last one ended
+    (_, world), = ask(client, KEYS.world, {"version": 1})
+    assert world["revision"] == 0 and world["totems"][0]["cell"] == [2, 2]  # nothing executed
+    deadline = time.monotonic() + 5
+    while len(progress) < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    subscriber.undeclare()
+    assert [(p["index"], p["status"], p["id"]) for p in progress] == [
+        (0, "planned", "chain"), (1, "planned", "chain"), (2, "planned", "chain"),
+        (3, "failed", "chain")]
