@@ -126,7 +126,7 @@ def test_a_failed_warm_up_is_a_typed_start_failure_and_declares_nothing(
 
 
 def test_world_get_put_and_a_plan_against_it(service):
-    svc, client = service
+    _, client = service
     changes = []
     subscriber = client.declare_subscriber(
         KEYS.world_changes, lambda s: changes.append(json.loads(s.payload.to_bytes())))
