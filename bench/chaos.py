@@ -217,6 +217,10 @@ def one_round(stack: Any, client: Any, monitor: Monitor, rng: random.Random,
     thread = None
     if moment != "idle":
         def task() -> None:
+            # The planner tracks the world; the emulator has no physical totem:
+            # every round starts with t1 back in (2, 2), as the scene has it.
+            query(client, f"{PREFIX}/world", {"version": 1, "totems": [
+                {"id": "t1", "cell": [2, 2]}]})
             monitor.sent_execute()
             task_result["elapsed_s"], task_result["replies"] = timed_query(
                 client, f"{PREFIX}/plan", {**TASK, "id": f"chaos-{round_no}"})

@@ -5,7 +5,7 @@
 Starts the stack as the end-to-end tests do (``tests/e2e/conftest.py``:
 driver with ``--sim`` and its emulator child, planner service, loopback
 Zenoh), then a plain client sends, N times, ``{"from": "current", "pick":
-[2, 2], "place": [9, 9], "execute": true}`` and waits for the driver to
+"t1", "place": [9, 9] or [2, 2], "execute": true}`` and waits for the driver to
 report the trajectory finished (idle, ``last_trajectory_id`` equal to the one
 accepted) before the next. ``current`` rather than ``home``: every task ends
 at home anyway, but a motion cut short by a bus fault (the driver never
@@ -14,12 +14,12 @@ such tasks are counted (``interrupted_by_fault``), and a ``driver_not_ready``
 answer (the driver in a fault) is counted and retried once the driver is
 idle again.
 
-Why always (2,2) -> (9,9): the planner service plans in its
-scene file and does not track totems (``Planner.pick_and_place`` checks the
-pick cell against the scene's totems, which never change), so the reverse
-task (9,9) -> (2,2) is refused with ``invalid_input`` ("no totem stands in
-cell (9, 9)"); the soak checks that once, at the start. The emulator has no
-physical totem, so repeating the same task is consistent with it.
+The planner tracks the world, so the task alternates: totem ``t1`` (the
+lab scene's, in (2, 2)) goes to (9, 9), then back to (2, 2), and so on,
+each task picking it by id where the previous one left it. A task cut short
+by a fault leaves ``t1`` ``unknown`` (as it should): the soak then puts the
+world with ``t1`` back in the cell it came from (the emulator has no
+physical totem, so that is where it "is") and counts it.
 
 Recorded for the planner, the driver and the emulator process: RSS
 (VmRSS), threads (/proc/PID/status) and open fds (/proc/PID/fd), before the
@@ -53,8 +53,13 @@ from tests.e2e.conftest import (
     wait_for,
 )
 
-TASK = {"version": 1, "from": "current", "pick": [2, 2], "place": [9, 9], "execute": True}
-REVERSE = {"version": 1, "from": "home", "pick": [9, 9], "place": [2, 2]}
+TASK = {"version": 1, "from": "current", "pick": "t1", "execute": True}
+PLACES = ([9, 9], [2, 2])
+"""Where task k puts ``t1``: PLACES[k % 2] (it starts in (2, 2))."""
+
+
+def task(index: int) -> dict[str, Any]:
+    return {**TASK, "place": PLACES[index % 2], "id": f"soak-{index}"}
 """Refused: the planner's scene still has the totem at (2, 2)."""
 
 
@@ -153,7 +158,6 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
         wait_driver_idle(client, 60.0)
         watch = StateWatch(client)
         report["startup_s"] = round(time.monotonic() - started, 1)
-        report["reverse_task_reply"] = query(client, f"{PREFIX}/plan", REVERSE, timeout=60.0)
         report["before"] = snapshot(stack)
         plan_s, motion_s, task_s = [], [], []
         lost, failures = 0, []
@@ -162,7 +166,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
         t_tasks = time.monotonic()
         for index in range(tasks):
             t0 = time.monotonic()
-            replies = query(client, f"{PREFIX}/plan", {**TASK, "id": f"soak-{index}"},
+            replies = query(client, f"{PREFIX}/plan", task(index),
                             timeout=60.0)
             t1 = time.monotonic()
             if len(replies) != 1:
@@ -178,7 +182,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
                 not_ready.append({"task": index, "detail": execution["error"].get("detail")})
                 retries += 1
                 wait_driver_idle(client, 60.0)
-                replies = query(client, f"{PREFIX}/plan", {**TASK, "id": f"soak-{index}"},
+                replies = query(client, f"{PREFIX}/plan", task(index),
                                 timeout=60.0)
                 if len(replies) != 1:
                     break
@@ -198,6 +202,8 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
                 # a bus fault stopped the motion (never resumed, by design); the next
                 # task starts from where the arm is ("from": "current")
                 interrupted.append({"task": index, "causes": dict(watch.causes)})
+                query(client, f"{PREFIX}/world", {"version": 1, "totems": [
+                    {"id": "t1", "cell": PLACES[(index + 1) % 2]}]})
             plan_s.append(t1 - t0)
             motion_s.append(t2 - t1)
             task_s.append(t2 - t0)

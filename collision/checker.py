@@ -46,6 +46,7 @@ from collision.geometry import (
     TableBox,
     arm_bodies,
     carried_totem_body,
+    lever_arms,
     pose_bodies,
 )
 from collision.pairs import (
@@ -294,6 +295,31 @@ class CollisionChecker:
             logger.debug("contact %s", result.first_contact)
         return result
 
+    def contacts(
+        self,
+        q_path: np.ndarray,
+        world: WorldState,
+        allowed: Allowed = frozenset(),
+        margin: float | None = None,
+        most: int = 16,
+    ) -> list[PathPoint]:
+        """Every pair closer than the margin somewhere along the path: its
+        first such place, in the order found (at most ``most`` pairs).
+
+        The path is checked again with each pair found allowed, until it
+        passes: a free path costs one check, a path with n violated pairs
+        n + 1.
+        """
+        found: list[PathPoint] = []
+        skip = set(allowed)
+        while len(found) < most:
+            check = self.check_path(q_path, world, frozenset(skip), margin)
+            if check.first_contact is None:
+                break
+            found.append(check.first_contact)
+            skip.add((check.first_contact.link, check.first_contact.obj))
+        return found
+
     def lever_arms_m(self, carried: Totem | None = None) -> np.ndarray:
         """R_j: bound on the distance from joint j's axis to what it moves.
 
@@ -304,22 +330,14 @@ class CollisionChecker:
             Shape (dof,) [m].
         """
         robot = self.robot
-        # Offsets between consecutive frame origins are constant: |(a, d)|
-        # of each DH row, and the tool length after the last joint.
-        link = [0.0] + [math.hypot(j.a_m, j.d_m) for j in robot.joints[1:]] + [robot.tool_z_m]
-        offset = np.cumsum(link)  # offset[k] - offset[j]: frame j to frame k, j >= 1
         bodies = list(self.bodies)
         if carried is not None:
             bodies.append(carried_totem_body(robot, carried))
         arms = np.zeros(robot.dof)
         for body in bodies:
-            if body.frame == 0:
-                continue
             far = max(np.linalg.norm(body.from_m), np.linalg.norm(body.to_m))
             extent = math.hypot(far, body.radius_m) if body.flat_ends else far + body.radius_m
-            for j in range(1, min(body.frame, robot.dof) + 1):
-                reach = offset[body.frame - 1] - offset[j - 1] + extent
-                arms[j - 1] = max(arms[j - 1], reach)
+            arms = np.maximum(arms, lever_arms(robot, body.frame, extent))
         return arms
 
     def densify(

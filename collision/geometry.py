@@ -35,6 +35,7 @@ __all__ = [
     "TableBox",
     "arm_bodies",
     "carried_totem_body",
+    "lever_arms",
     "pose_bodies",
     "segment_transform",
     "totem_name",
@@ -42,6 +43,26 @@ __all__ = [
 
 TABLE = "table"
 GRASPED_TOTEM = "grasped_totem"
+
+
+def lever_arms(robot: Robot, frame: int, extent_m: float) -> np.ndarray:
+    """R_j: how far from joint j's axis a point of chain frame ``frame`` can
+    be, when it lies within ``extent_m`` of that frame's origin.
+
+    Offsets between consecutive frame origins are constant (|(a, d)| of each
+    DH row, and the tool length after the last joint), so the bound holds in
+    every configuration. A point that moves by dq moves at most
+    ``sum_j |dq_j| R_j``.
+
+    Returns:
+        Shape (dof,) [m]; 0 for the joints after ``frame`` (they do not move it).
+    """
+    link = [0.0] + [math.hypot(j.a_m, j.d_m) for j in robot.joints[1:]] + [robot.tool_z_m]
+    offset = np.cumsum(link)  # offset[k] - offset[j]: frame j to frame k, j >= 1
+    arms = np.zeros(robot.dof)
+    for j in range(1, min(frame, robot.dof) + 1):
+        arms[j - 1] = offset[frame - 1] - offset[j - 1] + extent_m
+    return arms
 
 
 def totem_name(cell: Cell) -> str:

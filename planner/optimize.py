@@ -1,19 +1,33 @@
 """Collision-aware trajectory optimization with CasADi and IPOPT.
 
 The decision variables are K + 1 joint knots q_0..q_K. Constraints: q_0 is
-the start; the goal is either a joint vector or a pointing-down tool
-position (through the symbolic FK: q2 + q3 + q4 = 0 is pointing down);
-joint limits at every knot; a bounded step between knots; and at every knot
-after the start, distance >= margin between the arm's spheres (and a
-carried totem's) and the table and each totem (what falls between knots is
-the collision check's and the re-solve loop's). The objective is smoothness
-(squared second differences) plus path length (squared first differences).
+the start (by its bounds); the goal is either a joint vector or a
+pointing-down tool position (through the symbolic FK: q2 + q3 + q4 = 0 is
+pointing down); joint limits at every knot; a bounded step between knots;
+and at every knot after the start, for every sphere of the arm (and of a
+carried totem), a distance to the table and to each of the knot's totem
+slots of at least
 
-The NLP is built once per :class:`ProblemShape` and then reused with
-parameters (start, goal, totem positions, per-pair margins). Margins are
-per (body, object) parameters so that a contact found by the collision
-checker can be answered
-by raising that one margin and solving again, with no rebuild.
+    margin + max(S_{k-1}, S_k) / 2,     S_k = sum_j R_j |q_{k+1,j} - q_{k,j}|,
+
+where R_j bounds the distance of the body's sphere centres from joint j's
+axis (:func:`collision.geometry.lever_arms`). Along the straight joint
+interpolation from knot k to k + 1 a centre moves at most S_k, so every
+point of the segment is within S_k / 2 of one end: the margin then holds
+between knots too, for every totem in both ends' slots. The bound is kept
+linear (and IPOPT's curvature sane) by slack variables: t_kj >= |dq_kj| and,
+per knot and body, u_kb >= S_{k-1}, u_kb >= S_k. The objective is
+smoothness (squared second differences) plus path length (squared first
+differences).
+
+The NLP's size does not grow with the table: each knot has a fixed number
+of totem *slots* (:attr:`OptimizerOptions.totem_slots`), filled by the
+caller with the totems nearest that knot (:func:`nearest_totems`); unused
+slots stand far away. It is built once per :class:`ProblemShape` (carrying
+or not, goal kind, the carried totem's size) and reused with parameters:
+start, goal, the slots' totems, and a margin per (knot, body, slot) and
+per (body, table), so that a contact found by the collision checker is
+answered by raising one margin and solving again, with no rebuild.
 """
 
 from __future__ import annotations
@@ -22,11 +36,12 @@ import enum
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from collision.geometry import lever_arms
 from planner.spheres import (
     Sphere,
     arm_spheres,
@@ -36,9 +51,19 @@ from planner.spheres import (
 )
 from planner.symbolic import CASADI_LOCK, frames_casadi
 from scenes.exceptions import InvalidInput
+from scenes.kinematics import frames
 from scenes.model import Robot
 
-__all__ = ["GoalKind", "OptimizerOptions", "ProblemShape", "Solution", "TrajectoryOptimizer"]
+__all__ = [
+    "GoalKind",
+    "Obstacles",
+    "OptimizerOptions",
+    "ProblemShape",
+    "Solution",
+    "TrajectoryOptimizer",
+    "nearest_totems",
+    "totem_distances",
+]
 
 log = logging.getLogger(__name__)
 
@@ -59,19 +84,24 @@ class OptimizerOptions:
 
     knots: int = 16
     max_step_rad: float = 0.3
+    totem_slots: int = 3
+    """Totems each knot is constrained against: its nearest ones."""
     weight_smooth: float = 10.0
     weight_length: float = 1.0
     max_iter: int = 200
     tol: float = 1e-6
     goal_tol_m: float = 1e-5
     """Slack of the pose goal [m]: far below the 0.5 mm acceptance."""
+    ipopt: tuple[tuple[str, float | str], ...] = ()
+    """Further IPOPT settings, ``(name, value)`` pairs. None by default:
+    ``mu_init = 1e-2`` with a warm start from the seed measured no faster on
+    the 44 lab cells with this NLP (113 against 109 ms median per plan)."""
 
 
 @dataclass(frozen=True)
 class ProblemShape:
     """What fixes the NLP's structure: everything else is a parameter."""
 
-    totem_slots: int
     carrying: bool
     goal: GoalKind
     carried_radius_m: float = 0.0
@@ -85,6 +115,24 @@ class ProblemShape:
             raise InvalidInput(
                 "shape", "a carried totem's radius and height are given exactly when carrying"
             )
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """What the knots are kept away from, and how far.
+
+    Attributes:
+        slots_xyrh: Per knot and slot: the totem's axis x, y, radius and
+            height, shape (K + 1, slots, 4) [m] (unused: ``FAR_AWAY_M``).
+        slot_margin_m: Required clearance per knot, body and slot, shape
+            (K + 1, bodies, slots) [m].
+        table_margin_m: Required clearance from the table per body, shape
+            (bodies,) [m].
+    """
+
+    slots_xyrh: np.ndarray
+    slot_margin_m: np.ndarray
+    table_margin_m: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -109,7 +157,7 @@ class _Problem:
     ubg: np.ndarray
     bodies: list[str]
     distance_index: slice
-    pair_of_row: list[tuple[str, int]] = field(default_factory=list)
+    arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
 
 
 TABLE_PRUNE_M = 0.03
@@ -119,8 +167,6 @@ the collision checker still checks every body against the table."""
 
 
 def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> list[bool]:
-    from scenes.kinematics import frames
-
     rng = np.random.default_rng(0)
     q = rng.uniform(robot.lower, robot.upper, size=(20_000, robot.dof))
     chain = frames(robot, q)
@@ -132,6 +178,52 @@ def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> l
         transform = chain[:, sphere.frame]
         z = transform[:, 2, :3] @ np.array(sphere.centre_m) + transform[:, 2, 3]
         out.append(bool(np.min(z) - sphere.radius_m - table_z_m < TABLE_PRUNE_M))
+    return out
+
+
+def _body_lever_arms(robot: Robot, spheres: list[Sphere], bodies: list[str]) -> np.ndarray:
+    """Per body, R_j for the farthest of its sphere centres, shape (bodies, dof) [m]."""
+    arms = np.zeros((len(bodies), robot.dof))
+    for sphere in spheres:
+        b = bodies.index(sphere.body)
+        reach = lever_arms(robot, sphere.frame, float(np.linalg.norm(sphere.centre_m)))
+        arms[b] = np.maximum(arms[b], reach)
+    return arms
+
+
+def sphere_positions(robot: Robot, q: np.ndarray, spheres: list[Sphere]) -> np.ndarray:
+    """Sphere centres in the base frame, shape (N, spheres, 3) for q (N, dof)."""
+    chain = frames(robot, q)  # (N, dof + 2, 4, 4)
+    out = np.empty((len(q), len(spheres), 3))
+    for index, sphere in enumerate(spheres):
+        transform = chain[:, sphere.frame]
+        out[:, index] = transform[:, :3, :3] @ np.array(sphere.centre_m) + transform[:, :3, 3]
+    return out
+
+
+def totem_distances(
+    robot: Robot, spheres: list[Sphere], q_knots: np.ndarray, totems_xyrh: np.ndarray,
+    table_z_m: float,
+) -> np.ndarray:
+    """The sphere model's distance to each totem at each knot (the smallest
+    over the spheres), shape (K + 1, totems) [m]."""
+    centres = sphere_positions(robot, q_knots, spheres)  # (K+1, S, 3)
+    radius = np.array([s.radius_m for s in spheres])
+    dxy = centres[:, :, None, :2] - totems_xyrh[None, None, :, :2]
+    outward = np.maximum(np.linalg.norm(dxy, axis=-1) - totems_xyrh[None, None, :, 2], 0.0)
+    above = np.maximum(centres[:, :, None, 2] - (table_z_m + totems_xyrh[None, None, :, 3]), 0.0)
+    moving = np.array([s.frame > 0 for s in spheres])
+    distance = np.hypot(outward, above) - radius[None, :, None]  # (K+1, S, T)
+    return distance[:, moving].min(axis=1, initial=np.inf)
+
+
+def nearest_totems(distances: np.ndarray, slots: int) -> np.ndarray:
+    """Each knot's ``slots`` nearest totems, nearest first (index into the
+    totems; -1 for an empty slot), shape (K + 1, slots), from
+    :func:`totem_distances`."""
+    out = np.full((len(distances), slots), -1, dtype=int)
+    order = np.argsort(distances, axis=1, kind="stable")[:, :slots]
+    out[:, : order.shape[1]] = order
     return out
 
 
@@ -158,7 +250,8 @@ class TrajectoryOptimizer:
         """Names of the bodies whose margins are parameters, in order."""
         return self._problem(shape).bodies
 
-    def _spheres(self, shape: ProblemShape) -> list[Sphere]:
+    def spheres(self, shape: ProblemShape) -> list[Sphere]:
+        """The sphere model of the arm (and of the carried totem)."""
         spheres = arm_spheres(self.robot)
         if shape.carrying:
             spheres += attached_spheres(
@@ -182,19 +275,22 @@ class TrajectoryOptimizer:
 
     def _build(self, shape: ProblemShape) -> _Problem:
         robot, opts = self.robot, self.options
-        dof, knots, slots = robot.dof, opts.knots, shape.totem_slots
-        spheres = self._spheres(shape)
+        dof, knots, slots = robot.dof, opts.knots, opts.totem_slots
+        spheres = self.spheres(shape)
         bodies = list(dict.fromkeys(s.body for s in spheres))
-        objects = 1 + slots  # the table, then the totem slots
 
-        x = ca.SX.sym("q", (knots + 1) * dof)
+        nq, nt = (knots + 1) * dof, knots * dof
+        x = ca.SX.sym("x", nq + nt + knots * len(bodies))
         q = [x[k * dof : (k + 1) * dof] for k in range(knots + 1)]
+        t = [x[nq + k * dof : nq + (k + 1) * dof] for k in range(knots)]  # >= |dq_k|
+        u = [x[nq + nt + (k - 1) * len(bodies) : nq + nt + k * len(bodies)]
+             for k in range(1, knots + 1)]  # u[k - 1][b]: body b's sweep bound at knot k
         q_start = ca.SX.sym("q_start", dof)
         goal = ca.SX.sym("goal", dof)
-        totem_xy = ca.SX.sym("totem_xy", 2 * max(slots, 1))
-        totem_rh = ca.SX.sym("totem_rh", 2 * max(slots, 1))
-        margin = ca.SX.sym("margin", len(bodies) * objects)
-        p = ca.vertcat(q_start, goal, totem_xy, totem_rh, margin)
+        slot_xyrh = ca.SX.sym("slot_xyrh", (knots + 1) * slots * 4)
+        slot_margin = ca.SX.sym("slot_margin", (knots + 1) * len(bodies) * slots)
+        table_margin = ca.SX.sym("table_margin", len(bodies))
+        p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin)
 
         cost = 0
         for k in range(knots):
@@ -221,26 +317,34 @@ class TrajectoryOptimizer:
             add(q[knots][1] + q[knots][2] + q[knots][3] - goal[3], 0.0, 0.0)
 
         near_table = _can_reach_table(robot, spheres, self.table_z_m)
+        arms = _body_lever_arms(robot, spheres, bodies)  # (bodies, dof)
+        for k in range(knots):
+            add(t[k] - (q[k + 1] - q[k]), 0.0, ca.inf)
+            add(t[k] + (q[k + 1] - q[k]), 0.0, ca.inf)
+        for k in range(1, knots + 1):
+            for b in range(len(bodies)):
+                add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k - 1]), 0.0, ca.inf)
+                if k < knots:
+                    add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k]), 0.0, ca.inf)
         distance_start = sum(e.numel() for e in g)
-        pairs: list[tuple[str, int]] = []
-        for config in q[1:]:
-            centres = sphere_centres(robot, config, spheres)
-            for sphere, centre in zip(spheres, centres, strict=True):
+        for k in range(1, knots + 1):
+            centres = sphere_centres(robot, q[k], spheres)
+            for n, (sphere, centre) in enumerate(zip(spheres, centres, strict=True)):
+                if sphere.frame == 0:
+                    continue  # fixed to the base plate: nothing moves it
                 b = bodies.index(sphere.body)
-                if near_table[spheres.index(sphere)]:
-                    add(
-                        centre[2] - sphere.radius_m - self.table_z_m
-                        - margin[b * objects],
-                        0.0, ca.inf,
-                    )
-                    pairs.append((sphere.body, 0))
-                for m in range(slots if sphere.frame > 0 else 0):
+                sweep = u[k - 1][b]
+                if near_table[n]:
+                    add(centre[2] - sphere.radius_m - self.table_z_m - table_margin[b]
+                        - 0.5 * sweep, 0.0, ca.inf)
+                for m in range(slots):
+                    at = 4 * (k * slots + m)
                     d = cylinder_distance(
-                        centre, sphere.radius_m, totem_xy[2 * m : 2 * m + 2],
-                        totem_rh[2 * m], totem_rh[2 * m + 1] + self.table_z_m,
+                        centre, sphere.radius_m, slot_xyrh[at : at + 2], slot_xyrh[at + 2],
+                        slot_xyrh[at + 3] + self.table_z_m,
                     )
-                    add(d - margin[b * objects + 1 + m], 0.0, ca.inf)
-                    pairs.append((sphere.body, 1 + m))
+                    margin = slot_margin[(k * len(bodies) + b) * slots + m]
+                    add(d - margin - 0.5 * sweep, 0.0, ca.inf)
         distance_stop = sum(e.numel() for e in g)
 
         nlp = {"x": x, "p": p, "f": cost, "g": ca.vertcat(*g)}
@@ -257,14 +361,32 @@ class TrajectoryOptimizer:
                 "ipopt.acceptable_tol": 1e-4,
                 "ipopt.constr_viol_tol": 1e-7,
                 "ipopt.mu_strategy": "adaptive",
+                **{f"ipopt.{key}": value for key, value in opts.ipopt},
             },
         )
-        lbx = np.tile(robot.lower, knots + 1)
-        ubx = np.tile(robot.upper, knots + 1)
+        lbx = np.concatenate([np.tile(robot.lower, knots + 1),
+                              np.zeros(nt + knots * len(bodies))])
+        ubx = np.concatenate([np.tile(robot.upper, knots + 1),
+                              np.full(nt + knots * len(bodies), np.inf)])
         return _Problem(
             solver, lbx, ubx, np.array(lbg), np.array(ubg), bodies,
-            slice(distance_start, distance_stop), pairs,
+            slice(distance_start, distance_stop), arms,
         )
+
+    def _initial(self, problem: _Problem, seed: np.ndarray) -> np.ndarray:
+        """The decision vector for a seed: its knots, and the tight slacks."""
+        steps = np.abs(np.diff(seed, axis=0))  # (K, dof)
+        sweeps = steps @ problem.arms.T  # (K, bodies): S_k per body
+        u = np.maximum(sweeps, np.vstack([sweeps[1:], np.zeros((1, sweeps.shape[1]))]))
+        return np.concatenate([seed.ravel(), steps.ravel(), u.ravel()])
+
+    def empty_obstacles(self, shape: ProblemShape, margin_m: float) -> Obstacles:
+        """No totems in any slot, ``margin_m`` everywhere."""
+        knots, slots = self.options.knots, self.options.totem_slots
+        bodies = len(self.bodies(shape))
+        xyrh = np.tile(np.array([FAR_AWAY_M, FAR_AWAY_M, 0.01, 0.01]), (knots + 1, slots, 1))
+        return Obstacles(xyrh, np.full((knots + 1, bodies, slots), margin_m),
+                         np.full(bodies, margin_m))
 
     def solve(
         self,
@@ -272,8 +394,7 @@ class TrajectoryOptimizer:
         q_start: np.ndarray,
         goal: np.ndarray,
         seed: np.ndarray,
-        totems_xyrh: np.ndarray,
-        margins: np.ndarray,
+        obstacles: Obstacles,
     ) -> Solution:
         """Solve the transfer NLP from one seed.
 
@@ -283,32 +404,33 @@ class TrajectoryOptimizer:
             goal: Goal joints, shape (dof,) [rad], or for a DOWN goal the tool
                 position [m] and the pitch sum q2 + q3 + q4 (0 or 2 pi), (4,).
             seed: Initial knots, shape (K + 1, dof) [rad].
-            totems_xyrh: Per slot x, y, radius, height, shape (slots, 4) [m].
-            margins: Required clearance per (body, object), shape
-                (len(bodies), 1 + slots) [m]; object 0 is the table.
+            obstacles: The knots' totem slots and the margins.
 
         Returns:
             The solution, feasible or not (``success``).
         """
         problem = self._problem(shape)
-        knots, dof, slots = self.options.knots, self.robot.dof, shape.totem_slots
+        knots, dof, slots = self.options.knots, self.robot.dof, self.options.totem_slots
         if seed.shape != (knots + 1, dof):
             raise InvalidInput("seed", f"must have shape {(knots + 1, dof)}, got {seed.shape}")
-        xy = np.full((max(slots, 1), 2), FAR_AWAY_M)
-        rh = np.full((max(slots, 1), 2), 0.01)
-        if slots:
-            xy[:slots] = totems_xyrh[:, :2]
-            rh[:slots] = totems_xyrh[:, 2:]
+        expected = {"slots_xyrh": (knots + 1, slots, 4),
+                    "slot_margin_m": (knots + 1, len(problem.bodies), slots),
+                    "table_margin_m": (len(problem.bodies),)}
+        for name, want in expected.items():
+            if getattr(obstacles, name).shape != want:
+                raise InvalidInput(name, f"must have shape {want}, "
+                                   f"got {getattr(obstacles, name).shape}")
         goal_vector = np.zeros(dof)
         goal_vector[: len(goal)] = goal
-        p = np.concatenate([q_start, goal_vector, xy.ravel(), rh.ravel(), margins.ravel()])
+        p = np.concatenate([q_start, goal_vector, obstacles.slots_xyrh.ravel(),
+                            obstacles.slot_margin_m.ravel(), obstacles.table_margin_m])
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
         with self._solve_lock:
             started = time.perf_counter()
             self.solves += 1
             result = problem.solver(
-                x0=np.clip(seed.ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
+                x0=np.clip(self._initial(problem, seed), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
                 lbg=problem.lbg, ubg=problem.ubg,
             )
             solve_ms = 1e3 * (time.perf_counter() - started)
@@ -320,7 +442,7 @@ class TrajectoryOptimizer:
         )
         distances = g[problem.distance_index]
         return Solution(
-            q=np.array(result["x"]).reshape(knots + 1, dof),
+            q=np.array(result["x"]).ravel()[: (knots + 1) * dof].reshape(knots + 1, dof),
             success=bool(stats["success"]) or violation < 1e-6,
             status=str(stats["return_status"]),
             cost=float(result["f"]),

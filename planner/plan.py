@@ -27,7 +27,15 @@ from planner.exceptions import (
     StartInCollision,
 )
 from planner.ik import solve_ik, solve_ik_batch
-from planner.optimize import GoalKind, OptimizerOptions, ProblemShape, TrajectoryOptimizer
+from planner.optimize import (
+    GoalKind,
+    Obstacles,
+    OptimizerOptions,
+    ProblemShape,
+    TrajectoryOptimizer,
+    nearest_totems,
+    totem_distances,
+)
 from planner.timing import (
     GeometricPath,
     Piece,
@@ -65,7 +73,8 @@ class PlannerOptions:
     optimizer: OptimizerOptions = field(default_factory=OptimizerOptions)
     timing: TimingOptions = field(default_factory=TimingOptions)
     max_seeds: int = 2
-    """IK branches tried as seeds per transfer (nearest first); best wins."""
+    """IK branches tried as seeds per transfer, nearest first: the next one
+    only when every earlier one failed."""
     max_rounds: int = 3
     """Re-solves after the checker finds a contact the sphere model missed."""
     check_samples: int = 120
@@ -74,7 +83,8 @@ class PlannerOptions:
     line_samples: int = 11
     """IK points along a straight vertical approach or retreat."""
     margin_step_m: float = 0.003
-    """Extra margin added to a pair, beyond its deficit, on each re-solve."""
+    """Extra margin added to a pair, beyond its deficit, on each re-solve
+    (a pair's margin is first raised to the clearance if it was below)."""
     model_margin_m: float | None = None
     """The sphere model's starting margin [m]; None: the scene's clearance.
     (A smaller one makes the checker's re-solve loop do the work: tests use it.)"""
@@ -147,14 +157,12 @@ class Planner:
         return self.scene.grasp_position(cell)
 
     def warm_up(self) -> None:
-        """Build the NLPs a pick-and-place in this scene needs (seconds, once)."""
-        count = len(self.scene.totems)
-        shapes = [ProblemShape(count, False, GoalKind.DOWN),
-                  ProblemShape(count, False, GoalKind.JOINTS)]
-        if count:
-            totem = self.scene.totems[0]
-            shapes.append(ProblemShape(count - 1, True, GoalKind.DOWN, totem.radius_m,
-                                       totem.height_m))
+        """Build the NLPs a pick-and-place in this scene needs (seconds, once):
+        their size does not depend on how many totems stand on the table."""
+        shapes = [ProblemShape(False, GoalKind.DOWN), ProblemShape(False, GoalKind.JOINTS)]
+        sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
+            (self.scene.totem_radius_m, self.scene.totem_height_m)}
+        shapes += [ProblemShape(True, GoalKind.DOWN, r, h) for r, h in sorted(sizes)]
         for shape in shapes:
             self.optimizer.bodies(shape)
 
@@ -336,25 +344,30 @@ class Planner:
         clock: _Clock,
         seeds: list[np.ndarray] | None = None,
     ) -> _Part:
-        """Optimize a free-space move; verify with the checker; re-solve on contact."""
+        """Optimize a free-space move; verify with the checker; re-solve on contact.
+
+        Each round fills every knot's totem slots with the totems nearest
+        that knot (on the seed, then on the last solution), solves, and has
+        the checker verify the dense path. Every pair closer than the
+        clearance has its margin raised by its deficit (and a step) for the
+        next round; a pair the NLP does not model (arm with arm, carried
+        totem with arm) ends the seed.
+        """
         opts = self.options
         knots = opts.optimizer.knots
-        totems = world.totems
         shape = ProblemShape(
-            totem_slots=len(totems),
             carrying=world.attached is not None,
             goal=GoalKind.JOINTS if q_goal is not None else GoalKind.DOWN,
             carried_radius_m=world.attached.radius_m if world.attached else 0.0,
             carried_height_m=world.attached.height_m if world.attached else 0.0,
         )
-        xyrh = np.array(
-            [[*self.scene.cell_center(t.cell)[:2], t.radius_m, t.height_m] for t in totems]
-        ).reshape(len(totems), 4)
+        standing = world.standing()
+        names = list(standing)
+        xyrh = np.array([[*self.scene.cell_center(t.cell)[:2], t.radius_m, t.height_m]
+                         for t in standing.values()]).reshape(len(names), 4)
         bodies = self.optimizer.bodies(shape)
-        objects = [TABLE, *world.standing()]
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None
                         else opts.model_margin_m)
-        margins = np.full((len(bodies), len(objects)), start_margin)
         if q_goal is not None:
             goal_configs = [q_goal]
             goal_vector = q_goal
@@ -363,38 +376,45 @@ class Planner:
         candidates = []
         last_status = "no seed"
         for q_end in goal_configs[: opts.max_seeds]:
+            if any(math.isfinite(c[0]) for c in candidates):
+                break  # the nearer branch's solution stands; the next is a fallback
             if q_goal is None:
                 pitch = 2.0 * math.pi * round(float(np.sum(q_end[1:4])) / (2.0 * math.pi))
                 goal_vector = np.array([*position_goal, pitch])
             seed = np.linspace(q_start, q_end, knots + 1)
-            local_margins = margins.copy()
+            margins = np.full((len(bodies), 1 + len(names)), start_margin)  # table, totems
             for round_index in range(opts.max_rounds + 1):
+                obstacles = self._obstacles(shape, seed, xyrh, margins)
                 started = time.perf_counter()
-                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, xyrh,
-                                                local_margins)
+                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles)
                 clock.add("optimize", started)
                 if not solution.success:
                     last_status = solution.status
                     break
                 path = GeometricPath(solution.q)
                 started = time.perf_counter()
-                check = self.checker.check_path(path.sample(opts.check_samples), world)
+                contacts = self.checker.contacts(path.sample(opts.check_samples), world)
                 clock.add("check", started)
-                if check.collision_free:
+                if not contacts:
                     candidates.append((solution.cost, path, round_index))
                     break
-                contact = check.first_contact
-                last_status = f"contact {contact.link}-{contact.obj}"
-                if round_index == opts.max_rounds or contact.link not in bodies \
-                        or contact.obj not in objects:
-                    candidates.append((math.inf, contact, round_index))
+                first = contacts[0]
+                last_status = f"contact {first.link}-{first.obj}"
+                unmodelled = [c for c in contacts
+                              if c.link not in bodies or c.obj not in (TABLE, *names)]
+                if round_index == opts.max_rounds or unmodelled:
+                    candidates.append((math.inf, (unmodelled or contacts)[0], round_index))
                     break
-                b, o = bodies.index(contact.link), objects.index(contact.obj)
-                deficit = self.scene.clearance_m - contact.distance_m
-                local_margins[b, o] += deficit + opts.margin_step_m
+                for contact in contacts:
+                    # At least the clearance, plus what the checker found missing.
+                    deficit = self.scene.clearance_m - contact.distance_m
+                    b = bodies.index(contact.link)
+                    column = 0 if contact.obj == TABLE else 1 + names.index(contact.obj)
+                    margins[b, column] = (max(margins[b, column], self.scene.clearance_m)
+                                          + deficit + opts.margin_step_m)
+                    log.info("%s: checker contact %s-%s (%.1f mm), re-solving", name,
+                             contact.link, contact.obj, contact.distance_m * 1e3)
                 seed = solution.q
-                log.info("%s: checker contact %s-%s (%.1f mm), re-solving", name, contact.link,
-                         contact.obj, contact.distance_m * 1e3)
         feasible = [c for c in candidates if math.isfinite(c[0])]
         if feasible:
             best = min(feasible, key=lambda c: c[0])
@@ -404,6 +424,33 @@ class Planner:
             contact = contacts[0][1]
             raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m, contact.s)
         raise NoSolutionFound(f"{name}: {last_status}", min(len(goal_configs), opts.max_seeds))
+
+    def _obstacles(
+        self, shape: ProblemShape, q_knots: np.ndarray, xyrh: np.ndarray, margins: np.ndarray
+    ) -> Obstacles:
+        """Each knot's nearest totems in its slots, with their pairs' margins.
+
+        Args:
+            q_knots: The knots the slots are chosen on, shape (K + 1, dof).
+            xyrh: Every standing totem, shape (T, 4) [m].
+            margins: Per body: the table's, then each totem's, (bodies, 1 + T).
+        """
+        optimizer = self.optimizer
+        obstacles = optimizer.empty_obstacles(shape, 0.0)
+        table_margin = margins[:, 0].copy()
+        if len(xyrh) == 0:
+            return Obstacles(obstacles.slots_xyrh, obstacles.slot_margin_m, table_margin)
+        distances = totem_distances(self.robot, optimizer.spheres(shape), q_knots, xyrh,
+                                    self.scene.table_z_m)
+        chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K + 1, slots)
+        slots_xyrh = obstacles.slots_xyrh.copy()
+        slot_margin = obstacles.slot_margin_m.copy()
+        used = chosen >= 0
+        slots_xyrh[used] = xyrh[chosen[used]]
+        # slot_margin[k, b, m] = margins[b, 1 + chosen[k, m]] where the slot is used
+        columns = 1 + np.where(used, chosen, 0)
+        slot_margin[:] = np.where(used[:, None, :], margins[:, columns].transpose(1, 0, 2), 0.0)
+        return Obstacles(slots_xyrh, slot_margin, table_margin)
 
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
         """Verify the straight parts, time every part, assemble."""

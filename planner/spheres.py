@@ -1,8 +1,9 @@
 """The optimizer's smooth collision model: spheres along the arm's capsules.
 
-Each collision capsule of the robot file is covered by spheres of its
-radius, spaced at most one radius apart along its axis; a carried totem by
-spheres along the tool axis below the tip. Distances to the table (a
+Each collision capsule of the robot file, and a carried totem (a flat-ended
+cylinder hanging below the tip), is covered by spheres along its axis,
+spaced at most a radius apart and just large enough that their union holds
+the whole body: the model never sees more room than there is. Distances to the table (a
 half-space) and to the totems (vertical cylinders) are smooth CasADi
 expressions of q, so IPOPT can keep them above the clearance margin. The
 collision checker (:mod:`collision`) then verifies the exact geometry of the dense result.
@@ -46,26 +47,35 @@ class Sphere:
     radius_m: float
 
 
+def _cover(
+    body: str, frame: int, start: np.ndarray, end: np.ndarray, radius_m: float
+) -> list[Sphere]:
+    """Spheres centred on the segment start-end, spaced s <= radius apart, of
+    radius sqrt(r^2 + (s/2)^2): every point within r of the segment (a
+    capsule), or of a flat-ended cylinder of radius r along it, is inside one
+    (its nearest segment point is within s/2 of a centre, at a right angle,
+    or is an end, which is a centre)."""
+    length = float(np.linalg.norm(end - start))
+    count = max(2, math.ceil(length / radius_m) + 1)
+    covering = math.hypot(radius_m, 0.5 * length / (count - 1))
+    return [Sphere(body, frame, tuple(start + t * (end - start)), covering)
+            for t in np.linspace(0.0, 1.0, count)]
+
+
 def arm_spheres(robot: Robot) -> list[Sphere]:
-    """Spheres covering every collision capsule, at most a radius apart."""
+    """Spheres covering every collision capsule (see :func:`_cover`)."""
     out = []
     for capsule in robot.collision:
-        start, end = np.array(capsule.from_m), np.array(capsule.to_m)
-        count = max(2, math.ceil(np.linalg.norm(end - start) / capsule.radius_m) + 1)
-        for t in np.linspace(0.0, 1.0, count):
-            centre = start + t * (end - start)
-            out.append(Sphere(capsule.name, capsule.frame, tuple(centre), capsule.radius_m))
+        out += _cover(capsule.name, capsule.frame, np.array(capsule.from_m),
+                      np.array(capsule.to_m), capsule.radius_m)
     return out
 
 
 def attached_spheres(robot: Robot, radius_m: float, height_m: float) -> list[Sphere]:
-    """Spheres covering a totem hanging below the tool tip (top at the tip)."""
-    count = max(2, math.ceil(height_m / radius_m) + 1)
-    tool = robot.dof + 1
-    return [
-        Sphere("grasped_totem", tool, (0.0, 0.0, float(z)), radius_m)
-        for z in np.linspace(radius_m, height_m - radius_m, count)
-    ]
+    """Spheres covering a totem hanging below the tool tip (its top at the
+    tip), rims included (see :func:`_cover`)."""
+    return _cover("grasped_totem", robot.dof + 1, np.zeros(3),
+                  np.array([0.0, 0.0, height_m]), radius_m)
 
 
 def sphere_centres(robot: Robot, q: Any, spheres: list[Sphere]) -> list[Any]:

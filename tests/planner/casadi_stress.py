@@ -31,10 +31,10 @@ from scenes import DEFAULT_SCENE
 from scenes.scene import load_scene
 
 SHAPES = [
-    ProblemShape(1, False, GoalKind.DOWN),
-    ProblemShape(0, True, GoalKind.DOWN, 0.015, 0.065),
-    ProblemShape(1, False, GoalKind.JOINTS),
-    ProblemShape(2, True, GoalKind.JOINTS, 0.015, 0.065),
+    ProblemShape(False, GoalKind.DOWN),
+    ProblemShape(True, GoalKind.DOWN, 0.015, 0.065),
+    ProblemShape(False, GoalKind.JOINTS),
+    ProblemShape(True, GoalKind.JOINTS, 0.015, 0.065),
 ]
 
 
@@ -67,9 +67,9 @@ def builds() -> None:
 def solves() -> None:
     scene = load_scene(DEFAULT_SCENE)
     robot = scene.robot
-    shape = ProblemShape(0, False, GoalKind.JOINTS)
+    shape = ProblemShape(False, GoalKind.JOINTS)
     optimizer = TrajectoryOptimizer(robot, scene.table_z_m)
-    margins = np.full((len(optimizer.bodies(shape)), 1), scene.clearance_m)
+    obstacles = optimizer.empty_obstacles(shape, scene.clearance_m)
     rng = np.random.default_rng(3)
     q_home = robot.q_home
     goals = [q_home + rng.uniform(-0.4, 0.4, robot.dof) for _ in range(12)]
@@ -77,7 +77,7 @@ def solves() -> None:
 
     def solve(goal: np.ndarray) -> np.ndarray:
         seed = np.linspace(q_home, goal, knots + 1)
-        return optimizer.solve(shape, q_home, goal, seed, np.zeros((0, 4)), margins).q
+        return optimizer.solve(shape, q_home, goal, seed, obstacles).q
 
     serial = [solve(goal) for goal in goals]
     mismatches: list[int] = []

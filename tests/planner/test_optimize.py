@@ -8,13 +8,21 @@ import numpy as np
 import pytest
 
 from planner.ik import solve_ik
-from planner.optimize import GoalKind, ProblemShape, TrajectoryOptimizer
+from planner.optimize import GoalKind, Obstacles, ProblemShape, TrajectoryOptimizer
 from scenes.kinematics import fk
 
 
 @pytest.fixture(scope="module")
 def optimizer(scene):
     return TrajectoryOptimizer(scene.robot, scene.table_z_m)
+
+
+def _obstacles(optimizer, shape, totems_xyrh, margin):
+    """Every knot's first slots hold the given totems (at most the slot count)."""
+    empty = optimizer.empty_obstacles(shape, margin)
+    xyrh = empty.slots_xyrh.copy()
+    xyrh[:, : len(totems_xyrh)] = totems_xyrh
+    return Obstacles(xyrh, empty.slot_margin_m, empty.table_margin_m)
 
 
 def _totems(scene):
@@ -26,15 +34,14 @@ def _totems(scene):
 @pytest.mark.parametrize("cell", [(9, 9), (1, 5), (1, 1), (5, 9)])
 def test_down_goal_reached_within_limits(scene, optimizer, cell):
     robot = scene.robot
-    shape = ProblemShape(len(scene.totems), False, GoalKind.DOWN)
+    shape = ProblemShape(False, GoalKind.DOWN)
     above = scene.grasp_position(cell) + [0.0, 0.0, scene.approach_m]
     branch = solve_ik(robot, above)[0]
     pitch = 2 * math.pi * round(float(branch.q[1:4].sum()) / (2 * math.pi))
     knots = optimizer.options.knots
-    margins = np.full((len(optimizer.bodies(shape)), 1 + len(scene.totems)), scene.clearance_m)
     solution = optimizer.solve(
         shape, robot.q_home, np.r_[above, pitch], np.linspace(robot.q_home, branch.q, knots + 1),
-        _totems(scene), margins,
+        _obstacles(optimizer, shape, _totems(scene), scene.clearance_m),
     )
     assert solution.success, solution.status
     q = solution.q
@@ -49,13 +56,13 @@ def test_down_goal_reached_within_limits(scene, optimizer, cell):
 
 def test_built_once_and_reused(scene):
     optimizer = TrajectoryOptimizer(scene.robot, scene.table_z_m)
-    shape = ProblemShape(len(scene.totems), False, GoalKind.JOINTS)
+    shape = ProblemShape(False, GoalKind.JOINTS)
     robot = scene.robot
-    margins = np.full((len(optimizer.bodies(shape)), 1 + len(scene.totems)), scene.clearance_m)
+    obstacles = _obstacles(optimizer, shape, _totems(scene), scene.clearance_m)
     goals = [np.array([0.5, 1.2, -0.6, 0.4, 0.2]), np.array([-0.8, 0.9, -0.2, 0.9, -0.4])]
     for goal in goals:
         seed = np.linspace(robot.q_home, goal, optimizer.options.knots + 1)
-        solution = optimizer.solve(shape, robot.q_home, goal, seed, _totems(scene), margins)
+        solution = optimizer.solve(shape, robot.q_home, goal, seed, obstacles)
         assert solution.success
         assert np.allclose(solution.q[-1], goal, atol=1e-7)
     assert optimizer.builds == 1
@@ -65,15 +72,15 @@ def test_margin_parameter_pushes_the_path_away(scene):
     # A totem in the straight line's way: raising its margin raises clearance.
     robot = scene.robot
     optimizer = TrajectoryOptimizer(robot, scene.table_z_m)
-    shape = ProblemShape(1, False, GoalKind.JOINTS)
+    shape = ProblemShape(False, GoalKind.JOINTS)
     start = solve_ik(robot, scene.grasp_position((9, 3)) + [0, 0, 0.01])[0].q
     goal = solve_ik(robot, scene.grasp_position((9, 7)) + [0, 0, 0.01])[0].q
     totem = np.array([[*scene.cell_center((9, 5))[:2], 0.015, 0.065]])
     seed = np.linspace(start, goal, optimizer.options.knots + 1)
     clearances = []
     for margin in (0.005, 0.03):
-        margins = np.full((len(optimizer.bodies(shape)), 2), margin)
-        solution = optimizer.solve(shape, start, goal, seed, totem, margins)
+        solution = optimizer.solve(shape, start, goal, seed,
+                                   _obstacles(optimizer, shape, totem, margin))
         assert solution.success, solution.status
         clearances.append(solution.min_model_distance_m + margin)
         assert solution.min_model_distance_m >= -1e-6

@@ -55,9 +55,9 @@ def test_no_two_threads_are_inside_an_nlp_build_at_once(scene, monkeypatch):
                 inside[0] -= 1
 
     monkeypatch.setattr(TrajectoryOptimizer, "_build", counted)
-    shapes = [ProblemShape(0, False, GoalKind.JOINTS),
-              ProblemShape(0, True, GoalKind.DOWN, 0.015, 0.065),
-              ProblemShape(1, False, GoalKind.JOINTS)]
+    shapes = [ProblemShape(False, GoalKind.JOINTS),
+              ProblemShape(True, GoalKind.DOWN, 0.015, 0.065),
+              ProblemShape(False, GoalKind.JOINTS)]
     optimizers = [TrajectoryOptimizer(scene.robot, scene.table_z_m) for _ in shapes]
     threads = [threading.Thread(target=o.bodies, args=(s,))
                for o, s in zip(optimizers, shapes, strict=True)]
