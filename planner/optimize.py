@@ -128,11 +128,15 @@ class Obstacles:
             (K + 1, bodies, slots) [m].
         table_margin_m: Required clearance from the table per body, shape
             (bodies,) [m].
+        sweep_scale: How much of the sweep bound the margins add.
     """
 
     slots_xyrh: np.ndarray
     slot_margin_m: np.ndarray
     table_margin_m: np.ndarray
+    sweep_scale: float = 1.0
+    """1: the margins hold between knots (the sweep bound); 0: at knots
+    only, the checker's dense check and re-solves guarding between them."""
 
 
 @dataclass(frozen=True)
@@ -290,7 +294,8 @@ class TrajectoryOptimizer:
         slot_xyrh = ca.SX.sym("slot_xyrh", (knots + 1) * slots * 4)
         slot_margin = ca.SX.sym("slot_margin", (knots + 1) * len(bodies) * slots)
         table_margin = ca.SX.sym("table_margin", len(bodies))
-        p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin)
+        sweep_scale = ca.SX.sym("sweep_scale")
+        p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin, sweep_scale)
 
         cost = 0
         for k in range(knots):
@@ -333,7 +338,7 @@ class TrajectoryOptimizer:
                 if sphere.frame == 0:
                     continue  # fixed to the base plate: nothing moves it
                 b = bodies.index(sphere.body)
-                sweep = u[k - 1][b]
+                sweep = sweep_scale * u[k - 1][b]
                 if near_table[n]:
                     add(centre[2] - sphere.radius_m - self.table_z_m - table_margin[b]
                         - 0.5 * sweep, 0.0, ca.inf)
@@ -423,7 +428,8 @@ class TrajectoryOptimizer:
         goal_vector = np.zeros(dof)
         goal_vector[: len(goal)] = goal
         p = np.concatenate([q_start, goal_vector, obstacles.slots_xyrh.ravel(),
-                            obstacles.slot_margin_m.ravel(), obstacles.table_margin_m])
+                            obstacles.slot_margin_m.ravel(), obstacles.table_margin_m,
+                            [obstacles.sweep_scale]])
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
         with self._solve_lock:

@@ -387,6 +387,13 @@ class Planner:
                 obstacles = self._obstacles(shape, seed, xyrh, margins)
                 started = time.perf_counter()
                 solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles)
+                if not solution.success:
+                    # The sweep bound can close a tight goal (a neighbour 1 cm
+                    # away): margins at the knots only, the checker guarding
+                    # between them.
+                    obstacles = replace(obstacles, sweep_scale=0.0)
+                    solution = self.optimizer.solve(shape, q_start, goal_vector, seed,
+                                                    obstacles)
                 clock.add("optimize", started)
                 if not solution.success:
                     last_status = solution.status

@@ -161,6 +161,7 @@ class PlannerService:
         self.counters = {"requests": 0, "replies": 0, "errors": 0, "busy": 0}
         self._counter_lock = threading.Lock()
         self._declared: list[Any] = []
+        self._progress: Any = None  # the tasks/progress publisher, once started
 
     # --- lifecycle ------------------------------------------------------------
 
@@ -398,7 +399,8 @@ class PlannerService:
                 entry["status"] = "failed"
                 entry["error"] = json.loads(error_payload(error))["error"]
             results.append(entry)
-            self._progress.put(dumps(entry))
+            if self._progress is not None:
+                self._progress.put(dumps(entry))
             if entry["status"] == "failed":
                 break
         reply: dict[str, Any] = {"tasks": results, "world_revision": self.world.get().revision}

@@ -50,7 +50,7 @@ def random_json(rng: random.Random, depth: int = 0) -> Any:
         return rng.choice([None, True, False])
     if roll < 0.8:
         return [random_json(rng, depth + 1) for _ in range(rng.choice([0, 1, 2, 3, 5, 6, 20]))]
-    keys = ["version", "from", "to_cell", "to_joints", "pick", "place", "execute", "id",
+    keys = ["version", "from", "to_cell", "to_joints", "pick", "place", "tasks", "execute", "id",
             "position", "yaw", "cell", "t", "q", "qd", "qdd", "joint_names", "gripper",
             "segments", "timing_ms", "min_clearance_m", "action", "name", "t0", "t1", "zz"]
     return {rng.choice(keys): random_json(rng, depth + 1) for _ in range(rng.randint(0, 5))}

@@ -12,6 +12,9 @@ service_plan           parse + ``PlannerService._plan`` (a recording planner sta
                        current``); the oracle checks what reaches the planner
 service_plan_real      the same with the real planner (time-bounded: ~0.1-2 s a plan)
 service_ik             parse + ``PlannerService._ik`` (real closed-form IK)
+world_request          the world request's parser
+service_world          parse + the world store's put: one revision per put, a
+                       refused edit changes nothing
 driver_execute         the driver's execute path without the bus: parse +
                        ``Trajectory.from_json`` + ``validate_trajectory``; an
                        accepted trajectory is re-checked independently
@@ -74,6 +77,8 @@ PLAN_SEEDS: list[Any] = [
      "to_joints": [0.5, 1.2, -0.6, 0.4, 0.2]},
     {"version": 1, "from": "current", "pick": [2, 2], "place": [9, 9], "execute": True, "id": "j"},
     {"version": 1, "pick": [2, 2], "place": [9, 9]},
+    {"version": 1, "pick": "t1", "place": [9, 9]},
+    {"version": 1, "tasks": [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [1, 1]}]},
 ]
 IK_SEEDS: list[Any] = [
     {"version": 1, "cell": [2, 2]},
@@ -184,20 +189,30 @@ class RecordingPlanner:
             raise Escape(f"{name} reached the planner as {cell!r}")
         self.scene.check_cell(cell)
 
-    def plan_to_cell(self, q_start: Any, cell: Any) -> _Result:
+    def _world(self, world: Any) -> None:
+        from collision.world import WorldState
+
+        if not isinstance(world, WorldState):
+            raise Escape(f"the world reached the planner as {world!r}")
+
+    def plan_to_cell(self, q_start: Any, cell: Any, world: Any) -> _Result:
         self._q(q_start, "start")
         self._cell(cell, "to_cell")
+        self._world(world)
         return self.result
 
-    def plan_to_joints(self, q_start: Any, q_goal: Any) -> _Result:
+    def plan_to_joints(self, q_start: Any, q_goal: Any, world: Any) -> _Result:
         self._q(q_start, "start")
         self._q(q_goal, "to_joints")
+        self._world(world)
         return self.result
 
-    def pick_and_place(self, q_start: Any, pick: Any, place: Any) -> _Result:
+    def pick_and_place(self, q_start: Any, pick: Any, place: Any, totems: Any = None) -> _Result:
         self._q(q_start, "start")
         self._cell(pick, "pick")
         self._cell(place, "place")
+        if not (isinstance(totems, tuple) and all(hasattr(t, "cell") for t in totems)):
+            raise Escape(f"the totems reached the planner as {totems!r}")
         return self.result
 
 
@@ -247,8 +262,8 @@ def _run_service_plan(case: tuple[Any, bytes], real: bool) -> None:
         # what _on_state keeps: any JSON object the driver (or anyone) publishes
         service._state = (time.monotonic(), state) if isinstance(state, dict) else None
     reply = service._plan(request)
-    if "trajectory" not in reply:
-        raise Escape("a plan reply without a trajectory")
+    if "trajectory" not in reply and "tasks" not in reply:
+        raise Escape("a plan reply without a trajectory or tasks")
     if request.get("execute") and reply.get("execution", {}).get("error", {}).get(
             "code") != "driver_unavailable":
         raise Escape(f"execute without a driver answered {reply.get('execution')!r}")
@@ -263,6 +278,36 @@ def _run_service_ik(payload: bytes) -> None:
         if len(q) != 5 or not all(math.isfinite(v) for v in q):
             raise Escape(f"IK returned {q!r}")
     json.dumps(reply, allow_nan=False)  # the reply must be sendable as strict JSON
+
+
+WORLD_SEEDS: list[Any] = [
+    {"version": 1},
+    {"version": 1, "totems": [{"id": "t1", "cell": [2, 2]}, {"id": "b", "cell": [9, 5],
+                                                              "radius_m": 0.012}]},
+    {"version": 1, "expected_revision": 0, "totems": [{"cell": [3, 3], "status": "unknown"}]},
+]
+
+
+def _run_service_world(payload: bytes) -> None:
+    """The world queryable's work: a put changes the world by exactly one
+    revision to a valid table, anything else changes nothing."""
+    from scenes.exceptions import ArmplanError
+    from transport.messages import parse_request
+
+    service = _service(False)
+    before = service.world.get()
+    request = parse_request("world_request", payload)
+    try:
+        after = (service.world.put(request["totems"], request.get("expected_revision"))
+                 if "totems" in request else service.world.get())
+    except ArmplanError:
+        if service.world.get() != before:
+            raise Escape("a refused world edit changed the world") from None
+        raise
+    expected = before.revision + (1 if "totems" in request else 0)
+    if after.revision != expected or service.world.get() != after:
+        raise Escape(f"revision {before.revision} -> {after.revision} for {request!r}")
+    after.validate(service.scene)
 
 
 # -- trajectories ----------------------------------------------------------------
@@ -666,6 +711,8 @@ TARGETS: dict[str, Target] = {
         Target("service_plan", _service_input, lambda c: _run_service_plan(c, False)),
         Target("service_plan_real", _service_input, lambda c: _run_service_plan(c, True)),
         Target("service_ik", lambda rng: _json_payload(rng, IK_SEEDS), _run_service_ik),
+        _parse_target("world_request", WORLD_SEEDS),
+        Target("service_world", lambda rng: _json_payload(rng, WORLD_SEEDS), _run_service_world),
         Target("driver_execute", _trajectory_payload, _run_driver_execute),
         Target("validate_trajectory", _mutated_trajectory, _run_validate),
         Target("robot_toml", lambda rng: mutate_toml(rng, ROBOT_FILE.read_text()),
