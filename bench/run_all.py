@@ -27,6 +27,7 @@ import importlib.metadata
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -227,6 +228,16 @@ def check_thresholds(values: dict[str, float], path: Path) -> list[dict[str, Any
     return rows
 
 
+KEPT = re.compile(r"<!-- (?P<name>[a-z]+): begin -->.*?<!-- (?P=name): end -->\n", re.S)
+"""Sections other benchmark scripts write into the doc (bench/clutter.py),
+each with its own run's date and commit: kept when this run rewrites it."""
+
+
+def kept_sections(doc: Path) -> str:
+    text = doc.read_text() if doc.exists() else ""
+    return "".join("\n" + m.group(0) for m in KEPT.finditer(text))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--section", choices=SECTIONS[:-1], help=argparse.SUPPRESS)
@@ -279,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     if shown_path.is_relative_to(ROOT):
         shown_path = shown_path.relative_to(ROOT)
     doc = render(machine, sections, values, thresholds, total_s, BUDGET_S, shown_path)
-    Path(args.doc).write_text(doc)
+    Path(args.doc).write_text(doc + kept_sections(Path(args.doc)))
     if args.results:
         Path(args.results).write_text(json.dumps(
             {"machine": machine, "sections": sections, "metrics": values,
