@@ -344,10 +344,7 @@ class PlannerService:
             q_goal = validate_configuration(self.scene.robot, request["to_joints"], "to_joints")
             result = planner.plan_to_joints(q_start, q_goal, obstacles)
         else:
-            totem = _pick(world, request["pick"])
-            place = self.scene.check_cell(tuple(request["place"]))
-            result = planner.pick_and_place(q_start, totem.cell, place,
-                                            totems=world.standing())
+            totem, place, result = self._pick_and_place(planner, world, q_start, request)
             moves = (totem, place)
         reply: dict[str, Any] = {"trajectory": result.trajectory.to_json(),
                                  "world_revision": world.revision}
@@ -373,10 +370,7 @@ class PlannerService:
             try:
                 if execute and index > 0:
                     world, q_start = self.world.get(), self.current_q()
-                totem = _pick(world, task["pick"])
-                place = self.scene.check_cell(tuple(task["place"]))
-                result = planner.pick_and_place(q_start, totem.cell, place,
-                                                totems=world.standing())
+                totem, place, result = self._pick_and_place(planner, world, q_start, task)
                 entry["world_revision"] = world.revision
                 entry["trajectory"] = result.trajectory.to_json()
                 if execute:
@@ -391,9 +385,8 @@ class PlannerService:
                     entry["world_revision"] = self.world.get().revision
                 else:
                     entry["status"] = "planned"
-                    world = World(world.revision, tuple(
-                        WorldTotem(t.id, place, t.radius_m, t.height_m, t.status)
-                        if t.id == totem.id else t for t in world.totems))
+                    # The next task plans against this one's outcome, at the same revision.
+                    world = World(world.revision, world.moved(totem.id, place).totems)
                     q_start = result.trajectory.q[-1]
             except ArmplanError as error:
                 entry["status"] = "failed"
@@ -407,6 +400,15 @@ class PlannerService:
         if "id" in request:
             reply["id"] = request["id"]
         return reply
+
+    def _pick_and_place(
+        self, planner: Any, world: World, q_start: np.ndarray, task: dict[str, Any]
+    ) -> tuple[WorldTotem, tuple[int, int], Any]:
+        """Plan one pick-and-place of a request or a chain against ``world``."""
+        totem = _pick(world, task["pick"])
+        place = self.scene.check_cell(tuple(task["place"]))
+        result = planner.pick_and_place(q_start, totem.cell, place, totems=world.standing())
+        return totem, place, result
 
     def _finished(self, execution: dict[str, Any], pending: Pending | None) -> str:
         """How an execution of a chained task ended: ``done``, ``aborted``,
