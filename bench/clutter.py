@@ -95,14 +95,17 @@ def _dense(path: np.ndarray, count: int = 120) -> np.ndarray:
     return np.stack([np.interp(target, s, path[:, j]) for j in range(path.shape[1])], axis=1)
 
 
-def run_rrt(scene: Scene, checker: CollisionChecker, totems: tuple[Totem, ...], pick: Totem,
-            place: tuple[int, int], rrt_s: float, seed: int) -> tuple[bool, str, float, float]:
-    """RRT-Connect for the three transfers; (success, cause, plan_ms, min clearance)."""
+def run_rrt(planner: Planner, checker: CollisionChecker, totems: tuple[Totem, ...],
+            pick: Totem, place: tuple[int, int], rrt_s: float,
+            seed: int) -> tuple[bool, str, float, float]:
+    """RRT-Connect for the three transfers; (success, cause, plan_ms, min clearance).
+    The grasp points are armplan's (a yellow cell's raised as the map says)."""
+    scene = planner.scene
     robot = scene.robot
     started = time.perf_counter()
     q_home = robot.q_home
     try:
-        grasp_pick, grasp_place = (scene.grasp_position(c) for c in (pick.cell, place))
+        grasp_pick, grasp_place = (planner.grasp_point(c) for c in (pick.cell, place))
         lift = np.array([0.0, 0.0, scene.approach_m])
         q_pick = solve_ik(robot, grasp_pick, q_ref=q_home)[0].q
         q_above_pick = solve_ik(robot, grasp_pick + lift, q_ref=q_pick)[0].q
@@ -186,7 +189,7 @@ def run(sizes: list[int], tables: int, tasks: int, rrt_s: float, seed: int,
                         plan_ms = 1e3 * (time.perf_counter() - started)
                     else:
                         ok, cause, plan_ms, clearance = run_rrt(
-                            scene, checker, totems, pick, place, rrt_s, seed + index)
+                            planner, checker, totems, pick, place, rrt_s, seed + index)
                     stats["plan_ms"].append(plan_ms)
                     if ok:
                         stats["ok"] += 1

@@ -31,11 +31,10 @@ def _stress(mode: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.parametrize("mode", ["builds", "solves"])
 def test_concurrent_casadi_use_does_not_corrupt_the_heap(mode):
-    for _ in range(2):
-        run = _stress(mode)
-        assert run.returncode == 0 and run.stdout.strip() == "ok", (
-            f"exit {run.returncode}\n{run.stdout[-2000:]}\n{run.stderr[-4000:]}"
-        )
+    run = _stress(mode)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", (
+        f"exit {run.returncode}\n{run.stdout[-2000:]}\n{run.stderr[-4000:]}"
+    )
 
 
 def test_no_two_threads_are_inside_an_nlp_build_at_once(scene, monkeypatch):

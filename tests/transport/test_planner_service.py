@@ -21,7 +21,9 @@ KEYS = Keys.for_robot("mx28_arm")
 @pytest.fixture
 def service(scene, endpoint, session_factory):
     session = session_factory(listen=[endpoint])
-    service = PlannerService(scene, session, KEYS, ServiceOptions(workers=1, max_in_flight=2))
+    # No warm-up: a test builds only the NLPs its requests need (on first use).
+    service = PlannerService(scene, session, KEYS,
+                             ServiceOptions(workers=1, max_in_flight=2, warm_up=False))
     service.start()
     client = session_factory(connect=[endpoint])
     time.sleep(0.3)
