@@ -128,3 +128,16 @@ def test_plan_to_cell_stdout_json():
     assert result.returncode == 0, result.stderr
     payload = json.loads(result.stdout)
     assert payload["segments"][-1]["name"] == "down to (9,9)"
+
+
+def test_serve_with_a_corrupt_world_file_fails_at_once_naming_it(tmp_path):
+    from tests.zenoh_client import free_port
+
+    world = tmp_path / "world.json"
+    world.write_text('{"version": 1, "scene": "lab", "world": {"revision": 2, "totems": '
+                     '[{"cell": [2, 2]}, {"cell": [2, 2]}]}}')
+    result = run("serve", "--listen", f"tcp/127.0.0.1:{free_port()}", "--world-file", str(world),
+                 "--json")
+    assert result.returncode == 2, result.stderr
+    assert f"{world}: world.totems[1].cell: [2, 2] already holds totem 't1'" in result.stderr
+    assert json.loads(result.stdout)["error"]["code"] == "bad_world_file"
