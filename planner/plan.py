@@ -64,6 +64,9 @@ ALLOW_GRASP = frozenset({("fingers", "grasped_totem")})
 """Contacts expected while the fingers close around (or leave) the totem."""
 ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
 """The carried totem stands on the table at the bottom of a place."""
+CARRY_CLEAR_M = 0.01
+"""How far above the tallest standing totem, beyond the clearance, the
+carried totem's bottom travels between a lift and a place's descent [m]."""
 
 
 @dataclass(frozen=True)
@@ -228,10 +231,15 @@ class Planner:
         after = WorldState((*others, replace(totem, cell=place)), place, None)
 
         to_pick, down_pick = self._visit(q_start, pick, before, clock)
-        up_pick = _Part("lift", _reverse(down_pick.path), carrying, ALLOW_SET_DOWN)
+        up_pick = _Part("lift", self._lift(down_pick, pick, carrying, clock), carrying,
+                        ALLOW_SET_DOWN)
         down_pick = replace(down_pick, gripper_after="close")
         q_above_pick = up_pick.path.waypoints[-1]
-        to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
+        try:
+            to_place, down_place = self._visit(q_above_pick, place, carrying, clock,
+                                               self._carry_height_m(place, carrying))
+        except NoSolutionFound:  # too high to reach there: the usual approach
+            to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
         down_place = replace(down_place, gripper_after="open")
         up_place = _Part("retreat", _reverse(down_place.path), after, ALLOW_GRASP)
         home = self._transfer(
@@ -277,13 +285,42 @@ class Planner:
             j = int(bad[0])
             raise BeyondJointLimits(robot.joint_names[j], q[j], robot.lower[j], robot.upper[j])
 
+    def _carry_height_m(self, cell: Cell, carrying: WorldState) -> float:
+        """How far above ``cell``'s grasp point a carrying approach starts [m]:
+        high enough for the carried totem's bottom to pass CARRY_CLEAR_M plus
+        the clearance above every standing totem's top, so the transfer never
+        moves it sideways among its neighbours (the straight, exactly checked
+        descent does that part), and never lower than the scene's approach."""
+        scene, carried = self.scene, carrying.attached
+        assert carried is not None
+        bottom_m = self.grasp_point(cell)[2] - carried.height_m - scene.table_z_m
+        tallest_m = max((t.height_m for t in carrying.totems), default=0.0)
+        return max(scene.approach_m,
+                   tallest_m + scene.clearance_m + CARRY_CLEAR_M - bottom_m)
+
+    def _lift(self, down: _Part, cell: Cell, carrying: WorldState, clock: _Clock) -> GeometricPath:
+        """Straight up from the grasp to the carrying height (or, where that is
+        out of reach, back up the descent)."""
+        grasp = self.grasp_point(cell)
+        top = grasp + np.array([0.0, 0.0, self._carry_height_m(cell, carrying)])
+        started = time.perf_counter()
+        try:
+            return GeometricPath(self._vertical_line(down.path.waypoints[-1], grasp, top))
+        except NoSolutionFound:
+            return _reverse(down.path)
+        finally:
+            clock.add("ik", started)
+
     def _visit(
-        self, q_start: np.ndarray, cell: Cell, world: WorldState, clock: _Clock
+        self, q_start: np.ndarray, cell: Cell, world: WorldState, clock: _Clock,
+        approach_m: float | None = None,
     ) -> tuple[_Part, _Part]:
-        """Transfer to above ``cell`` and the straight descent to its grasp."""
+        """Transfer to above ``cell`` and the straight descent to its grasp,
+        from ``approach_m`` above it (default the scene's)."""
         scene = self.scene
         grasp = self.grasp_point(cell)
-        above = grasp + np.array([0.0, 0.0, scene.approach_m])
+        above = grasp + np.array([0.0, 0.0, scene.approach_m if approach_m is None
+                                  else approach_m])
         started = time.perf_counter()
         # Raises OutOfReach / BeyondJointLimits naming the cause.
         solve_ik(self.robot, grasp, q_ref=q_start)
