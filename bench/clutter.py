@@ -256,7 +256,7 @@ def render(report: dict[str, Any]) -> str:
         "`place_occupied`.",
         "",
         "| totems | method | solved | failures by cause | plan ms median / p95 | "
-        "smallest clearance [mm] |",
+        "smallest distance over the checked pairs, self pairs included [mm] |",
         "|---|---|---|---|---|---|",
     ]
     for size, methods in report["sizes"].items():

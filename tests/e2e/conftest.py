@@ -7,6 +7,7 @@ start them, and the client speaks the protocol of docs/protocol.md.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -114,18 +115,26 @@ def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> S
     return stack
 
 
-@pytest.fixture(scope="module")
-def stack(tmp_path_factory) -> Iterator[Stack]:
-    running = start_stack(tmp_path_factory.mktemp("stack"))
+@contextlib.contextmanager
+def live_stack(workdir: Path) -> Iterator[tuple[Stack, zenoh.Session]]:
+    """A started stack and a plain client of both processes, once both are
+    alive; everything stopped afterwards."""
+    running = start_stack(workdir)
     client = client_session([running.planner_ep, running.driver_ep])
     try:
         wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
                  90.0, "planner and driver liveliness", running)
-        running.client = client  # type: ignore[attr-defined]
-        yield running
+        yield running, client
     finally:
         client.close()
         running.stop_all()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    with live_stack(tmp_path_factory.mktemp("stack")) as (running, client):
+        running.client = client  # type: ignore[attr-defined]
+        yield running
 
 
 def copy_deploy_configs(workdir: Path) -> dict[str, Path]:

@@ -22,7 +22,7 @@ import pytest
 from scenes import DEFAULT_SCENE
 from scenes.kinematics import fk
 from scenes.scene import load_scene
-from tests.e2e.conftest import PREFIX, alive, client_session, query, start_stack, wait_for
+from tests.e2e.conftest import PREFIX, alive, live_stack, query, wait_for
 
 pytestmark = pytest.mark.timeout(420)
 
@@ -40,8 +40,6 @@ def _cell_under_tool(q_rad: list[float]) -> tuple[int, int]:
 
 
 def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(tmp_path):
-    stack = start_stack(tmp_path)
-    client = client_session([stack.planner_ep, stack.driver_ep])
     states: list[dict] = []
     changes: list[dict] = []
     lock = threading.Lock()
@@ -50,14 +48,12 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
         with lock:
             states.append(json.loads(sample.payload.to_bytes()))
 
-    subscribers = [
-        client.declare_subscriber(f"{PREFIX}/state", on_state),
-        client.declare_subscriber(f"{PREFIX}/world/changes",
-                                  lambda s: changes.append(json.loads(s.payload.to_bytes()))),
-    ]
-    try:
-        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
-                 90.0, "liveliness", stack)
+    with live_stack(tmp_path) as (stack, client):
+        subscribers = [  # held: a dropped subscriber may stop delivering
+            client.declare_subscriber(f"{PREFIX}/state", on_state),
+            client.declare_subscriber(f"{PREFIX}/world/changes",
+                                      lambda s: changes.append(json.loads(s.payload.to_bytes()))),
+        ]
         wait_for(lambda: states and states[-1]["status"] == "idle", 60.0, "an idle driver",
                  stack)
         (kind, world), = query(client, f"{PREFIX}/world", {"version": 1, "totems": TABLE,
@@ -97,19 +93,12 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
                  stack)
         (_, restarted), = query(client, f"{PREFIX}/world", {"version": 1})
         assert restarted == final
-    finally:
         for subscriber in subscribers:
             subscriber.undeclare()
-        client.close()
-        stack.stop_all()
 
 
 def test_a_stopped_execution_leaves_its_totem_unknown_until_a_client_puts_it(tmp_path):
-    stack = start_stack(tmp_path)
-    client = client_session([stack.planner_ep, stack.driver_ep])
-    try:
-        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
-                 90.0, "liveliness", stack)
+    with live_stack(tmp_path) as (stack, client):
         (kind, reply), = query(client, f"{PREFIX}/plan", {"version": 1, "pick": "t1",
                                                            "place": [9, 9], "execute": True})
         assert kind == "ok" and reply["execution"]["accepted"], reply
@@ -130,6 +119,3 @@ def test_a_stopped_execution_leaves_its_totem_unknown_until_a_client_puts_it(tmp
         (kind, world), = query(client, f"{PREFIX}/world", {"version": 1, "totems": [
             {"id": "t1", "cell": [2, 2]}]})
         assert kind == "ok" and world["totems"][0]["status"] == "known"
-    finally:
-        client.close()
-        stack.stop_all()
