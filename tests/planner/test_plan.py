@@ -17,7 +17,7 @@ from planner.plan import Planner, PlannerOptions
 from planner.workspace import Reach
 from scenes.exceptions import CellOutOfGrid, InvalidInput
 from scenes.kinematics import fk
-from scenes.scene import load_scene
+from scenes.scene import Totem, load_scene
 
 DATA = Path(__file__).parents[1] / "data"
 
@@ -195,3 +195,40 @@ def test_out_of_reach_cell_in_a_larger_grid(tmp_path, scene):
         planner.plan_to_cell(scene.robot.q_home, (15, 5))
     assert info.value.wrist_distance > info.value.reach_max
     assert planner.optimizer.solves == 0
+
+
+def _busy_totems(scene, count, seed):
+    import random
+
+    from planner.workspace import ik_map
+
+    cells = [r.cell for r in ik_map(scene) if r.status is not Reach.RED]
+    return tuple(Totem(c, scene.totem_radius_m, scene.totem_height_m, f"t{k + 1}")
+                 for k, c in enumerate(random.Random(seed).sample(cells, count)))
+
+
+def test_one_nlp_per_shape_serves_tables_of_any_size(scene):
+    planner = Planner(scene)
+    builds = []
+    for count in (1, 5, 20):
+        totems = _busy_totems(scene, count, seed=count)
+        free = next(c for c in [(9, 9), (1, 1), (9, 1), (1, 9), (8, 8)]
+                    if all(t.cell != c for t in totems))
+        result = planner.pick_and_place(scene.robot.q_home, totems[0].cell, free, totems=totems)
+        assert result.trajectory.duration_s > 0
+        builds.append(planner.optimizer.builds)
+    assert builds[0] == builds[1] == builds[2] <= 3  # not one more NLP for more totems
+
+
+def test_the_carried_totem_travels_above_every_standing_totem(scene):
+    planner = Planner(scene)
+    totems = (Totem((2, 2), 0.015, 0.065, "a"), Totem((2, 3), 0.015, 0.065, "b"),
+              Totem((3, 2), 0.015, 0.065, "c"))
+    result = planner.pick_and_place(scene.robot.q_home, (2, 2), (9, 9), totems=totems)
+    lift = result.waypoints[2]
+    tip_z = fk(scene.robot, lift)[:, 2, 3]
+    assert np.all(np.diff(tip_z) > 0)  # straight up
+    bottom = tip_z[-1] - 0.065 - scene.table_z_m
+    assert bottom >= 0.065 + scene.clearance_m + 0.01 - 1e-6
+    xy = fk(scene.robot, lift)[:, :2, 3]
+    assert np.abs(xy - scene.cell_center((2, 2))[:2]).max() < 1e-6  # vertical
