@@ -170,19 +170,23 @@ far above the table [m] gets no table constraint (the upper arm, the base):
 the collision checker still checks every body against the table."""
 
 
+def sphere_positions(robot: Robot, q: np.ndarray, spheres: list[Sphere]) -> np.ndarray:
+    """Sphere centres in the base frame, shape (N, spheres, 3) for q (N, dof)."""
+    chain = frames(robot, q)  # (N, dof + 2, 4, 4)
+    out = np.empty((len(q), len(spheres), 3))
+    for index, sphere in enumerate(spheres):
+        transform = chain[:, sphere.frame]
+        out[:, index] = transform[:, :3, :3] @ np.array(sphere.centre_m) + transform[:, :3, 3]
+    return out
+
+
 def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> list[bool]:
     rng = np.random.default_rng(0)
     q = rng.uniform(robot.lower, robot.upper, size=(20_000, robot.dof))
-    chain = frames(robot, q)
-    out = []
-    for sphere in spheres:
-        if sphere.frame == 0:  # fixed to the base plate: q cannot move it
-            out.append(False)
-            continue
-        transform = chain[:, sphere.frame]
-        z = transform[:, 2, :3] @ np.array(sphere.centre_m) + transform[:, 2, 3]
-        out.append(bool(np.min(z) - sphere.radius_m - table_z_m < TABLE_PRUNE_M))
-    return out
+    lowest = sphere_positions(robot, q, spheres)[:, :, 2].min(axis=0)  # (spheres,)
+    return [sphere.frame != 0  # fixed to the base plate: q cannot move it
+            and bool(z - sphere.radius_m - table_z_m < TABLE_PRUNE_M)
+            for sphere, z in zip(spheres, lowest, strict=True)]
 
 
 def _body_lever_arms(robot: Robot, spheres: list[Sphere], bodies: list[str]) -> np.ndarray:
@@ -193,16 +197,6 @@ def _body_lever_arms(robot: Robot, spheres: list[Sphere], bodies: list[str]) -> 
         reach = lever_arms(robot, sphere.frame, float(np.linalg.norm(sphere.centre_m)))
         arms[b] = np.maximum(arms[b], reach)
     return arms
-
-
-def sphere_positions(robot: Robot, q: np.ndarray, spheres: list[Sphere]) -> np.ndarray:
-    """Sphere centres in the base frame, shape (N, spheres, 3) for q (N, dof)."""
-    chain = frames(robot, q)  # (N, dof + 2, 4, 4)
-    out = np.empty((len(q), len(spheres), 3))
-    for index, sphere in enumerate(spheres):
-        transform = chain[:, sphere.frame]
-        out[:, index] = transform[:, :3, :3] @ np.array(sphere.centre_m) + transform[:, :3, 3]
-    return out
 
 
 def totem_distances(
