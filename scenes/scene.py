@@ -16,12 +16,26 @@ from scenes._toml import load_toml
 from scenes.exceptions import CellOutOfGrid, InvalidInput
 from scenes.model import Robot, load_robot
 
-__all__ = ["TOTEM_ID", "AllowedContact", "Cell", "Scene", "Totem", "load_scene", "parse_cell"]
+__all__ = [
+    "TOTEM_ID",
+    "AllowedContact",
+    "Cell",
+    "Scene",
+    "Totem",
+    "load_scene",
+    "parse_cell",
+    "totem_radius_limit_m",
+]
 
 Cell = tuple[int, int]
 
 TOTEM_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 """What a totem id may be: short, and safe in a key expression or a file."""
+
+
+def totem_radius_limit_m(pitch_m: float) -> float:
+    """The largest totem radius [m]: totems in neighbouring cells must not overlap."""
+    return pitch_m / 2.0
 
 
 @dataclass(frozen=True)
@@ -143,7 +157,7 @@ def load_scene(path: str | Path) -> Scene:
     )
     grasp.close()
     totem_defaults = root.table("totem")
-    radius = totem_defaults.number("radius_m", positive=True, hi=pitch)
+    radius = totem_defaults.number("radius_m", positive=True, hi=totem_radius_limit_m(pitch))
     height = totem_defaults.number("height_m", positive=True, hi=1.0)
     totem_defaults.close()
     totems = []
@@ -157,7 +171,8 @@ def load_scene(path: str | Path) -> Scene:
         totems.append(
             Totem(
                 cell,
-                t.number("radius_m", positive=True, hi=pitch, default=radius),
+                t.number("radius_m", positive=True, hi=totem_radius_limit_m(pitch),
+                         default=radius),
                 t.number("height_m", positive=True, hi=1.0, default=height),
                 totem_id,
             )

@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from scenes.exceptions import InvalidWorld, TotemNotAvailable, UnknownTotem
-from scenes.scene import TOTEM_ID, Cell, Scene, Totem
+from scenes.scene import TOTEM_ID, Cell, Scene, Totem, totem_radius_limit_m
 
 __all__ = ["TotemStatus", "World", "WorldTotem"]
 
@@ -160,7 +160,7 @@ class World:
                 raise InvalidWorld(f"{where}.cell",
                                    f"{list(t.cell)} already holds totem {cells[t.cell]!r}")
             cells[t.cell] = t.id
-            for name, value, top in (("radius_m", t.radius_m, scene.pitch_m / 2.0),
+            for name, value, top in (("radius_m", t.radius_m, totem_radius_limit_m(scene.pitch_m)),
                                      ("height_m", t.height_m, 1.0)):
                 if not (math.isfinite(value) and 0.0 < value <= top):
                     raise InvalidWorld(f"{where}.{name}", f"{value!r} is not in (0, {top}] m")

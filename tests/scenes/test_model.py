@@ -115,6 +115,9 @@ def _scene_with(tmp_path: Path, old: str, new: str) -> Path:
         ("cell = [2, 2]", "cell = [0, 2]", "totems[0].cell"),
         ("cell = [2, 2]", "cell = [5, 5]", "totems[0].cell"),
         ("cell = [2, 2]", "cell = [2, 2]\nradius_m = 0.5", "totems[0].radius_m"),
+        # wider than half a cell: it would overlap a totem in the next cell
+        ("cell = [2, 2]", "cell = [2, 2]\nradius_m = 0.021", "totems[0].radius_m"),
+        ("radius_m = 0.015", "radius_m = 0.021", "totem.radius_m"),
         ("cell = [2, 2]", "cell = [2, 2]\n[[totems]]\ncell = [2, 2]", "totems"),
         ("pitch_m = 0.04", "pitch_m = -0.04", "grid.pitch_m"),
         ("rows = 9", "rows = 9.5", "grid.rows"),
