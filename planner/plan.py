@@ -480,20 +480,19 @@ class Planner:
             margins: Per body: the table's, then each totem's, (bodies, 1 + T).
         """
         optimizer = self.optimizer
-        obstacles = optimizer.empty_obstacles(shape, 0.0)
+        empty = optimizer.empty_obstacles(shape, 0.0)  # fresh arrays, filled here
         table_margin = margins[:, 0].copy()
         if len(xyrh) == 0:
-            return Obstacles(obstacles.slots_xyrh, obstacles.slot_margin_m, table_margin)
+            return replace(empty, table_margin_m=table_margin)
         distances = totem_distances(self.robot, optimizer.spheres(shape), q_knots, xyrh,
                                     self.scene.table_z_m)
         chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K + 1, slots)
-        slots_xyrh = obstacles.slots_xyrh.copy()
-        slot_margin = obstacles.slot_margin_m.copy()
         used = chosen >= 0
+        slots_xyrh = empty.slots_xyrh
         slots_xyrh[used] = xyrh[chosen[used]]
         # slot_margin[k, b, m] = margins[b, 1 + chosen[k, m]] where the slot is used
         columns = 1 + np.where(used, chosen, 0)
-        slot_margin[:] = np.where(used[:, None, :], margins[:, columns].transpose(1, 0, 2), 0.0)
+        slot_margin = np.where(used[:, None, :], margins[:, columns].transpose(1, 0, 2), 0.0)
         return Obstacles(slots_xyrh, slot_margin, table_margin)
 
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
