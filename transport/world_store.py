@@ -67,8 +67,9 @@ class WorldStore:
         self.scene, self.path = scene, path
         self._lock = threading.Lock()
         self._listeners: list[Listener] = []
-        self._world = self._load() if path is not None and path.exists() else None
-        if self._world is None:
+        if path is not None and path.exists():
+            self._world = self._load()
+        else:
             self._world = World.from_scene(scene).validate(scene)
             self._save(self._world)
 
@@ -78,7 +79,6 @@ class WorldStore:
 
     def get(self) -> World:
         with self._lock:
-            assert self._world is not None
             return self._world
 
     def put(self, totems_json: Any, expected_revision: int | None = None) -> World:
@@ -103,7 +103,6 @@ class WorldStore:
     def _change(self, change: Callable[[World], World], expected: int | None = None) -> World:
         with self._lock:
             current = self._world
-            assert current is not None
             if expected is not None and expected != current.revision:
                 raise WorldConflict(expected, current.revision)
             new = change(current)  # raises before anything changes
@@ -120,8 +119,8 @@ class WorldStore:
     # --- the file ---------------------------------------------------------------
 
     def _load(self) -> World:
-        assert self.path is not None
         path = self.path
+        assert path is not None  # called only with a file
         try:
             data = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, ValueError) as error:
