@@ -5,8 +5,8 @@ the start (by its bounds); the goal is either a joint vector or a
 pointing-down tool position (through the symbolic FK: q2 + q3 + q4 = 0 is
 pointing down); joint limits at every knot; a bounded step between knots;
 and at every knot after the start, for every sphere of the arm (and of a
-carried totem), a distance to the table and to each of the knot's totem
-slots of at least
+carried totem), a distance to the table and to each of that sphere's totem
+slots at that knot of at least
 
     margin + max(S_{k-1}, S_k) / 2,     S_k = sum_j R_j |q_{k+1,j} - q_{k,j}|,
 
@@ -20,14 +20,19 @@ per knot and body, u_kb >= S_{k-1}, u_kb >= S_k. The objective is
 smoothness (squared second differences) plus path length (squared first
 differences).
 
-The NLP's size does not grow with the table: each knot has a fixed number
-of totem *slots* (:attr:`OptimizerOptions.totem_slots`), filled by the
-caller with the totems nearest that knot (:func:`nearest_totems`); unused
-slots stand far away. It is built once per :class:`ProblemShape` (carrying
-or not, goal kind, the carried totem's size) and reused with parameters:
-start, goal, the slots' totems, and a margin per (knot, body, slot) and
-per (body, table), so that a contact found by the collision checker is
-answered by raising one margin and solving again, with no rebuild.
+The NLP's size does not grow with the table: each sphere has, at each
+knot, a fixed number of totem *slots* (:attr:`OptimizerOptions.totem_slots`),
+filled by the caller with the totems nearest that sphere there
+(:func:`nearest_totems`); unused slots stand far away. Slots per sphere
+rather than per knot: the fingers and the forearm at one knot usually face
+different totems, and one slot each costs a third of the rows three slots
+per knot did. It is built once per :class:`ProblemShape` (carrying or not,
+goal kind, the carried totem's size) and reused with parameters: start,
+goal, the slots' totems, and a margin per (knot, sphere, slot) and per
+(body, table), so that a contact found by the collision checker is answered
+by raising one margin and solving again, with no rebuild. The checker
+verifies every solution against every totem, so a slot choice only decides
+how many re-solves a contact costs, never whether a contact passes.
 """
 
 from __future__ import annotations
@@ -84,8 +89,8 @@ class OptimizerOptions:
 
     knots: int = 16
     max_step_rad: float = 0.3
-    totem_slots: int = 3
-    """Totems each knot is constrained against: its nearest ones."""
+    totem_slots: int = 1
+    """Totems each sphere is constrained against at each knot: its nearest."""
     weight_smooth: float = 10.0
     weight_length: float = 1.0
     max_iter: int = 200
@@ -122,10 +127,11 @@ class Obstacles:
     """What the knots are kept away from, and how far.
 
     Attributes:
-        slots_xyrh: Per knot and slot: the totem's axis x, y, radius and
-            height, shape (K + 1, slots, 4) [m] (unused: ``FAR_AWAY_M``).
-        slot_margin_m: Required clearance per knot, body and slot, shape
-            (K + 1, bodies, slots) [m].
+        slots_xyrh: Per knot, sphere and slot: the totem's axis x, y,
+            radius and height, shape (K + 1, spheres, slots, 4) [m] (unused:
+            ``FAR_AWAY_M``).
+        slot_margin_m: Required clearance per knot, sphere and slot, shape
+            (K + 1, spheres, slots) [m].
         table_margin_m: Required clearance from the table per body, shape
             (bodies,) [m].
         sweep_scale: How much of the sweep bound the margins add.
@@ -203,25 +209,27 @@ def totem_distances(
     robot: Robot, spheres: list[Sphere], q_knots: np.ndarray, totems_xyrh: np.ndarray,
     table_z_m: float,
 ) -> np.ndarray:
-    """The sphere model's distance to each totem at each knot (the smallest
-    over the spheres), shape (K + 1, totems) [m]."""
+    """Each sphere's distance to each totem at each knot, shape
+    (K + 1, spheres, totems) [m]; inf for the spheres fixed to the base,
+    which have no totem rows."""
     centres = sphere_positions(robot, q_knots, spheres)  # (K+1, S, 3)
     radius = np.array([s.radius_m for s in spheres])
     dxy = centres[:, :, None, :2] - totems_xyrh[None, None, :, :2]
     outward = np.maximum(np.linalg.norm(dxy, axis=-1) - totems_xyrh[None, None, :, 2], 0.0)
     above = np.maximum(centres[:, :, None, 2] - (table_z_m + totems_xyrh[None, None, :, 3]), 0.0)
-    moving = np.array([s.frame > 0 for s in spheres])
+    fixed = np.array([s.frame == 0 for s in spheres])
     distance = np.hypot(outward, above) - radius[None, :, None]  # (K+1, S, T)
-    return distance[:, moving].min(axis=1, initial=np.inf)
+    distance[:, fixed] = np.inf
+    return distance
 
 
 def nearest_totems(distances: np.ndarray, slots: int) -> np.ndarray:
-    """Each knot's ``slots`` nearest totems, nearest first (index into the
-    totems; -1 for an empty slot), shape (K + 1, slots), from
-    :func:`totem_distances`."""
-    out = np.full((len(distances), slots), -1, dtype=int)
-    order = np.argsort(distances, axis=1, kind="stable")[:, :slots]
-    out[:, : order.shape[1]] = order
+    """Each sphere's ``slots`` nearest totems at each knot, nearest first
+    (index into the totems; -1 for an empty slot), shape
+    (K + 1, spheres, slots), from :func:`totem_distances`."""
+    out = np.full((*distances.shape[:2], slots), -1, dtype=int)
+    order = np.argsort(distances, axis=2, kind="stable")[:, :, :slots]
+    out[:, :, : order.shape[2]] = order
     return out
 
 
@@ -285,8 +293,9 @@ class TrajectoryOptimizer:
              for k in range(1, knots + 1)]  # u[k - 1][b]: body b's sweep bound at knot k
         q_start = ca.SX.sym("q_start", dof)
         goal = ca.SX.sym("goal", dof)
-        slot_xyrh = ca.SX.sym("slot_xyrh", (knots + 1) * slots * 4)
-        slot_margin = ca.SX.sym("slot_margin", (knots + 1) * len(bodies) * slots)
+        spheres_per_knot = len(spheres) * slots
+        slot_xyrh = ca.SX.sym("slot_xyrh", (knots + 1) * spheres_per_knot * 4)
+        slot_margin = ca.SX.sym("slot_margin", (knots + 1) * spheres_per_knot)
         table_margin = ca.SX.sym("table_margin", len(bodies))
         sweep_scale = ca.SX.sym("sweep_scale")
         p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin, sweep_scale)
@@ -337,13 +346,13 @@ class TrajectoryOptimizer:
                     add(centre[2] - sphere.radius_m - self.table_z_m - table_margin[b]
                         - 0.5 * sweep, 0.0, ca.inf)
                 for m in range(slots):
-                    at = 4 * (k * slots + m)
+                    slot = (k * len(spheres) + n) * slots + m
+                    at = 4 * slot
                     d = cylinder_distance(
                         centre, sphere.radius_m, slot_xyrh[at : at + 2], slot_xyrh[at + 2],
                         slot_xyrh[at + 3] + self.table_z_m,
                     )
-                    margin = slot_margin[(k * len(bodies) + b) * slots + m]
-                    add(d - margin - 0.5 * sweep, 0.0, ca.inf)
+                    add(d - slot_margin[slot] - 0.5 * sweep, 0.0, ca.inf)
         distance_stop = sum(e.numel() for e in g)
 
         nlp = {"x": x, "p": p, "f": cost, "g": ca.vertcat(*g)}
@@ -382,9 +391,10 @@ class TrajectoryOptimizer:
     def empty_obstacles(self, shape: ProblemShape, margin_m: float) -> Obstacles:
         """No totems in any slot, ``margin_m`` everywhere."""
         knots, slots = self.options.knots, self.options.totem_slots
-        bodies = len(self.bodies(shape))
-        xyrh = np.tile(np.array([FAR_AWAY_M, FAR_AWAY_M, 0.01, 0.01]), (knots + 1, slots, 1))
-        return Obstacles(xyrh, np.full((knots + 1, bodies, slots), margin_m),
+        spheres, bodies = len(self.spheres(shape)), len(self.bodies(shape))
+        xyrh = np.tile(np.array([FAR_AWAY_M, FAR_AWAY_M, 0.01, 0.01]),
+                       (knots + 1, spheres, slots, 1))
+        return Obstacles(xyrh, np.full((knots + 1, spheres, slots), margin_m),
                          np.full(bodies, margin_m))
 
     def solve(
@@ -412,8 +422,9 @@ class TrajectoryOptimizer:
         knots, dof, slots = self.options.knots, self.robot.dof, self.options.totem_slots
         if seed.shape != (knots + 1, dof):
             raise InvalidInput("seed", f"must have shape {(knots + 1, dof)}, got {seed.shape}")
-        expected = {"slots_xyrh": (knots + 1, slots, 4),
-                    "slot_margin_m": (knots + 1, len(problem.bodies), slots),
+        spheres = len(self.spheres(shape))
+        expected = {"slots_xyrh": (knots + 1, spheres, slots, 4),
+                    "slot_margin_m": (knots + 1, spheres, slots),
                     "table_margin_m": (len(problem.bodies),)}
         for name, want in expected.items():
             if getattr(obstacles, name).shape != want:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from collision import TABLE, CheckerOptions, CollisionChecker, WorldState
+from collision import TABLE, CheckerOptions, CollisionChecker, PathCheck, WorldState
 from planner.exceptions import (
     CollisionNotResolved,
     GoalInCollision,
@@ -101,6 +101,9 @@ class _Part:
     allowed: frozenset[tuple[str, str]]
     gripper_after: str | None = None
     rounds: int = 0  # re-solves after a checker contact
+    verified: PathCheck | None = None
+    """The checker's verdict on this very path, world and allowed set, when
+    the part was checked already (a transfer): not checked again."""
 
 
 @dataclass(frozen=True)
@@ -437,17 +440,19 @@ class Planner:
                     break
                 path = GeometricPath(solution.q)
                 started = time.perf_counter()
-                contacts = self.checker.contacts(path.sample(opts.check_samples), world)
+                samples = path.sample(opts.check_samples)
+                check = self.checker.check_path(samples, world)
+                contacts = [] if check.collision_free else self.checker.contacts(samples, world)
                 clock.add("check", started)
                 if not contacts:
-                    candidates.append((solution.cost, path, round_index))
+                    candidates.append((solution.cost, path, round_index, check))
                     break
                 first = contacts[0]
                 last_status = f"contact {first.link}-{first.obj}"
                 unmodelled = [c for c in contacts
                               if c.link not in bodies or c.obj not in (TABLE, *names)]
                 if round_index == opts.max_rounds or unmodelled:
-                    candidates.append((math.inf, (unmodelled or contacts)[0], round_index))
+                    candidates.append((math.inf, (unmodelled or contacts)[0], round_index, None))
                     break
                 for contact in contacts:
                     # At least the clearance, plus what the checker found missing.
@@ -462,7 +467,7 @@ class Planner:
         feasible = [c for c in candidates if math.isfinite(c[0])]
         if feasible:
             best = min(feasible, key=lambda c: c[0])
-            return _Part(name, best[1], world, frozenset(), rounds=best[2])
+            return _Part(name, best[1], world, frozenset(), rounds=best[2], verified=best[3])
         contacts = [c for c in candidates if not math.isfinite(c[0])]
         if contacts:
             contact = contacts[0][1]
@@ -484,15 +489,17 @@ class Planner:
         table_margin = margins[:, 0].copy()
         if len(xyrh) == 0:
             return replace(empty, table_margin_m=table_margin)
-        distances = totem_distances(self.robot, optimizer.spheres(shape), q_knots, xyrh,
-                                    self.scene.table_z_m)
-        chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K + 1, slots)
+        spheres = optimizer.spheres(shape)
+        distances = totem_distances(self.robot, spheres, q_knots, xyrh, self.scene.table_z_m)
+        chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K+1, S, slots)
         used = chosen >= 0
         slots_xyrh = empty.slots_xyrh
         slots_xyrh[used] = xyrh[chosen[used]]
-        # slot_margin[k, b, m] = margins[b, 1 + chosen[k, m]] where the slot is used
+        # slot_margin[k, n, m] = margins[body of sphere n, 1 + chosen[k, n, m]] where used
+        bodies = optimizer.bodies(shape)
+        body = np.array([bodies.index(s.body) for s in spheres])
         columns = 1 + np.where(used, chosen, 0)
-        slot_margin = np.where(used[:, None, :], margins[:, columns].transpose(1, 0, 2), 0.0)
+        slot_margin = np.where(used, margins[body[None, :, None], columns], 0.0)
         return Obstacles(slots_xyrh, slot_margin, table_margin)
 
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
@@ -501,7 +508,7 @@ class Planner:
         minimum = math.inf
         for part in parts:
             started = time.perf_counter()
-            check = self.checker.check_path(
+            check = part.verified or self.checker.check_path(
                 part.path.sample(opts.check_samples), part.world, allowed=part.allowed
             )
             clock.add("check", started)

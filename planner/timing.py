@@ -66,7 +66,6 @@ class Piece:
     duration_s: float
     evaluate: Evaluate
     gripper: str | None = None  # "open" / "close" at the piece's start
-    optimal_s: float | None = None  # TOPP-RA's time-optimal duration (no jerk limit)
 
 
 class GeometricPath:
@@ -107,11 +106,11 @@ def toppra_path(
 ) -> Piece:
     """Timing of a geometric path, rest to rest.
 
-    TOPP-RA gives the time-optimal timing under velocity and acceleration
-    limits scaled by ``options.limit_scale``. With ``options.jerk_limited``
-    (the default) its duration is kept as the piece's ``optimal_s`` and the
-    executed timing is the jerk-limited one of :func:`_jerk_limited`.
-    Otherwise, if the 1 kHz resampled TOPP-RA result still exceeds a limit
+    With ``options.jerk_limited`` (the default) the timing is the
+    jerk-limited one of :func:`_jerk_limited`, and TOPP-RA does not run.
+    Otherwise TOPP-RA gives the time-optimal timing under velocity and
+    acceleration limits scaled by ``options.limit_scale``; if the 1 kHz
+    resampled result still exceeds a limit
     (the spline between its grid points), the scale is lowered and TOPP-RA
     runs again (at most three times).
 
@@ -121,10 +120,9 @@ def toppra_path(
     options = options or TimingOptions()
     if path.is_point:
         return hold(robot, path.waypoints[0], 0.0, name)
-    scale = options.limit_scale
     if options.jerk_limited:
-        optimal = _toppra_once(robot, path, name, options, scale)
-        return _jerk_limited(robot, path, name, optimal_s=optimal.duration_s)
+        return _jerk_limited(robot, path, name)
+    scale = options.limit_scale
     for _ in range(3):
         piece = _toppra_once(robot, path, name, options, scale)
         report = check_limits(robot, [piece])
@@ -194,7 +192,23 @@ def _ruckig_rest_to_rest(start, target, v_max, a_max, j_max, name: str):  # type
     return profile
 
 
-def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float) -> Piece:
+def _profile_at(profile, t: np.ndarray, dof: int = 0) -> tuple[np.ndarray, ...]:  # type: ignore[no-untyped-def]
+    """Degree of freedom ``dof`` of a Ruckig rest-to-rest profile at the
+    times t: position, velocity, acceleration and jerk, exactly, from its
+    seven constant-jerk phases (vectorized: no call per sample)."""
+    phases = profile.profiles[0][dof]
+    if phases.brake.duration > 0.0 or phases.accel.duration > 0.0:
+        raise TimingFailed("a rest-to-rest profile has no brake or pre-acceleration phase")
+    starts = np.concatenate([[0.0], np.cumsum(phases.t)[:-1]])
+    t = np.clip(t, 0.0, profile.duration)
+    i = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
+    tau = t - starts[i]
+    j, a, v, p = (np.asarray(x)[i] for x in (phases.j, phases.a[:7], phases.v[:7], phases.p[:7]))
+    return (p + tau * (v + tau * (a / 2.0 + tau * j / 6.0)),
+            v + tau * (a + tau * j / 2.0), a + tau * j, j)
+
+
+def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
     """A jerk-limited rest-to-rest timing of the path with every joint limit.
 
     Ruckig gives the time-optimal jerk-limited profile of the path parameter
@@ -204,8 +218,6 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float
     a jump. The curvature terms of the joint acceleration and jerk are then
     met by one exact uniform time scaling k (velocity / k, acceleration / k^2,
     jerk / k^3). The geometry is the verified path's, untouched.
-    ``optimal_s`` (TOPP-RA's time-optimal duration without a jerk limit) is
-    kept on the piece for comparison.
     """
     spline = path.spline
     cubic = spline.cspl  # the scipy CubicSpline under TOPP-RA's interpolator
@@ -215,17 +227,9 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float
         [0.0], [1.0], [np.min(robot.velocity / tangent)],
         [np.min(robot.acceleration / tangent)], [np.min(robot.jerk / tangent)], name,
     )
-    # A dense table of (s, s', s'') against time, interpolated below.
-    t_table = np.linspace(0.0, profile.duration, max(200, int(profile.duration / 1e-3)))
-    table = np.array([[v[0] for v in profile.at_time(float(t))] for t in t_table])
-    table[-1] = (1.0, 0.0, 0.0)
-
-    def at(t: np.ndarray) -> tuple[np.ndarray, ...]:
-        t = np.clip(t, 0.0, t_table[-1])
-        return tuple(np.interp(t, t_table, table[:, i]) for i in range(3))
-
-    s, sd, sdd = at(t_table)
-    sddd = np.gradient(sdd, t_table)
+    # k from a dense (1 ms) sampling of the exact profile.
+    t_check = np.linspace(0.0, profile.duration, max(200, int(profile.duration / 1e-3)))
+    s, sd, sdd, sddd = _profile_at(profile, t_check)
     q1, q2, q3 = (np.asarray(cubic(np.clip(s, 0.0, 1.0), k)) for k in (1, 2, 3))
     qd = q1 * sd[:, None]
     qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
@@ -235,17 +239,17 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str, optimal_s: float
         float(np.max(np.abs(qd) / robot.velocity)),
         math.sqrt(float(np.max(np.abs(qdd) / robot.acceleration))),
         float(np.max(np.abs(qddd) / robot.jerk)) ** (1.0 / 3.0),
-    ) * 1.01  # the table, not the continuum: a little slack
+    ) * 1.01  # sampled, not the continuum: a little slack
 
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s_t, sd_t, sdd_t = at(np.atleast_1d(np.asarray(t, dtype=float)) / k)
+        s_t, sd_t, sdd_t, _ = _profile_at(profile, np.atleast_1d(np.asarray(t, float)) / k)
         s_t = np.clip(s_t, 0.0, 1.0)
         sd_t, sdd_t = sd_t / k, sdd_t / (k * k)
         q_s, q_ss = np.asarray(cubic(s_t, 1)), np.asarray(cubic(s_t, 2))
         return (np.asarray(cubic(s_t)), q_s * sd_t[:, None],
                 q_ss * (sd_t * sd_t)[:, None] + q_s * sdd_t[:, None])
 
-    return Piece(name, float(profile.duration * k), evaluate, optimal_s=optimal_s)
+    return Piece(name, float(profile.duration * k), evaluate)
 
 
 def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-def]
@@ -276,8 +280,9 @@ def ruckig_move(robot: Robot, q_from: np.ndarray, q_to: np.ndarray, name: str) -
                                 name)
 
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        states = [move.at_time(float(ti)) for ti in np.clip(t, 0.0, move.duration)]
-        return tuple(np.array([s[i] for s in states]) for i in range(3))  # type: ignore[return-value]
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        per_dof = [_profile_at(move, t, d)[:3] for d in range(robot.dof)]
+        return tuple(np.stack([x[i] for x in per_dof], axis=1) for i in range(3))  # type: ignore[return-value]
 
     return Piece(name, float(move.duration), evaluate)
 

@@ -18,10 +18,10 @@ def optimizer(scene):
 
 
 def _obstacles(optimizer, shape, totems_xyrh, margin):
-    """Every knot's first slots hold the given totems (at most the slot count)."""
+    """Every sphere's first slots hold the given totems (at most the slot count)."""
     empty = optimizer.empty_obstacles(shape, margin)
     xyrh = empty.slots_xyrh.copy()
-    xyrh[:, : len(totems_xyrh)] = totems_xyrh
+    xyrh[:, :, : len(totems_xyrh)] = totems_xyrh
     return Obstacles(xyrh, empty.slot_margin_m, empty.table_margin_m)
 
 
