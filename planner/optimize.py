@@ -89,6 +89,9 @@ class OptimizerOptions:
 
     knots: int = 16
     max_step_rad: float = 0.3
+    """Largest joint step between knots [rad]; a longer move gets steps of
+    1.1 times its longest joint travel over the knots (K x 0.3 rad = 4.8 rad
+    is less than the base's 5.3 rad range), the sweep bound growing with it."""
     totem_slots: int = 1
     """Totems each sphere is constrained against at each knot: its nearest."""
     weight_smooth: float = 10.0
@@ -167,6 +170,7 @@ class _Problem:
     ubg: np.ndarray
     bodies: list[str]
     distance_index: slice
+    step_index: slice
     arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
 
 
@@ -314,7 +318,7 @@ class TrajectoryOptimizer:
             ubg.extend([hi] * expr.numel())
 
         # q[0] = q_start is fixed by its bounds (lbx = ubx in solve), not by a row.
-        for k in range(knots):
+        for k in range(knots):  # the step bound: rows 0 .. K dof - 1, bounds set per solve
             add(q[k + 1] - q[k], -opts.max_step_rad, opts.max_step_rad)
         if shape.goal is GoalKind.JOINTS:
             add(q[knots] - goal, 0.0, 0.0)
@@ -378,7 +382,7 @@ class TrajectoryOptimizer:
                               np.full(nt + knots * len(bodies), np.inf)])
         return _Problem(
             solver, lbx, ubx, np.array(lbg), np.array(ubg), bodies,
-            slice(distance_start, distance_stop), arms,
+            slice(distance_start, distance_stop), slice(0, knots * dof), arms,
         )
 
     def _initial(self, problem: _Problem, seed: np.ndarray) -> np.ndarray:
@@ -437,20 +441,21 @@ class TrajectoryOptimizer:
                             [obstacles.sweep_scale]])
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
+        lbg, ubg = problem.lbg.copy(), problem.ubg.copy()
+        step = max(self.options.max_step_rad,
+                   1.1 * float(np.max(np.abs(seed[-1] - q_start))) / knots)
+        lbg[problem.step_index], ubg[problem.step_index] = -step, step
         with self._solve_lock:
             started = time.perf_counter()
             self.solves += 1
             result = problem.solver(
                 x0=np.clip(self._initial(problem, seed), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
-                lbg=problem.lbg, ubg=problem.ubg,
+                lbg=lbg, ubg=ubg,
             )
             solve_ms = 1e3 * (time.perf_counter() - started)
             stats = problem.solver.stats()
         g = np.array(result["g"]).ravel()
-        violation = max(
-            float(np.max(problem.lbg - g, initial=0.0)),
-            float(np.max(g - problem.ubg, initial=0.0)),
-        )
+        violation = max(float(np.max(lbg - g, initial=0.0)), float(np.max(g - ubg, initial=0.0)))
         distances = g[problem.distance_index]
         return Solution(
             q=np.array(result["x"]).ravel()[: (knots + 1) * dof].reshape(knots + 1, dof),

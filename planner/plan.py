@@ -36,6 +36,7 @@ from planner.optimize import (
     nearest_totems,
     totem_distances,
 )
+from planner.spheres import attached_spheres
 from planner.timing import (
     GeometricPath,
     Piece,
@@ -293,10 +294,15 @@ class Planner:
         high enough for the carried totem's bottom to pass CARRY_CLEAR_M plus
         the clearance above every standing totem's top, so the transfer never
         moves it sideways among its neighbours (the straight, exactly checked
-        descent does that part), and never lower than the scene's approach."""
+        descent does that part), and never lower than the scene's approach.
+        The bottom is the NLP's: its covering spheres reach below the totem's
+        flat bottom (by 10 mm for the lab totem), and a goal whose model
+        touches a neighbour is infeasible however clear the real totem is."""
         scene, carried = self.scene, carrying.attached
         assert carried is not None
-        bottom_m = self.grasp_point(cell)[2] - carried.height_m - scene.table_z_m
+        below_tip_m = max(s.centre_m[2] + s.radius_m for s in attached_spheres(
+            self.robot, carried.radius_m, carried.height_m))  # the tool's z points down
+        bottom_m = self.grasp_point(cell)[2] - below_tip_m - scene.table_z_m
         tallest_m = max((t.height_m for t in carrying.totems), default=0.0)
         return max(scene.approach_m,
                    tallest_m + scene.clearance_m + CARRY_CLEAR_M - bottom_m)
