@@ -50,7 +50,7 @@ def main() -> None:
         # The same world the planner has: a totem in the goal cell is the one
         # being grasped (the fingers may touch it).
         here = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
-        check = planner.checker.check_path(quintic, here, allowed={("fingers", "grasped_totem")})
+        check = planner.checker.check_path(quintic, here, allowed=planner.allow_grasp)
         if not check.collision_free:
             collisions += 1
         report_s = quintic_duration(robot, robot.q_home, q_goal, margin=0.0)

@@ -53,7 +53,6 @@ from scenes import DEFAULT_SCENE
 from scenes.exceptions import ArmplanError
 from scenes.scene import Scene, Totem, load_scene
 
-GRASP = frozenset({("fingers", "grasped_totem")})
 SET_DOWN = frozenset({("grasped_totem", "table")})
 
 
@@ -135,9 +134,9 @@ def run_rrt(planner: Planner, checker: CollisionChecker, totems: tuple[Totem, ..
     after = WorldState(placed, place, None)
     down_pick = np.linspace(q_above_pick, q_pick, 11)
     down_place = np.linspace(q_above_place, q_place, 11)
-    judged = [(paths[0], before, frozenset()), (down_pick, before, GRASP),
+    judged = [(paths[0], before, frozenset()), (down_pick, before, planner.allow_grasp),
               (down_pick[::-1], carrying, SET_DOWN), (paths[1], carrying, frozenset()),
-              (down_place, carrying, SET_DOWN), (down_place[::-1], after, GRASP),
+              (down_place, carrying, SET_DOWN), (down_place[::-1], after, planner.allow_grasp),
               (paths[2], after, frozenset())]
     smallest = float("inf")
     for path, world, allowed in judged:

@@ -17,6 +17,7 @@ from collision.checker import (
 )
 from collision.exceptions import InvalidWorld, UnknownCollisionName
 from collision.geometry import GRASPED_TOTEM, TABLE, totem_name
+from collision.pairs import grasp_contacts
 from collision.world import WorldState
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "PathPoint",
     "UnknownCollisionName",
     "WorldState",
+    "grasp_contacts",
     "totem_name",
 ]
 

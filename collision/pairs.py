@@ -4,7 +4,7 @@ A pair is excluded only when checking it could never report anything but a
 contact, or never anything at all:
 
 - **rigid**: both bodies hang on the same chain frame (wrist, gripper and
-  fingers all ride frame 5): their distance never changes.
+  the two fingers all ride frame 5): their distance never changes.
 - **adjacent**: the bodies ride consecutive body frames (no body frame in
   between, e.g. base 0 / upper_arm 2, upper_arm 2 / forearm 3, forearm 3 /
   wrist 5) and their capsules overlap at the home configuration: they share
@@ -19,8 +19,8 @@ contact, or never anything at all:
   body on the last joint frame (wrist, gripper, fingers: the fingers hold
   it); it is checked against the other links.
 
-Everything else (base vs forearm/wrist/gripper/fingers, upper_arm vs
-wrist/gripper/fingers, forearm vs gripper/fingers) is checked.
+Everything else (base vs forearm/wrist/gripper/each finger, upper_arm vs
+wrist/gripper/each finger, forearm vs gripper/each finger) is checked.
 """
 
 from __future__ import annotations
@@ -28,13 +28,14 @@ from __future__ import annotations
 import itertools
 
 from collision.distance import segment_segment
-from collision.geometry import TableBox, arm_bodies, pose_bodies
+from collision.geometry import GRASPED_TOTEM, TableBox, arm_bodies, pose_bodies
 from scenes.kinematics import frames as chain_frames
 from scenes.model import Robot
 
 __all__ = [
     "carried_excluded_links",
     "excluded_self_pairs",
+    "grasp_contacts",
     "mounted_on_table",
     "self_collision_pairs",
 ]
@@ -96,3 +97,9 @@ def mounted_on_table(robot: Robot, table: TableBox) -> frozenset[str]:
 def carried_excluded_links(robot: Robot) -> frozenset[str]:
     """Links rigid with the tool, never checked against the carried totem."""
     return frozenset(b.name for b in arm_bodies(robot) if b.frame == robot.dof)
+
+
+def grasp_contacts(robot: Robot) -> frozenset[tuple[str, str]]:
+    """The contacts of a grasp: each finger with the grasped totem (allowed
+    while the fingers close around it, carry it, or leave it)."""
+    return frozenset((finger, GRASPED_TOTEM) for finger in robot.gripper.finger_links)

@@ -17,6 +17,7 @@ __all__ = [
     "ApproachNotInPlane",
     "BeyondJointLimits",
     "CollisionNotResolved",
+    "FingersDoNotFit",
     "GoalInCollision",
     "NoSolutionFound",
     "OutOfReach",
@@ -193,6 +194,33 @@ class NoSolutionFound(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"reason": self.reason, "seeds": self.seeds}
+
+
+class FingersDoNotFit(ArmplanError):
+    """At no wrist roll do the open fingers clear the neighbours of a cell.
+
+    Attributes:
+        cell: The cell picked from or placed into.
+        neighbour: The totem nearest the fingers at the best roll.
+        clearance_m: The fingers' distance to it there [m].
+        required_m: The clearance the scene requires [m].
+    """
+
+    code = "fingers_do_not_fit"
+
+    def __init__(self, cell: Sequence[int], neighbour: str, clearance_m: float,
+                 required_m: float) -> None:
+        self.cell = (int(cell[0]), int(cell[1]))
+        self.neighbour, self.clearance_m, self.required_m = neighbour, clearance_m, required_m
+        super().__init__(
+            f"the open fingers do not fit into cell {self.cell}: at every wrist roll they "
+            f"come within {1e3 * clearance_m:.1f} mm of {neighbour} (at best), "
+            f"{1e3 * required_m:.1f} mm required; move that totem first"
+        )
+
+    def detail(self) -> dict[str, Any]:
+        return {"cell": list(self.cell), "neighbour": self.neighbour,
+                "clearance_m": self.clearance_m, "required_m": self.required_m}
 
 
 class TimingFailed(ArmplanError):

@@ -19,13 +19,22 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from collision import TABLE, CheckerOptions, CollisionChecker, PathCheck, WorldState
+from collision import (
+    GRASPED_TOTEM,
+    TABLE,
+    CheckerOptions,
+    CollisionChecker,
+    PathCheck,
+    WorldState,
+    grasp_contacts,
+)
 from planner.exceptions import (
     CollisionNotResolved,
     GoalInCollision,
     NoSolutionFound,
     StartInCollision,
 )
+from planner.grasp import choose_yaw
 from planner.ik import solve_ik, solve_ik_batch
 from planner.optimize import (
     GoalKind,
@@ -49,7 +58,7 @@ from planner.timing import (
 from planner.workspace import CellReach, Reach, ik_map
 from scenes.exceptions import InvalidInput
 from scenes.kinematics import fk, tool_down_rotation
-from scenes.model import validate_configuration
+from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
 from scenes.trajectory import Trajectory
 
@@ -61,8 +70,6 @@ RAISE_SLACK_M = 1e-4
 """Added to a yellow cell's smallest raise, so its IK is inside the limits
 by more than rounding [m]."""
 
-ALLOW_GRASP = frozenset({("fingers", "grasped_totem")})
-"""Contacts expected while the fingers close around (or leave) the totem."""
 ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
 """The carried totem stands on the table at the bottom of a place."""
 CARRY_CLEAR_M = 0.01
@@ -146,6 +153,8 @@ class Planner:
         self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer)
         self.checker = CollisionChecker(scene, CheckerOptions())
         self._reach = {c.cell: c for c in ik_map(scene)}
+        self.allow_grasp = grasp_contacts(self.robot)
+        """Contacts expected while the fingers close around (or leave) the totem."""
 
     @property
     def reach(self) -> dict[Cell, CellReach]:
@@ -169,7 +178,8 @@ class Planner:
         shapes = [ProblemShape(False, GoalKind.DOWN), ProblemShape(False, GoalKind.JOINTS)]
         sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
             (self.scene.totem_radius_m, self.scene.totem_height_m)}
-        shapes += [ProblemShape(True, GoalKind.DOWN, r, h) for r, h in sorted(sizes)]
+        shapes += [ProblemShape(True, goal, r, h) for r, h in sorted(sizes)
+                   for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
             self.optimizer.bodies(shape)
 
@@ -183,7 +193,7 @@ class Planner:
         q_start = self._start(q_start, world)
         q_goal = self._joint_goal(q_goal, world)
         clock = _Clock()
-        part = self._transfer("transfer", q_start, q_goal, None, world, clock)
+        part = self._transfer("transfer", q_start, [q_goal], None, world, clock)
         return self._finish([part], clock)
 
     def plan_to_cell(
@@ -245,9 +255,9 @@ class Planner:
         except NoSolutionFound:  # too high to reach there: the usual approach
             to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
         down_place = replace(down_place, gripper_after="open")
-        up_place = _Part("retreat", _reverse(down_place.path), after, ALLOW_GRASP)
+        up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp)
         home = self._transfer(
-            "return", up_place.path.waypoints[-1], self._joint_goal(q_end, after), None,
+            "return", up_place.path.waypoints[-1], [self._joint_goal(q_end, after)], None,
             after, clock,
         )
         return self._finish(
@@ -333,37 +343,58 @@ class Planner:
         started = time.perf_counter()
         # Raises OutOfReach / BeyondJointLimits naming the cause.
         solve_ik(self.robot, grasp, q_ref=q_start)
-        seeds = []
-        for branch in solve_ik(self.robot, above, q_ref=q_start):
-            # Only a branch that stays within the limits all the way down.
-            try:
-                self._vertical_line(branch.q, above, grasp)
-            except NoSolutionFound:
-                continue
-            seeds.append(branch.q)
-        clock.add("ik", started)
+        seeds = self._descending([b.q for b in solve_ik(self.robot, above, q_ref=q_start)],
+                                 above, grasp)
         if not seeds:
             raise NoSolutionFound(
                 f"no IK branch goes straight down into {cell} within the joint limits", 0
             )
-        transfer = self._transfer("to " + _cell_name(cell), q_start, None, above, world, clock,
-                                  seeds=seeds)
+        neighbours = {name: np.array([*scene.cell_center(t.cell)[:2], t.radius_m, t.height_m])
+                      for name, t in world.standing().items() if name != GRASPED_TOTEM}
+        choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
+                            scene.clearance_m, _yaw(self.robot, seeds[0]))
+        if choice.yaw_rad is not None:  # the open fingers fit only at some rolls
+            rotations = tool_down_rotation(np.array([choice.yaw_rad, choice.yaw_rad + math.pi]))
+            batch = solve_ik_batch(self.robot, np.tile(above, (2, 1)), rotations,
+                                   q_ref=q_start, roll_symmetric=False)
+            pinned = self._descending(list(batch.q[batch.within_limits]), above, grasp)
+            seeds = sorted(pinned, key=lambda q: float(np.linalg.norm(q - q_start)))
+            if not seeds:
+                raise NoSolutionFound(f"no IK branch at the wrist roll whose open fingers fit "
+                                      f"goes straight down into {cell} within the joint limits", 0)
+        clock.add("ik", started)
+        name = "to " + _cell_name(cell)
+        if choice.yaw_rad is None:
+            transfer = self._transfer(name, q_start, seeds, above, world, clock)
+        else:
+            transfer = self._transfer(name, q_start, seeds, None, world, clock)
         q_above = transfer.path.waypoints[-1]
         started = time.perf_counter()
         line = self._vertical_line(q_above, above, grasp)
         clock.add("ik", started)
-        allowed = ALLOW_GRASP if world.grasped == cell else frozenset()
+        allowed = self.allow_grasp if world.grasped == cell else frozenset()
         if world.attached is not None:
             allowed = ALLOW_SET_DOWN
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
         return transfer, descent
 
+    def _descending(self, branches: list[np.ndarray], top: np.ndarray,
+                    bottom: np.ndarray) -> list[np.ndarray]:
+        """The branches that stay within the limits all the way down."""
+        out = []
+        for q in branches:
+            try:
+                self._vertical_line(q, top, bottom)
+            except NoSolutionFound:
+                continue
+            out.append(q)
+        return out
+
     def _vertical_line(
         self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray
     ) -> np.ndarray:
         """IK along the straight tool line top -> bottom on q_above's branch."""
-        pose = fk(self.robot, q_above)
-        yaw = math.atan2(pose[1, 0], pose[0, 0])
+        yaw = _yaw(self.robot, q_above)
         s = np.linspace(0.0, 1.0, self.options.line_samples)
         points = top[None, :] + s[:, None] * (bottom - top)[None, :]
         rotations = tool_down_rotation(np.full(len(s), yaw))
@@ -384,13 +415,16 @@ class Planner:
         self,
         name: str,
         q_start: np.ndarray,
-        q_goal: np.ndarray | None,
+        goal_configs: list[np.ndarray],
         position_goal: np.ndarray | None,
         world: WorldState,
         clock: _Clock,
-        seeds: list[np.ndarray] | None = None,
     ) -> _Part:
         """Optimize a free-space move; verify with the checker; re-solve on contact.
+
+        ``goal_configs`` are tried nearest first (the next only when every
+        earlier one failed): each is the goal itself, or with a
+        ``position_goal`` (pointing down there, yaw free) the seed's end.
 
         Each round fills every knot's totem slots with the totems nearest
         that knot (on the seed, then on the last solution), solves, and has
@@ -403,7 +437,7 @@ class Planner:
         knots = opts.optimizer.knots
         shape = ProblemShape(
             carrying=world.attached is not None,
-            goal=GoalKind.JOINTS if q_goal is not None else GoalKind.DOWN,
+            goal=GoalKind.JOINTS if position_goal is None else GoalKind.DOWN,
             carried_radius_m=world.attached.radius_m if world.attached else 0.0,
             carried_height_m=world.attached.height_m if world.attached else 0.0,
         )
@@ -414,17 +448,14 @@ class Planner:
         bodies = self.optimizer.bodies(shape)
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None
                         else opts.model_margin_m)
-        if q_goal is not None:
-            goal_configs = [q_goal]
-            goal_vector = q_goal
-        else:
-            goal_configs = list(seeds or [])
         candidates = []
         last_status = "no seed"
         for q_end in goal_configs[: opts.max_seeds]:
             if any(math.isfinite(c[0]) for c in candidates):
                 break  # the nearer branch's solution stands; the next is a fallback
-            if q_goal is None:
+            if position_goal is None:
+                goal_vector = q_end
+            else:
                 pitch = 2.0 * math.pi * round(float(np.sum(q_end[1:4])) / (2.0 * math.pi))
                 goal_vector = np.array([*position_goal, pitch])
             seed = np.linspace(q_start, q_end, knots + 1)
@@ -548,6 +579,12 @@ class Planner:
             limits={"position": limits.position, "velocity": limits.velocity,
                     "acceleration": limits.acceleration, "jerk": limits.jerk},
         )
+
+
+def _yaw(robot: Robot, q: np.ndarray) -> float:
+    """The yaw of the tool's x axis at q (pointing down: the grasp's yaw) [rad]."""
+    pose = fk(robot, q)
+    return math.atan2(pose[1, 0], pose[0, 0])
 
 
 def _reverse(path: GeometricPath) -> GeometricPath:

@@ -106,6 +106,15 @@ class Table:
             raise self.error(key, f"must be a list of {length} numbers, got {value!r}")
         return tuple(self._check_number(key, v, None, None, False) for v in value)
 
+    def strings(self, key: str) -> tuple[str, ...]:
+        """A non-empty list of distinct non-empty strings."""
+        value = self._raw(key, _REQUIRED)
+        if (not isinstance(value, list) or not value
+                or not all(isinstance(v, str) and v for v in value)
+                or len(set(value)) != len(value)):
+            raise self.error(key, f"must be a list of distinct names, got {value!r}")
+        return tuple(value)
+
     def int_pair(self, key: str) -> tuple[int, int]:
         value = self._raw(key, _REQUIRED)
         if (

@@ -66,12 +66,15 @@ class ServoBus:
 
 @dataclass(frozen=True)
 class Gripper:
-    """The gripper servo: its id, open and closed ticks, actuation time."""
+    """The gripper servo: its id, open and closed ticks, actuation time,
+    and the collision capsules of its fingers (drawn open: the widest they
+    get, so a closed gripper is inside its model)."""
 
     servo_id: int
     open_tick: int
     closed_tick: int
     actuation_time_s: float
+    finger_links: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -210,6 +213,7 @@ def load_robot(path: str | Path) -> Robot:
         open_tick=gripper_table.integer("open_tick", 0, servo.ticks_per_rev - 1),
         closed_tick=gripper_table.integer("closed_tick", 0, servo.ticks_per_rev - 1),
         actuation_time_s=gripper_table.number("actuation_time_s", 0.0, 10.0),
+        finger_links=gripper_table.strings("finger_links"),
     )
     gripper_table.close()
     capsules = tuple(_read_capsule(t, len(joints)) for t in root.tables("collision"))
@@ -280,6 +284,11 @@ def _check_robot(robot: Robot, root: Table) -> None:
     capsule_names = [c.name for c in robot.collision]
     if len(set(capsule_names)) != len(capsule_names):
         raise root.error("collision", f"names must be distinct, got {capsule_names}")
+    frame_of = {c.name: c.frame for c in robot.collision}
+    for finger in robot.gripper.finger_links:
+        if frame_of.get(finger) != robot.dof:
+            raise root.error("gripper.finger_links", f"{finger!r} must name a collision "
+                             f"capsule on frame {robot.dof} (the wrist roll)")
     for index, joint in enumerate(robot.joints):
         lo, hi = robot.lower[index], robot.upper[index]
         if lo >= hi:

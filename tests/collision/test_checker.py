@@ -35,22 +35,24 @@ def _lowest_z(robot, q, name) -> float:
 @pytest.mark.parametrize("height", [0.065, 0.1, 0.14])
 def test_fingers_height_above_table(checker, robot, scene, down, cell, height):
     q = down(robot, scene.cell_center(cell) + [0.0, 0.0, height])
-    fingers = _capsule(robot, "fingers")
-    # Pointing down, the fingers' lowest point is the tip raised by what the
-    # capsule stops short of the tip, lowered by its radius.
-    expected = height + (robot.tool_z_m - fingers.to_m[2]) - fingers.radius_m
-    assert _lowest_z(robot, q, "fingers") == pytest.approx(expected, abs=1e-12)
     distances = checker.pair_distances(q, WorldState())
-    assert distances["fingers", "table"] == pytest.approx(expected, abs=1e-12)
+    for name in robot.gripper.finger_links:
+        finger = _capsule(robot, name)
+        # Pointing down, a finger's lowest point is the tip raised by what the
+        # capsule stops short of the tip, lowered by its radius.
+        expected = height + (robot.tool_z_m - finger.to_m[2]) - finger.radius_m
+        assert _lowest_z(robot, q, name) == pytest.approx(expected, abs=1e-12)
+        assert distances[name, "table"] == pytest.approx(expected, abs=1e-12)
 
 
 def test_fingers_low_over_the_table_are_the_clearance(checker, robot, scene, down):
     q = down(robot, scene.cell_center((2, 2)) + [0.0, 0.0, 0.02])
     clearance = checker.clearance(q, WorldState())
-    assert (clearance.link, clearance.obj) == ("fingers", "table")
-    assert clearance.distance_m == pytest.approx(_lowest_z(robot, q, "fingers"), abs=1e-12)
+    assert clearance.link in robot.gripper.finger_links and clearance.obj == "table"
+    assert clearance.distance_m == pytest.approx(_lowest_z(robot, q, clearance.link), abs=1e-12)
     others = checker.pair_distances(q, WorldState())
-    del others["fingers", "table"]
+    for name in robot.gripper.finger_links:  # both at the same height, pointing down
+        del others[name, "table"]
     assert clearance.distance_m < min(others.values())
 
 
@@ -58,49 +60,50 @@ def test_fingers_low_over_the_table_are_the_clearance(checker, robot, scene, dow
 def test_totem_under_the_tool_is_named(checker, robot, scene, down, cell):
     totem = scene.new_totem(cell)
     gap = 0.004
-    fingers = _capsule(robot, "fingers")
-    # Tip placed so that the fingers' lowest point is `gap` above the totem.
-    height = totem.height_m + gap - (robot.tool_z_m - fingers.to_m[2]) + fingers.radius_m
+    gripper = _capsule(robot, "gripper")
+    # Tip placed so that the gripper's lowest point is `gap` above the totem
+    # (the open fingers straddle it, farther away).
+    height = totem.height_m + gap - (robot.tool_z_m - gripper.to_m[2]) + gripper.radius_m
     q = down(robot, scene.cell_center(cell) + [0.0, 0.0, height])
     world = WorldState((totem, scene.new_totem((5, 1))))
     clearance = checker.clearance(q, world)
-    assert (clearance.link, clearance.obj) == ("fingers", f"totem({cell[0]},{cell[1]})")
+    assert (clearance.link, clearance.obj) == ("gripper", f"totem({cell[0]},{cell[1]})")
     assert clearance.distance_m == pytest.approx(gap, abs=1e-12)
     check = checker.check_path(q[None], world)
     assert not check.collision_free  # 4 mm < the 5 mm margin
     assert check.first_contact.obj == f"totem({cell[0]},{cell[1]})"
-    # Being picked, it is the grasped totem, and the fingers may touch it:
-    # the closest pair is then the gripper above it.
+    # Being picked, it is the grasped totem: the same distance under that
+    # name, and the fingers, which may touch it, are not checked against it.
     picking = world.picking(cell)
     clearance = checker.clearance(q, picking)
-    gripper = _capsule(robot, "gripper")
-    gripper_gap = height + (robot.tool_z_m - gripper.to_m[2]) - gripper.radius_m - totem.height_m
     assert (clearance.link, clearance.obj) == ("gripper", "grasped_totem")
-    assert clearance.distance_m == pytest.approx(gripper_gap, abs=1e-12)
-    assert ("fingers", "grasped_totem") not in checker.pair_distances(q, picking)
+    assert clearance.distance_m == pytest.approx(gap, abs=1e-12)
+    distances = checker.pair_distances(q, picking)
+    assert not {(f, "grasped_totem") for f in robot.gripper.finger_links} & set(distances)
 
 
 def test_allowed_contact_skips_only_the_named_pair(checker, robot, scene, down):
     cell, other = (2, 2), (3, 2)
-    q = down(robot, scene.cell_center(cell) + [0.0, 0.0, 0.065])
+    q = down(robot, scene.cell_center(cell) + [0.0, 0.0, 0.05])  # the gripper in the totem
     world = WorldState((scene.new_totem(cell), scene.new_totem(other)))
     everything = checker.pair_distances(q, world)
-    for allowed in ({("fingers", "totem(2,2)")}, {("totem(2,2)", "fingers")}):
+    for allowed in ({("gripper", "totem(2,2)")}, {("totem(2,2)", "gripper")}):
         skipped = checker.pair_distances(q, world, allowed=allowed)
-        assert set(everything) - set(skipped) == {("fingers", "totem(2,2)")}
+        assert set(everything) - set(skipped) == {("gripper", "totem(2,2)")}
         assert all(skipped[p] == everything[p] for p in skipped)
     assert checker.clearance(q, world).obj == "totem(2,2)"
-    assert everything["fingers", "totem(2,2)"] < 0.0  # the fingers are in it
-    clearance = checker.clearance(q, world, allowed={("fingers", "totem(2,2)")})
-    assert (clearance.link, clearance.obj) == ("gripper", "totem(2,2)")
-    assert clearance.distance_m == pytest.approx(everything["gripper", "totem(2,2)"], abs=0)
+    assert everything["gripper", "totem(2,2)"] < 0.0  # the gripper is in it
+    clearance = checker.clearance(q, world, allowed={("gripper", "totem(2,2)")})
+    rest = {p: d for p, d in everything.items() if p != ("gripper", "totem(2,2)")}
+    assert (clearance.link, clearance.obj) == min(rest, key=rest.get)
+    assert clearance.distance_m == pytest.approx(min(rest.values()), abs=0)
 
 
 def test_unknown_allowed_name_is_rejected(checker, robot):
     with pytest.raises(UnknownCollisionName) as error:
         checker.clearance(robot.q_home, WorldState(), allowed={("finger", "table")})
     assert error.value.unknown == "finger"
-    assert "fingers" in error.value.detail()["known"]
+    assert "finger_left" in error.value.detail()["known"]
 
 
 @pytest.mark.parametrize("height", [0.07, 0.1, 0.16])
@@ -113,7 +116,8 @@ def test_carried_totem_moves_with_the_tool(checker, robot, scene, down, height):
         # Its bottom hangs `height_m` below the tip.
         expected = height - totem.height_m - scene.table_z_m
         assert distances["grasped_totem", "table"] == pytest.approx(expected, abs=1e-12)
-        assert not {("fingers", "grasped_totem"), ("gripper", "grasped_totem")} & set(distances)
+        assert not {("finger_left", "grasped_totem"), ("finger_right", "grasped_totem"),
+                    ("gripper", "grasped_totem")} & set(distances)
         assert {("base", "grasped_totem"), ("forearm", "grasped_totem")} <= set(distances)
 
 
@@ -190,14 +194,15 @@ def _sweep(robot, scene, down, yaw: float, height: float) -> np.ndarray:
 
 def test_contact_between_two_free_samples_is_found(checker, robot, scene, down):
     world = WorldState((scene.new_totem((9, 5)),))
-    q_path = _sweep(robot, scene, down, yaw=0.35, height=0.06)
+    q_path = _sweep(robot, scene, down, yaw=0.35, height=0.05)  # the gripper below its top
     assert np.allclose(q_path[0, 1:], q_path[1, 1:])  # only the base yaw moves
     for q in q_path:
         assert checker.clearance(q, world).distance_m > scene.clearance_m
     check = checker.check_path(q_path, world)
     assert not check.collision_free
     contact = check.first_contact
-    assert (contact.index, contact.link, contact.obj) == (0, "fingers", "totem(9,5)")
+    assert (contact.index, contact.obj) == (0, "totem(9,5)")
+    assert contact.link in {"gripper", *robot.gripper.finger_links}
     assert 0.0 < contact.s < 0.5
     assert contact.distance_m < scene.clearance_m
     assert check.min_clearance.distance_m < 0.0  # it goes through the totem
@@ -208,7 +213,7 @@ def test_contact_between_two_free_samples_is_found(checker, robot, scene, down):
 
 def test_first_contact_agrees_with_brute_force(checker, robot, scene, down):
     world = WorldState((scene.new_totem((9, 5)),))
-    q_ends = _sweep(robot, scene, down, yaw=0.35, height=0.06)
+    q_ends = _sweep(robot, scene, down, yaw=0.35, height=0.05)
     n = 41
     q_path = q_ends[0] + np.linspace(0.0, 1.0, n)[:, None] * (q_ends[1] - q_ends[0])
     check = checker.check_path(q_path, world)

@@ -88,11 +88,11 @@ def test_fcl_model_poses_arm_totems_and_carried_totem(scene, robot, down):
     chain = frames(robot, q)
     objects = model.pose(chain, {totem_name((2, 2)): totem}, totem)
     assert set(objects) == {*[c.name for c in robot.collision], TABLE, "totem(2,2)", GRASPED_TOTEM}
-    # Fingers: a probe 10 mm below the capsule's lowest point.
-    fingers = next(c for c in robot.collision if c.name == "fingers")
-    low = chain[5][:3, :3] @ fingers.to_m + chain[5][:3, 3]
-    probe = _sphere(low - [0.0, 0.0, fingers.radius_m + 0.01], 0.0)
-    assert np.isclose(fcl.distance(objects["fingers"], probe), 0.01, atol=1e-9)
+    # A finger: a probe 10 mm below the capsule's lowest point.
+    finger = next(c for c in robot.collision if c.name == "finger_left")
+    low = chain[5][:3, :3] @ finger.to_m + chain[5][:3, 3]
+    probe = _sphere(low - [0.0, 0.0, finger.radius_m + 0.01], 0.0)
+    assert np.isclose(fcl.distance(objects["finger_left"], probe), 0.01, atol=1e-9)
     # Standing totem: a probe 10 mm above its top centre.
     top = scene.cell_center((2, 2)) + [0.0, 0.0, totem.height_m + 0.01]
     assert np.isclose(fcl.distance(objects["totem(2,2)"], _sphere(top, 0.0)), 0.01, atol=1e-9)
@@ -108,10 +108,10 @@ def test_fcl_model_poses_arm_totems_and_carried_totem(scene, robot, down):
 
 def test_fcl_model_moves_objects_in_place(scene, robot):
     model = FclModel(scene)
-    first = model.pose(frames(robot, robot.q_home), {}, None)["fingers"]
-    second = model.pose(frames(robot, robot.q_home + 0.3), {}, None)["fingers"]
+    first = model.pose(frames(robot, robot.q_home), {}, None)["finger_left"]
+    second = model.pose(frames(robot, robot.q_home + 0.3), {}, None)["finger_left"]
     assert first is second  # built once, only moved
-    assert not np.allclose(first.getTranslation(), model._arm["fingers"][1][:3, 3])
+    assert not np.allclose(first.getTranslation(), model._arm["finger_left"][1][:3, 3])
 
 
 def test_fcl_distance_signed_when_overlapping(scene, robot):

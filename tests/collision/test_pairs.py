@@ -44,19 +44,25 @@ def test_lab_pair_lists(robot):
     }
     assert {p for p, why in excluded.items() if why.startswith("rigid")} == {
         ("wrist", "gripper"),
-        ("wrist", "fingers"),
-        ("gripper", "fingers"),
+        ("wrist", "finger_left"),
+        ("wrist", "finger_right"),
+        ("gripper", "finger_left"),
+        ("gripper", "finger_right"),
+        ("finger_left", "finger_right"),
     }
     assert set(self_collision_pairs(robot)) == {
         ("base", "forearm"),
         ("base", "wrist"),
         ("base", "gripper"),
-        ("base", "fingers"),
+        ("base", "finger_left"),
+        ("base", "finger_right"),
         ("upper_arm", "wrist"),
         ("upper_arm", "gripper"),
-        ("upper_arm", "fingers"),
+        ("upper_arm", "finger_left"),
+        ("upper_arm", "finger_right"),
         ("forearm", "gripper"),
-        ("forearm", "fingers"),
+        ("forearm", "finger_left"),
+        ("forearm", "finger_right"),
     }
     names = [b.name for b in arm_bodies(robot)]
     assert len(excluded) + len(self_collision_pairs(robot)) == len(
@@ -74,7 +80,8 @@ def test_adjacent_pairs_touch_everywhere(robot, pair):
 
 
 @pytest.mark.parametrize(
-    "pair", [("wrist", "gripper"), ("wrist", "fingers"), ("gripper", "fingers")]
+    "pair", [("wrist", "gripper"), ("wrist", "finger_left"), ("gripper", "finger_right"),
+             ("finger_left", "finger_right")]
 )
 def test_rigid_pairs_never_change(robot, pair):
     d = _pair_distance(robot, _random_configurations(robot, 200), *pair)
@@ -86,7 +93,7 @@ def test_no_self_collision_at_home_and_zero(checker, robot, q_name):
     q = robot.q_home if q_name == "home" else np.zeros(robot.dof)
     distances = checker.pair_distances(q, WorldState())
     checked = {p: distances[p] for p in self_collision_pairs(robot)}
-    assert len(checked) == 9
+    assert len(checked) == 12
     assert min(checked.values()) >= checker.scene.clearance_m
 
 
@@ -106,4 +113,4 @@ def test_folded_configuration_self_collides(checker, robot):
 
 def test_base_stands_on_table_and_fingers_hold_the_carried_totem(scene, robot):
     assert mounted_on_table(robot, TableBox.from_scene(scene)) == {"base"}
-    assert carried_excluded_links(robot) == {"wrist", "gripper", "fingers"}
+    assert carried_excluded_links(robot) == {"wrist", "gripper", "finger_left", "finger_right"}

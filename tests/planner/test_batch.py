@@ -98,7 +98,10 @@ def test_map_json_is_the_same_on_one_and_two_workers(lab_map):
     timing = two["timing"]
     assert timing["backend"] == "process_pool"
     assert timing["processes"] == 2
-    assert timing["nlp_builds_total"] == 2  # one NLP per worker, reused for every cell
+    # One NLP per shape, reused for every cell: a free roll, and a pinned one
+    # where the open fingers must miss the totem in (2, 2); at most that per worker.
+    assert lab_map["timing"]["nlp_builds_total"] == 2
+    assert 2 <= timing["nlp_builds_total"] <= 2 * 2
     assert lab_map["timing"]["backend"] == "inline"
     assert _canonical(two) == _canonical(lab_map)
     assert "timing" not in _canonical(two)

@@ -59,12 +59,12 @@ def test_every_reachable_cell_from_home(scene, planner):
         # FCL clearance, checked again on the executed samples.
         world = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
         dense = _resampled(trajectory, 200.0)
-        allowed = {("fingers", "grasped_totem")}
-        check = planner.checker.check_path(dense, world, allowed=allowed)
+        check = planner.checker.check_path(dense, world, allowed=planner.allow_grasp)
         assert check.collision_free, (cell, check.first_contact)
         assert trajectory.min_clearance_m >= scene.clearance_m
-    # One NLP per problem shape, reused for every cell.
-    assert planner.optimizer.builds == 1
+    # One NLP per problem shape, reused for every cell: the free roll, and a
+    # pinned roll where the open fingers must miss the totem in (2, 2).
+    assert planner.optimizer.builds == 2
 
 
 def test_regression_scene_quintic_hits_planner_does_not():
@@ -209,7 +209,8 @@ def _busy_totems(scene, count, seed):
 
 def test_one_nlp_per_shape_serves_tables_of_any_size(scene):
     planner = Planner(scene)
-    builds = []
+    planner.warm_up()
+    builds = [planner.optimizer.builds]
     for count in (1, 5, 20):
         totems = _busy_totems(scene, count, seed=count)
         free = next(c for c in [(9, 9), (1, 1), (9, 1), (1, 9), (8, 8)]
@@ -217,7 +218,7 @@ def test_one_nlp_per_shape_serves_tables_of_any_size(scene):
         result = planner.pick_and_place(scene.robot.q_home, totems[0].cell, free, totems=totems)
         assert result.trajectory.duration_s > 0
         builds.append(planner.optimizer.builds)
-    assert builds[0] == builds[1] == builds[2] <= 3  # not one more NLP for more totems
+    assert len(set(builds)) == 1  # the warm-up's NLPs serve every table: none built here
 
 
 def test_the_carried_totem_travels_above_every_standing_totem(scene):

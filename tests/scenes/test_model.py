@@ -121,7 +121,7 @@ def _scene_with(tmp_path: Path, old: str, new: str) -> Path:
         ("cell = [2, 2]", "cell = [2, 2]\n[[totems]]\ncell = [2, 2]", "totems"),
         ("pitch_m = 0.04", "pitch_m = -0.04", "grid.pitch_m"),
         ("rows = 9", "rows = 9.5", "grid.rows"),
-        ('link = "fingers"', 'link = "thumb"', "allowed_contacts[0].link"),
+        ('link = "finger_left"', 'link = "thumb"', "allowed_contacts[0].link"),
         ("[grasp]", "[grasp]\nspeed = 1", "grasp.speed"),
         ('robot = "mx28_arm.toml"', 'robot = "other.toml"', "<file>"),
     ],
