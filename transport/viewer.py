@@ -3,8 +3,11 @@
 A `viser <https://viser.studio>`_ server on 127.0.0.1 draws the lab table
 (the cells coloured by the IK-only workspace map: green reachable pointing
 down, yellow with the grasp raised, red out of reach, and the grid), the
-totems of the scene, and the arm, whose capsules (the collision model of the
-robot file) follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh.
+totems, and the arm, whose capsules (the collision model of the robot file)
+follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh. The totems
+are the planner's world: asked of ``<prefix>/world`` at start (the scene
+file's until a planner answers) and redrawn on every ``<prefix>/world/changes``
+(a moving totem drawn pale, an unknown one grey).
 A trajectory file (``armplan plan --json``) is drawn as its tool path, the
 tool's recent trace as a line behind it; any client (the planner, a script)
 may also put a trajectory, or a plan reply holding one, on
@@ -35,10 +38,11 @@ from typing import Any
 import numpy as np
 
 from scenes import DEFAULT_SCENE
-from scenes.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError, InvalidWorld
 from scenes.kinematics import fk, frames
 from scenes.scene import Scene, load_scene
 from scenes.trajectory import Trajectory, load_trajectory, trajectory_of
+from scenes.world import TotemStatus, World, WorldTotem
 from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
@@ -60,6 +64,8 @@ COLORS: dict[str, tuple[int, int, int]] = {
     "arm": (205, 40, 190),
     "joint": (120, 30, 110),
     "totem": (165, 95, 30),
+    "totem_moving": (230, 190, 150),
+    "totem_unknown": (150, 150, 150),
     "path": (0, 190, 215),
     "trace": (40, 40, 40),
 }
@@ -145,14 +151,19 @@ class ArmView:
         self._trace_sent_s = 0.0
         self.q_rad = scene.robot.q_home.copy()
         self.states_received = 0
+        self.world_revision: int | None = None
+        """The revision of the planner's world drawn; None: the scene file's."""
+        self._totems: list[Any] = []
         server.scene.set_up_direction("+z")
         server.scene.world_axes.visible = False
         self._draw_table()
-        self._draw_totems()
+        self._draw_totems(World.from_scene(scene).totems)
         self._frames = self._draw_arm()
         self._path: Any = None
         self._trace_handle: Any = None
         self._status = server.gui.add_markdown("**state:** waiting for the driver")
+        self._world_status = server.gui.add_markdown(
+            f"**world:** the scene file's, {len(scene.totems)} totems (no planner yet)")
         self._place_camera()
         self.set_q(self.q_rad, force=True)
 
@@ -198,16 +209,21 @@ class ArmView:
             ),
         )
 
-    def _draw_totems(self) -> None:
-        for totem in self.scene.totems:
+    def _draw_totems(self, totems: tuple[WorldTotem, ...]) -> None:
+        for handle in self._totems:
+            handle.remove()
+        color = {TotemStatus.KNOWN: COLORS["totem"], TotemStatus.MOVING: COLORS["totem_moving"],
+                 TotemStatus.UNKNOWN: COLORS["totem_unknown"]}
+        self._totems = []
+        for totem in totems:
             centre = self.scene.cell_center(totem.cell)
-            self.server.scene.add_cylinder(
-                f"/totems/t{totem.cell[0]}_{totem.cell[1]}",
+            self._totems.append(self.server.scene.add_cylinder(
+                f"/totems/{totem.id}",
                 radius=totem.radius_m,
                 height=totem.height_m,
-                color=COLORS["totem"],
+                color=color[totem.status],
                 position=(centre[0], centre[1], centre[2] + totem.height_m / 2.0),
-            )
+            ))
 
     def _draw_arm(self) -> list[Any]:
         """One frame node per kinematic frame, the capsules under them."""
@@ -294,6 +310,43 @@ class ArmView:
                 "/plan/tool_path", segments, COLORS["path"], thickness=4.0, thickness_units="screen"
             )
 
+    def on_world(self, message: Any, initial: bool = False) -> bool:
+        """A world message (``docs/schemas/world.json``: the reply of
+        ``<prefix>/world`` or a ``world/changes`` sample): draw its totems.
+
+        Args:
+            initial: The answer to the start-up query: drawn only if no
+                change arrived first (changes come in order; a restarted
+                service may start again from a lower revision).
+
+        Returns:
+            Whether it was drawn.
+
+        Raises:
+            InvalidWorld: The message is not a valid world for this scene
+                (nothing is redrawn).
+        """
+        if not isinstance(message, dict):
+            raise InvalidWorld("world", "must be an object")
+        revision = message.get("revision")
+        if not isinstance(revision, int) or isinstance(revision, bool) or revision < 0:
+            raise InvalidWorld("revision", f"must be an integer >= 0, got {revision!r}")
+        world = World(revision, World.totems_from_json(message.get("totems"), self.scene))
+        world.validate(self.scene)
+        with self._lock:
+            if initial and self.world_revision is not None:
+                return False
+            self.world_revision = revision
+            with self.server.atomic():
+                self._draw_totems(world.totems)
+            counts = collections.Counter(t.status for t in world.totems)
+            unsure = ", ".join(f"{counts[s]} {s.value}" for s in
+                               (TotemStatus.MOVING, TotemStatus.UNKNOWN) if counts[s])
+            self._world_status.content = (
+                f"**world:** revision {revision} · {len(world.totems)} totems"
+                + (f" ({unsure})" if unsure else ""))
+        return True
+
     def on_state(self, state: dict[str, Any]) -> None:
         """A driver state message (``docs/schemas/state.json``)."""
         q = state.get("q_rad")
@@ -362,6 +415,7 @@ def main(argv: list[str]) -> int:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     import viser
+    import zenoh
 
     from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
     from transport.keys import Keys
@@ -390,6 +444,22 @@ def main(argv: list[str]) -> int:
             except (ValueError, TypeError) as error:
                 log.warning("bad state message: %s", error)
 
+        def on_world(sample: Any) -> None:
+            try:
+                view.on_world(json.loads(sample.payload.to_bytes()))
+            except (ValueError, TypeError, ArmplanError) as error:
+                log.warning("bad world on %s: %s", sample.key_expr, error)
+
+        def ask_world() -> None:
+            """The planner's world at start; its changes follow (quietly
+            nothing if no planner runs yet: the first change draws it)."""
+            try:
+                for reply in session.get(keys.world, timeout=10.0):
+                    if reply.ok is not None:
+                        view.on_world(json.loads(reply.ok.payload.to_bytes()), initial=True)
+            except (ValueError, TypeError, ArmplanError, zenoh.ZError) as error:
+                log.warning("bad world reply: %s", error)
+
         def on_trajectory(sample: Any) -> None:
             try:
                 trajectory = trajectory_of(json.loads(sample.payload.to_bytes()))
@@ -398,18 +468,21 @@ def main(argv: list[str]) -> int:
                 log.warning("bad trajectory on %s: %s", sample.key_expr, error)
 
         subscriber = session.declare_subscriber(keys.state, on_sample)
+        world_subscriber = session.declare_subscriber(keys.world_changes, on_world)
+        threading.Thread(target=ask_world, name="world-query", daemon=True).start()
         path_key = f"{keys.prefix}/{VIEW_TRAJECTORY_KEY}"
         path_subscriber = session.declare_subscriber(path_key, on_trajectory)
         done = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: done.set())
         print(
-            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state}, "
-            f"paths from {path_key}",
+            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state} and "
+            f"{keys.world_changes}, paths from {path_key}",
             flush=True,
         )
         done.wait()
         subscriber.undeclare()
+        world_subscriber.undeclare()
         path_subscriber.undeclare()
         return EXIT_OK
     except ArmplanError as error:

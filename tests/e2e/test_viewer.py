@@ -377,6 +377,45 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     print(f"path: {int(turned['path'].sum())} px before, {int(redrawn['path'].sum())} px after")
     # the table did not move
     assert abs(int(turned["green"].sum()) - counts["green"]) < 0.25 * counts["green"]
+    _check_world(browser, stack, client, redrawn)
+
+
+def _check_world(browser: Browser, stack: Stack, client: Any, before: dict) -> None:
+    """The totems follow <prefix>/world/changes (whoever publishes it): an
+    invalid world is ignored, a valid one replaces the drawn totems."""
+
+    def centroid(mask: np.ndarray) -> np.ndarray:
+        rows, cols = np.nonzero(mask)
+        return np.array([cols.mean(), rows.mean()])
+
+    bad = {"version": 1, "revision": 6, "totems": [{"id": "a", "cell": [9, 5]},
+                                                    {"id": "b", "cell": [9, 5]}]}
+    good = {"version": 1, "revision": 7, "totems": [
+        {"id": "a", "cell": [9, 5], "status": "known"},
+        {"id": "b", "cell": [9, 3], "status": "unknown"}]}
+    last_put = [0.0]
+
+    def world_shown() -> dict[str, np.ndarray] | None:
+        if time.monotonic() - last_put[0] > 3.0:  # again: a put may be dropped, by design
+            for message in (bad, good):
+                client.put(f"{PREFIX}/world/changes", json.dumps(message),
+                           congestion_control=zenoh.CongestionControl.BLOCK)
+            last_put[0] = time.monotonic()
+            time.sleep(0.5)
+        text = browser.call("Runtime.evaluate", expression="document.body.innerText",
+                            returnByValue=True)["result"]["value"]
+        if "world: revision 7 · 2 totems (1 unknown)" not in text:
+            assert "revision 6" not in text, text  # two totems in one cell: never drawn
+            return None
+        classes = _classes(browser.screenshot())
+        return classes if classes["totem"].sum() > 50 else None
+
+    after = wait_for(world_shown, 30.0, "the world put on world/changes", stack)
+    moved = centroid(after["totem"]) - centroid(before["totem"])
+    print(f"totem: centroid moved {moved.round()} px")
+    # from (2, 2), behind and left of the robot, to (9, 5), in front of it
+    assert np.linalg.norm(moved) > 60.0, moved
+    assert "bad world" in stack.log("viewer")
 
 
 def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Path) -> None:
