@@ -425,7 +425,7 @@ class CollisionChecker:
         totem_pairs = np.array(
             [[add(link, t) for t in totem_names] for link in self.link_names], dtype=int
         ).reshape(len(self.link_names), len(totems))
-        centres = np.array([self.scene.cell_center(t.cell) for t in totems]).reshape(-1, 3)
+        centres = np.array([self.scene.totem_position(t) for t in totems]).reshape(-1, 3)
         plan = PairPlan(
             names=names,
             self_pairs=_rows(self_rows, 3),

@@ -230,7 +230,7 @@ class FclModel:
         """The (static) FCL cylinder of a totem standing in its cell."""
         if totem not in self._standing:
             pose = np.eye(4)
-            pose[:3, 3] = self.scene.cell_center(totem.cell)
+            pose[:3, 3] = self.scene.totem_position(totem)
             pose[2, 3] += totem.height_m / 2.0
             self._standing[totem] = _fcl_object(fcl.Cylinder(totem.radius_m, totem.height_m), pose)
         return self._standing[totem]

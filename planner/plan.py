@@ -161,16 +161,16 @@ class Planner:
         """The scene's IK map, by cell (computed once, at construction)."""
         return self._reach
 
-    def grasp_point(self, cell: Cell) -> np.ndarray:
-        """The cell's grasp point [m], raised for a yellow cell as the map says.
+    def grasp_point(self, cell: Cell, offset_m: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """The cell's grasp point [m], raised for a yellow cell as the map says,
+        moved by ``offset_m`` (x, y) for a totem standing off the centre.
 
         Raises:
             CellOutOfGrid, OutOfReach, BeyondJointLimits: The cell is red.
         """
         reach = self._reach[self.scene.check_cell(cell)]
-        if reach.status is Reach.YELLOW:
-            return self.scene.grasp_position(cell, reach.raise_m + RAISE_SLACK_M)
-        return self.scene.grasp_position(cell)
+        raise_m = reach.raise_m + RAISE_SLACK_M if reach.status is Reach.YELLOW else 0.0
+        return self.scene.grasp_position(cell, raise_m) + np.array([*offset_m, 0.0])
 
     def warm_up(self) -> None:
         """Build the NLPs a pick-and-place in this scene needs (seconds, once):
@@ -209,7 +209,10 @@ class Planner:
             cell if standing and world.attached is None else None
         )
         world_here = WorldState(world.totems, grasped, world.attached)
-        return self._finish(list(self._visit(q_start, cell, world_here, clock)), clock)
+        there = next((t for t in world.totems if t.cell == cell), None)
+        offset = there.offset_m if there is not None else (0.0, 0.0)
+        return self._finish(list(self._visit(q_start, cell, world_here, clock,
+                                             offset_m=offset)), clock)
 
     def pick_and_place(
         self,
@@ -244,9 +247,9 @@ class Planner:
         carrying = WorldState(others, None, totem)
         after = WorldState((*others, replace(totem, cell=place)), place, None)
 
-        to_pick, down_pick = self._visit(q_start, pick, before, clock)
-        up_pick = _Part("lift", self._lift(down_pick, pick, carrying, clock), carrying,
-                        ALLOW_SET_DOWN)
+        to_pick, down_pick = self._visit(q_start, pick, before, clock, offset_m=totem.offset_m)
+        up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
+                        carrying, ALLOW_SET_DOWN)
         down_pick = replace(down_pick, gripper_after="close")
         q_above_pick = up_pick.path.waypoints[-1]
         try:
@@ -317,10 +320,11 @@ class Planner:
         return max(scene.approach_m,
                    tallest_m + scene.clearance_m + CARRY_CLEAR_M - bottom_m)
 
-    def _lift(self, down: _Part, cell: Cell, carrying: WorldState, clock: _Clock) -> GeometricPath:
+    def _lift(self, down: _Part, cell: Cell, offset_m: tuple[float, float], carrying: WorldState,
+              clock: _Clock) -> GeometricPath:
         """Straight up from the grasp to the carrying height (or, where that is
         out of reach, back up the descent)."""
-        grasp = self.grasp_point(cell)
+        grasp = self.grasp_point(cell, offset_m)
         top = grasp + np.array([0.0, 0.0, self._carry_height_m(cell, carrying)])
         started = time.perf_counter()
         try:
@@ -332,12 +336,13 @@ class Planner:
 
     def _visit(
         self, q_start: np.ndarray, cell: Cell, world: WorldState, clock: _Clock,
-        approach_m: float | None = None,
+        approach_m: float | None = None, offset_m: tuple[float, float] = (0.0, 0.0),
     ) -> tuple[_Part, _Part]:
-        """Transfer to above ``cell`` and the straight descent to its grasp,
-        from ``approach_m`` above it (default the scene's)."""
+        """Transfer to above ``cell`` and the straight descent to its grasp
+        (moved by ``offset_m`` for a totem off the centre), from ``approach_m``
+        above it (default the scene's)."""
         scene = self.scene
-        grasp = self.grasp_point(cell)
+        grasp = self.grasp_point(cell, offset_m)
         above = grasp + np.array([0.0, 0.0, scene.approach_m if approach_m is None
                                   else approach_m])
         started = time.perf_counter()
@@ -349,7 +354,7 @@ class Planner:
             raise NoSolutionFound(
                 f"no IK branch goes straight down into {cell} within the joint limits", 0
             )
-        neighbours = {name: np.array([*scene.cell_center(t.cell)[:2], t.radius_m, t.height_m])
+        neighbours = {name: np.array([*scene.totem_position(t)[:2], t.radius_m, t.height_m])
                       for name, t in world.standing().items() if name != GRASPED_TOTEM}
         choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
                             scene.clearance_m, _yaw(self.robot, seeds[0]))
@@ -443,7 +448,7 @@ class Planner:
         )
         standing = world.standing()
         names = list(standing)
-        xyrh = np.array([[*self.scene.cell_center(t.cell)[:2], t.radius_m, t.height_m]
+        xyrh = np.array([[*self.scene.totem_position(t)[:2], t.radius_m, t.height_m]
                          for t in standing.values()]).reshape(len(names), 4)
         bodies = self.optimizer.bodies(shape)
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None

@@ -6,6 +6,7 @@ rest of armplan works with positions in the base frame [m].
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,6 +49,10 @@ class Totem:
     id: str = ""
     """The totem's name in the world (``[[totems]] id``; ``t1``, ``t2``, ... in
     file order when not given)."""
+    offset_m: tuple[float, float] = (0.0, 0.0)
+    """Where its axis stands from its cell's centre, x and y [m]: within the
+    cell (a totem put down by hand, given by x/y); (0, 0) once the arm
+    placed it."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,21 @@ class Scene:
     def grasp_position(self, cell: Cell, raise_m: float = 0.0) -> np.ndarray:
         """Tool-tip position for a pointing-down grasp in ``cell`` [m]."""
         return self.cell_center(cell) + np.array([0.0, 0.0, self.grasp_height_m + raise_m])
+
+    def totem_position(self, totem: Totem) -> np.ndarray:
+        """The foot of a totem's axis on the table, shape (3,) [m]."""
+        return self.cell_center(totem.cell) + np.array([*totem.offset_m, 0.0])
+
+    def cell_of(self, x_m: float, y_m: float) -> Cell:
+        """The cell holding the point (x, y) of the table [m] (a point on a
+        border belongs to the cell of larger index).
+
+        Raises:
+            CellOutOfGrid: The point is off the grid.
+        """
+        i = math.floor(x_m / self.pitch_m + 0.5) + self.robot_cell[0]
+        j = math.floor(y_m / self.pitch_m + 0.5) + self.robot_cell[1]
+        return self.check_cell((i, j))
 
     def totem_at(self, cell: Cell) -> Totem | None:
         return next((t for t in self.totems if t.cell == cell), None)

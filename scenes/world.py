@@ -15,8 +15,10 @@ A totem's status says how sure the service is of its place:
   be anywhere along the way. It is still planned around at its last known
   cell, but a pick of it is refused until a client puts its true place.
 
-Totems stand in grid cells (the product moves totems between cells); the
-JSON form names cells ``[i, j]``, the edge's units.
+Totems stand in grid cells (the product moves totems between cells): a
+totem put down by hand may stand off its cell's centre, given by its
+position ``xy_m`` or by ``cell`` and ``offset_m``; the arm places totems on
+cell centres. The JSON form names cells ``[i, j]``, the edge's units.
 """
 
 from __future__ import annotations
@@ -27,7 +29,9 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-from scenes.exceptions import InvalidWorld, TotemNotAvailable, UnknownTotem
+import numpy as np
+
+from scenes.exceptions import CellOutOfGrid, InvalidWorld, TotemNotAvailable, UnknownTotem
 from scenes.scene import TOTEM_ID, Cell, Scene, Totem, totem_radius_limit_m
 
 __all__ = ["TotemStatus", "World", "WorldTotem"]
@@ -41,21 +45,25 @@ class TotemStatus(enum.StrEnum):
 
 @dataclass(frozen=True)
 class WorldTotem:
-    """One totem of the world: an id, a cell, a size [m] and a status."""
+    """One totem of the world: an id, a cell (and where in it), a size [m]
+    and a status."""
 
     id: str
     cell: Cell
     radius_m: float
     height_m: float
     status: TotemStatus = TotemStatus.KNOWN
+    offset_m: tuple[float, float] = (0.0, 0.0)
+    """Its axis from the cell's centre, x and y [m]."""
 
     def as_totem(self) -> Totem:
         """The totem as the planner and the checker model it."""
-        return Totem(self.cell, self.radius_m, self.height_m, self.id)
+        return Totem(self.cell, self.radius_m, self.height_m, self.id, self.offset_m)
 
     def to_json(self) -> dict[str, Any]:
-        return {"id": self.id, "cell": list(self.cell), "radius_m": self.radius_m,
-                "height_m": self.height_m, "status": self.status.value}
+        return {"id": self.id, "cell": list(self.cell), "offset_m": list(self.offset_m),
+                "radius_m": self.radius_m, "height_m": self.height_m,
+                "status": self.status.value}
 
 
 @dataclass(frozen=True)
@@ -116,10 +124,11 @@ class World:
         return World(self.revision + 1, tuple(totems))
 
     def moved(self, totem_id: str, cell: Cell) -> World:
-        """``totem_id`` now stands, known, in ``cell``."""
+        """``totem_id`` now stands, known, on the centre of ``cell``."""
         self.totem(totem_id)
         return self.with_totems(
-            replace(t, cell=(int(cell[0]), int(cell[1])), status=TotemStatus.KNOWN)
+            replace(t, cell=(int(cell[0]), int(cell[1])), status=TotemStatus.KNOWN,
+                    offset_m=(0.0, 0.0))
             if t.id == totem_id else t for t in self.totems
         )
 
@@ -164,6 +173,17 @@ class World:
                                      ("height_m", t.height_m, 1.0)):
                 if not (math.isfinite(value) and 0.0 < value <= top):
                     raise InvalidWorld(f"{where}.{name}", f"{value!r} is not in (0, {top}] m")
+            half = scene.pitch_m / 2.0
+            if not all(math.isfinite(v) and -half <= v < half for v in t.offset_m):
+                raise InvalidWorld(f"{where}.offset_m", f"{list(t.offset_m)} leaves the cell "
+                                   f"(each in [-{half}, {half}) m)")
+        for k, a in enumerate(self.totems):
+            for b in self.totems[k + 1:]:
+                gap = float(np.linalg.norm(scene.totem_position(a.as_totem())
+                                           - scene.totem_position(b.as_totem())))
+                if gap < a.radius_m + b.radius_m:
+                    raise InvalidWorld(f"totems[{k}]", f"{a.id!r} and {b.id!r} overlap: their "
+                                       f"axes are {1e3 * gap:.1f} mm apart")
         return self
 
     def to_json(self) -> dict[str, Any]:
@@ -187,13 +207,11 @@ class World:
             where = f"totems[{k}]"
             if not isinstance(item, Mapping):
                 raise InvalidWorld(where, "must be an object")
-            unknown = set(item) - {"id", "cell", "radius_m", "height_m", "status"}
+            unknown = set(item) - {"id", "cell", "offset_m", "xy_m", "radius_m", "height_m",
+                                   "status"}
             if unknown:
                 raise InvalidWorld(where, f"unknown keys {sorted(unknown)}")
-            cell = item.get("cell")
-            if (not isinstance(cell, list) or len(cell) != 2
-                    or not all(isinstance(c, int) and not isinstance(c, bool) for c in cell)):
-                raise InvalidWorld(f"{where}.cell", "must be [i, j] with integers")
+            cell, offset = _place(item, where, scene)
             sizes = []
             for name, default in (("radius_m", scene.totem_radius_m),
                                   ("height_m", scene.totem_height_m)):
@@ -209,5 +227,35 @@ class World:
             except ValueError:
                 raise InvalidWorld(f"{where}.status",
                                    f"must be one of {[s.value for s in TotemStatus]}") from None
-            out.append(WorldTotem(totem_id, (cell[0], cell[1]), sizes[0], sizes[1], status))
+            out.append(WorldTotem(totem_id, cell, sizes[0], sizes[1], status, offset))
         return tuple(out)
+
+
+def _pair(value: Any, where: str, integers: bool) -> tuple[Any, Any]:
+    kinds = (int,) if integers else (int, float)
+    if (not isinstance(value, list) or len(value) != 2
+            or not all(isinstance(v, kinds) and not isinstance(v, bool) for v in value)):
+        raise InvalidWorld(where, "must be [i, j] with integers" if integers
+                           else "must be [x, y] with numbers [m]")
+    if not integers and not all(math.isfinite(v) for v in value):
+        raise InvalidWorld(where, f"must be finite, got {value}")
+    return value[0], value[1]
+
+
+def _place(item: Mapping[str, Any], where: str, scene: Scene) -> tuple[Cell, tuple[float, float]]:
+    """A totem's cell and offset from ``cell`` (and ``offset_m``) or ``xy_m``."""
+    if "xy_m" in item:
+        if "cell" in item or "offset_m" in item:
+            raise InvalidWorld(where, "give either xy_m or cell (with offset_m), not both")
+        x, y = _pair(item["xy_m"], f"{where}.xy_m", integers=False)
+        try:
+            cell = scene.cell_of(x, y)
+        except CellOutOfGrid:
+            raise InvalidWorld(f"{where}.xy_m", f"{[x, y]} is off the grid") from None
+        centre = scene.cell_center(cell)
+        return cell, (float(x - centre[0]), float(y - centre[1]))
+    if "cell" not in item:
+        raise InvalidWorld(f"{where}.cell", "missing: give cell [i, j] or xy_m [x, y]")
+    cell = _pair(item["cell"], f"{where}.cell", integers=True)
+    dx, dy = _pair(item.get("offset_m", [0.0, 0.0]), f"{where}.offset_m", integers=False)
+    return (cell[0], cell[1]), (float(dx), float(dy))

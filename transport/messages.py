@@ -94,17 +94,25 @@ _TASK = {
     "additionalProperties": False,
     "properties": {"pick": _PICK, "place": _CELL},
 }
+_XY = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
 _WORLD_TOTEM = {
     "type": "object",
-    "required": ["cell"],
     "additionalProperties": False,
+    "description": "Where it stands: cell (on its centre, or offset_m from it), or xy_m "
+    "(its cell is the one holding that point).",
     "properties": {
         "id": _TOTEM_ID,
         "cell": _CELL,
+        "offset_m": {**_XY, "description": "[m] its axis from the cell's centre, x and y, "
+                     "within the cell; default [0, 0]"},
+        "xy_m": {**_XY, "description": "[m] its axis on the table, base frame"},
         "radius_m": {"type": "number", "description": "[m], default the scene's"},
         "height_m": {"type": "number", "description": "[m], default the scene's"},
         "status": {"enum": ["known", "moving", "unknown"]},
     },
+    "oneOf": [{"required": ["cell"], "not": {"required": ["xy_m"]}},
+              {"required": ["xy_m"], "not": {"anyOf": [{"required": ["cell"]},
+                                                       {"required": ["offset_m"]}]}}],
 }
 _ERROR = {
     "type": "object",
@@ -197,8 +205,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "version": _VERSION,
             "revision": {"type": "integer", "minimum": 0},
             "totems": {"type": "array", "items": {**_WORLD_TOTEM,
-                                                  "required": ["id", "cell", "radius_m",
-                                                               "height_m", "status"]}},
+                                                  "required": ["id", "cell", "offset_m",
+                                                               "radius_m", "height_m",
+                                                               "status"]}},
         },
     },
     "map_request": {

@@ -216,7 +216,7 @@ class ArmView:
                  TotemStatus.UNKNOWN: COLORS["totem_unknown"]}
         self._totems = []
         for totem in totems:
-            centre = self.scene.cell_center(totem.cell)
+            centre = self.scene.totem_position(totem.as_totem())
             self._totems.append(self.server.scene.add_cylinder(
                 f"/totems/{totem.id}",
                 radius=totem.radius_m,

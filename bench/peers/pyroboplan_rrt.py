@@ -68,7 +68,7 @@ def build_collision_model(
         "table", 0, _se3(pose), coal.Box(*(np.array(extents) + 2.0 * inflate_m)))))]
     for totem in scene.totems:
         pose = np.eye(4)
-        pose[:3, 3] = scene.cell_center(totem.cell) + [0.0, 0.0, totem.height_m / 2.0]
+        pose[:3, 3] = scene.totem_position(totem) + [0.0, 0.0, totem.height_m / 2.0]
         name = totem_name(totem.cell)
         shape = coal.Cylinder(totem.radius_m + inflate_m, totem.height_m + 2.0 * inflate_m)
         obstacles.append((name, geometry.addGeometryObject(

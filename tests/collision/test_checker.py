@@ -325,3 +325,16 @@ def test_culled_answer_equals_the_exhaustive_one(checker, robot, scene, seed):
         assert check.first_contact.s == s[contacts[0]]
     else:
         assert check.collision_free
+
+
+def test_a_totem_off_its_cell_centre_is_where_its_offset_says(checker, robot, scene, down):
+    """numpy and FCL agree on a totem standing off its centre, and both see it moved."""
+    q = down(robot, scene.cell_center((9, 5)) + [0.0, 0.03, 0.05])  # beside (9, 5), toward +y
+    centred = WorldState((Totem((9, 5), 0.015, 0.065),))
+    shifted = WorldState((Totem((9, 5), 0.015, 0.065, offset_m=(0.0, 0.012)),))
+    name = "totem(9,5)"
+    before, after = checker.pair_distances(q, centred), checker.pair_distances(q, shifted)
+    assert after["gripper", name] < before["gripper", name] - 0.005  # 12 mm nearer
+    exact = checker.fcl_pair_distances(q, shifted)
+    for pair, value in after.items():
+        assert value - 1e-9 <= exact[pair] <= value + 1e-3, pair

@@ -13,7 +13,7 @@ from planner.exceptions import FingersDoNotFit
 from planner.grasp import YAW_CANDIDATES, choose_yaw, finger_clearances
 from planner.ik import solve_ik_batch
 from planner.plan import Planner, _yaw
-from scenes.kinematics import tool_down_rotation
+from scenes.kinematics import fk, tool_down_rotation
 from scenes.scene import Totem
 
 
@@ -108,3 +108,16 @@ def test_fingers_that_fit_nowhere_are_a_typed_error(scene):
     assert error.value.clearance_m < scene.clearance_m
     assert "do not fit" in str(error.value)
     assert planner.optimizer.solves == 0  # refused before any optimization
+
+
+def test_a_totem_off_its_cell_centre_is_grasped_on_its_axis(scene):
+    """A totem put down by hand 6 mm and -8 mm off the centre of (9, 5): the
+    descent ends on its axis, and the arm sets it down on (9, 9)'s centre."""
+    planner = Planner(scene)
+    totem = Totem((9, 5), scene.totem_radius_m, scene.totem_height_m, "t", (0.006, -0.008))
+    result = planner.pick_and_place(scene.robot.q_home, (9, 5), (9, 9), totems=(totem,))
+    grasp = fk(scene.robot, result.waypoints[1][-1])[:3, 3]
+    expected = scene.totem_position(totem) + [0.0, 0.0, scene.grasp_height_m]
+    assert np.linalg.norm(grasp - expected) < 1e-6
+    place = fk(scene.robot, result.waypoints[4][-1])[:3, 3]
+    assert np.linalg.norm(place - scene.grasp_position((9, 9))) < 1e-6

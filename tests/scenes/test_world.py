@@ -46,6 +46,14 @@ def test_a_totem_not_known_cannot_be_picked(scene):
     ([{"cell": [1, 1.5]}], "totems[0].cell", "integers"),
     ([{"cell": [1, 1], "colour": "red"}], "totems[0]", "unknown keys"),
     ([{"cell": [1, 1], "status": "lost"}], "totems[0].status", "must be one of"),
+    ([{"radius_m": 0.01}], "totems[0].cell", "give cell [i, j] or xy_m [x, y]"),
+    ([{"xy_m": [0.1, 0.1], "cell": [8, 8]}], "totems[0]", "not both"),
+    ([{"xy_m": [0.5, 0.0]}], "totems[0].xy_m", "off the grid"),
+    ([{"xy_m": [0.1, float("nan")]}], "totems[0].xy_m", "finite"),
+    ([{"cell": [1, 1], "offset_m": [0.02, 0.0]}], "totems[0].offset_m", "leaves the cell"),
+    ([{"cell": [1, 1], "offset_m": [0.0]}], "totems[0].offset_m", "[x, y]"),
+    # 10 mm between lab totems, 12 mm toward each other: they overlap
+    ([{"cell": [1, 1], "offset_m": [0.012, 0.0]}, {"cell": [2, 1]}], "totems[0]", "overlap"),
 ])
 def test_bad_totems_are_named_with_the_reason(scene, totems, field, words):
     with pytest.raises(InvalidWorld) as bad:
@@ -55,6 +63,20 @@ def test_bad_totems_are_named_with_the_reason(scene, totems, field, words):
 
 def test_json_round_trip(scene):
     world = World(7, (WorldTotem("a", (1, 1), 0.012, 0.05), WorldTotem("b", (9, 9), 0.015, 0.065,
-                                                                      TotemStatus.UNKNOWN)))
+                                                                      TotemStatus.UNKNOWN),
+                      WorldTotem("c", (9, 5), 0.015, 0.065, offset_m=(0.004, -0.0025))))
     data = world.to_json()
     assert World(data["revision"], World.totems_from_json(data["totems"], scene)) == world
+
+
+def test_a_totem_given_by_its_position_stands_in_the_cell_holding_it(scene):
+    centre = scene.cell_center((9, 5))
+    (totem,) = World.totems_from_json([{"xy_m": [centre[0] + 0.006, centre[1] - 0.019]}], scene)
+    assert totem.cell == (9, 5)
+    assert totem.offset_m == pytest.approx((0.006, -0.019), abs=1e-12)
+    assert scene.totem_position(totem.as_totem())[:2] == pytest.approx(
+        [centre[0] + 0.006, centre[1] - 0.019], abs=1e-12)
+    World(1, (totem,)).validate(scene)
+    # the arm puts it down on a cell's centre
+    placed = World(1, (totem,)).moved(totem.id, (9, 9)).totem(totem.id)
+    assert placed.cell == (9, 9) and placed.offset_m == (0.0, 0.0)

@@ -135,8 +135,8 @@ def test_world_get_put_and_a_plan_against_it(service):
     time.sleep(0.2)
     (kind, world), = ask(client, KEYS.world, {"version": 1})
     assert kind == "ok" and world["revision"] == 0
-    assert world["totems"] == [{"id": "t1", "cell": [2, 2], "radius_m": 0.015,
-                                "height_m": 0.065, "status": "known"}]
+    assert world["totems"] == [{"id": "t1", "cell": [2, 2], "offset_m": [0.0, 0.0],
+                                "radius_m": 0.015, "height_m": 0.065, "status": "known"}]
     (kind, world), = ask(client, KEYS.world, {"version": 1, "expected_revision": 0, "totems": [
         {"id": "red", "cell": [2, 2]}, {"id": "blue", "cell": [2, 3]}]})
     assert kind == "ok" and world["revision"] == 1
