@@ -231,41 +231,75 @@ class Planner:
         """
         scene = self.scene
         totems = scene.totems if totems is None else tuple(totems)
-        pick, place = scene.check_cell(pick), scene.check_cell(place)
+        pick = scene.check_cell(pick)
         totem = next((t for t in totems if t.cell == pick), None)
         if totem is None:
             raise InvalidInput("pick", f"no totem stands in cell {pick}")
-        if any(t.cell == place for t in totems):
-            raise InvalidInput("place", f"cell {place} is already occupied")
-        if place == scene.robot_cell or pick == place:
-            raise InvalidInput("place", f"cannot place in {place}")
+        self._check_place(place, totems)  # the picked totem's own cell is occupied, too
         others = tuple(t for t in totems if t.cell != pick)
         q_start = self._start(q_start, WorldState(totems, pick, None))
-        q_end = self.robot.q_home if q_end is None else q_end
         clock = _Clock()
         before = WorldState(totems, pick, None)
         carrying = WorldState(others, None, totem)
-        after = WorldState((*others, replace(totem, cell=place)), place, None)
 
         to_pick, down_pick = self._visit(q_start, pick, before, clock, offset_m=totem.offset_m)
         up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
                         carrying, ALLOW_SET_DOWN)
         down_pick = replace(down_pick, gripper_after="close")
-        q_above_pick = up_pick.path.waypoints[-1]
+        parts = self._put_down(up_pick.path.waypoints[-1], totem, place, others, q_end, clock)
+        return self._finish([to_pick, down_pick, up_pick, *parts], clock)
+
+    def place(
+        self,
+        q_start: np.ndarray,
+        held: Totem,
+        place: Cell,
+        q_end: np.ndarray | None = None,
+        totems: tuple[Totem, ...] | None = None,
+    ) -> PlanResult:
+        """Put down the totem the gripper holds in ``place``, return to ``q_end``.
+
+        start (carrying ``held``) -> above place -> down -> open -> up ->
+        q_end (default home). ``totems`` are the ones standing on the table
+        (default: the scene file's).
+        """
+        totems = self.scene.totems if totems is None else tuple(totems)
+        self._check_place(place, totems)
+        q_start = self._start(q_start, WorldState(totems, None, held))
+        clock = _Clock()
+        return self._finish(self._put_down(q_start, held, place, totems, q_end, clock), clock)
+
+    def _check_place(self, place: Cell, totems: tuple[Totem, ...]) -> Cell:
+        place = self.scene.check_cell(place)
+        if any(t.cell == place for t in totems):
+            raise InvalidInput("place", f"cell {place} is already occupied")
+        if place == self.scene.robot_cell:
+            raise InvalidInput("place", f"cannot place in {place}: it is the robot's cell")
+        return place
+
+    def _put_down(
+        self, q_from: np.ndarray, totem: Totem, place: Cell, others: tuple[Totem, ...],
+        q_end: np.ndarray | None, clock: _Clock,
+    ) -> list[_Part]:
+        """Carrying ``totem`` from ``q_from``: to above ``place``, down, open,
+        up, and back to ``q_end`` (default home)."""
+        place = self.scene.check_cell(place)
+        q_end = self.robot.q_home if q_end is None else q_end
+        carrying = WorldState(others, None, totem)
+        after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0))), place,
+                           None)
         try:
-            to_place, down_place = self._visit(q_above_pick, place, carrying, clock,
+            to_place, down_place = self._visit(q_from, place, carrying, clock,
                                                self._carry_height_m(place, carrying))
         except NoSolutionFound:  # too high to reach there: the usual approach
-            to_place, down_place = self._visit(q_above_pick, place, carrying, clock)
+            to_place, down_place = self._visit(q_from, place, carrying, clock)
         down_place = replace(down_place, gripper_after="open")
         up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp)
         home = self._transfer(
             "return", up_place.path.waypoints[-1], [self._joint_goal(q_end, after)], None,
             after, clock,
         )
-        return self._finish(
-            [to_pick, down_pick, up_pick, to_place, down_place, up_place, home], clock
-        )
+        return [to_place, down_place, up_place, home]
 
     # --- building blocks -----------------------------------------------------
 

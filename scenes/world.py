@@ -14,6 +14,10 @@ A totem's status says how sure the service is of its place:
 - ``unknown``: an execution that moved it was aborted or faulted, so it may
   be anywhere along the way. It is still planned around at its last known
   cell, but a pick of it is refused until a client puts its true place.
+- ``held``: it is in the gripper (a client says so, e.g. after a stop left
+  it there). It is not on the table: every motion carries it, a pick is
+  refused until a place task puts it down. At most one totem is held; its
+  ``cell`` is where it was picked, kept for the record.
 
 Totems stand in grid cells (the product moves totems between cells): a
 totem put down by hand may stand off its cell's centre, given by its
@@ -41,6 +45,7 @@ class TotemStatus(enum.StrEnum):
     KNOWN = "known"
     MOVING = "moving"
     UNKNOWN = "unknown"
+    HELD = "held"
 
 
 @dataclass(frozen=True)
@@ -99,9 +104,10 @@ class World:
         raise UnknownTotem(totem_id, [t.id for t in self.totems])
 
     def at(self, cell: Cell) -> WorldTotem | None:
-        """The totem standing in ``cell``, if any."""
+        """The totem standing in ``cell``, if any (a held one stands nowhere)."""
         cell = (int(cell[0]), int(cell[1]))
-        return next((t for t in self.totems if t.cell == cell), None)
+        return next((t for t in self.totems
+                     if t.cell == cell and t.status is not TotemStatus.HELD), None)
 
     def pickable(self, totem: WorldTotem) -> WorldTotem:
         """``totem`` if its place is known.
@@ -114,9 +120,13 @@ class World:
         return totem
 
     def standing(self) -> tuple[Totem, ...]:
-        """Every totem as an obstacle (moving and unknown ones at their last
-        known cell), for the planner and the checker."""
-        return tuple(t.as_totem() for t in self.totems)
+        """Every totem on the table as an obstacle (moving and unknown ones at
+        their last known cell), for the planner and the checker."""
+        return tuple(t.as_totem() for t in self.totems if t.status is not TotemStatus.HELD)
+
+    def held(self) -> WorldTotem | None:
+        """The totem in the gripper, if any."""
+        return next((t for t in self.totems if t.status is TotemStatus.HELD), None)
 
     # --- changes (each returns the next revision) --------------------------------
 
@@ -151,6 +161,9 @@ class World:
         """
         ids: set[str] = set()
         cells: dict[Cell, str] = {}
+        held = [t.id for t in self.totems if t.status is TotemStatus.HELD]
+        if len(held) > 1:
+            raise InvalidWorld("totems", f"the gripper holds one totem, not {held}")
         for k, t in enumerate(self.totems):
             where = f"totems[{k}]"
             if not TOTEM_ID.fullmatch(t.id):
@@ -165,10 +178,13 @@ class World:
                                    f"{list(t.cell)} is outside 1..{scene.rows} x 1..{scene.cols}")
             if t.cell == tuple(scene.robot_cell):
                 raise InvalidWorld(f"{where}.cell", f"{list(t.cell)} is the robot's cell")
-            if t.cell in cells:
+            if t.status is TotemStatus.HELD:
+                pass  # not on the table: its cell is only where it was picked
+            elif t.cell in cells:
                 raise InvalidWorld(f"{where}.cell",
                                    f"{list(t.cell)} already holds totem {cells[t.cell]!r}")
-            cells[t.cell] = t.id
+            else:
+                cells[t.cell] = t.id
             for name, value, top in (("radius_m", t.radius_m, totem_radius_limit_m(scene.pitch_m)),
                                      ("height_m", t.height_m, 1.0)):
                 if not (math.isfinite(value) and 0.0 < value <= top):
@@ -177,8 +193,9 @@ class World:
             if not all(math.isfinite(v) and -half <= v < half for v in t.offset_m):
                 raise InvalidWorld(f"{where}.offset_m", f"{list(t.offset_m)} leaves the cell "
                                    f"(each in [-{half}, {half}) m)")
-        for k, a in enumerate(self.totems):
-            for b in self.totems[k + 1:]:
+        table = [t for t in self.totems if t.status is not TotemStatus.HELD]
+        for k, a in enumerate(table):
+            for b in table[k + 1:]:
                 gap = float(np.linalg.norm(scene.totem_position(a.as_totem())
                                            - scene.totem_position(b.as_totem())))
                 if gap < a.radius_m + b.radius_m:

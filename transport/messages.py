@@ -90,8 +90,10 @@ _TOTEM_ID = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"}
 _PICK = {"oneOf": [_CELL, _TOTEM_ID]}
 _TASK = {
     "type": "object",
-    "required": ["pick", "place"],
+    "required": ["place"],
     "additionalProperties": False,
+    "description": "pick a totem and place it; without pick, put down the one the gripper "
+    "holds",
     "properties": {"pick": _PICK, "place": _CELL},
 }
 _XY = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
@@ -108,7 +110,7 @@ _WORLD_TOTEM = {
         "xy_m": {**_XY, "description": "[m] its axis on the table, base frame"},
         "radius_m": {"type": "number", "description": "[m], default the scene's"},
         "height_m": {"type": "number", "description": "[m], default the scene's"},
-        "status": {"enum": ["known", "moving", "unknown"]},
+        "status": {"enum": ["known", "moving", "unknown", "held"]},
     },
     "oneOf": [{"required": ["cell"], "not": {"required": ["xy_m"]}},
               {"required": ["xy_m"], "not": {"anyOf": [{"required": ["cell"]},
@@ -145,7 +147,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "from": {"oneOf": [{"enum": ["home", "current"]}, _JOINTS]},
             "to_cell": _CELL,
             "to_joints": _JOINTS,
-            "pick": {**_PICK, "description": "the cell of the totem to pick, or its id"},
+            "pick": {**_PICK, "description": "the cell of the totem to pick, or its id; "
+                     "without it, place puts down the totem the gripper holds"},
             "place": _CELL,
             "tasks": {
                 "type": "array",
@@ -160,7 +163,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "oneOf": [
             _only(["to_cell"], ["to_joints", "pick", "place", "tasks"]),
             _only(["to_joints"], ["to_cell", "pick", "place", "tasks"]),
-            _only(["pick", "place"], ["to_cell", "to_joints", "tasks"]),
+            _only(["place"], ["to_cell", "to_joints", "tasks"]),
             _only(["tasks"], ["to_cell", "to_joints", "pick", "place"]),
         ],
     },

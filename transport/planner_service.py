@@ -336,9 +336,14 @@ class PlannerService:
         planner = self._planner()
         world = self.world.get()
         q_start = self._start(request)
-        obstacles = WorldState(world.standing())
+        held = world.held()
+        # Every motion carries the totem the gripper holds.
+        obstacles = WorldState(world.standing(), None, held.as_totem() if held else None)
         moves: tuple[WorldTotem, tuple[int, int]] | None = None
         if "to_cell" in request:
+            if held is not None:
+                raise InvalidInput("to_cell", f"the gripper holds totem {held.id!r}: a descent "
+                                   "into a cell is a place (a task with only place)")
             result = planner.plan_to_cell(q_start, tuple(request["to_cell"]), obstacles)
         elif "to_joints" in request:
             q_goal = validate_configuration(self.scene.robot, request["to_joints"], "to_joints")
@@ -363,8 +368,9 @@ class PlannerService:
         q_start = self._start(request)
         results: list[dict[str, Any]] = []
         for index, task in enumerate(request["tasks"]):
-            entry: dict[str, Any] = {"version": VERSION, "index": index, "pick": task["pick"],
-                                     "place": task["place"]}
+            entry: dict[str, Any] = {"version": VERSION, "index": index, "place": task["place"]}
+            if "pick" in task:
+                entry["pick"] = task["pick"]
             if "id" in request:
                 entry["id"] = request["id"]
             try:
@@ -404,9 +410,23 @@ class PlannerService:
     def _pick_and_place(
         self, planner: Any, world: World, q_start: np.ndarray, task: dict[str, Any]
     ) -> tuple[WorldTotem, tuple[int, int], Any]:
-        """Plan one pick-and-place of a request or a chain against ``world``."""
-        totem = _pick(world, task["pick"])
+        """Plan one pick-and-place of a request or a chain against ``world``:
+        without ``pick``, the put-down of the totem the gripper holds.
+
+        Raises:
+            InvalidInput: A pick while a totem is held, or no pick and none held.
+        """
         place = self.scene.check_cell(tuple(task["place"]))
+        held = world.held()
+        if held is not None:
+            if "pick" in task:
+                raise InvalidInput("pick", f"the gripper holds totem {held.id!r}: put it "
+                                   "down first (a task with only place)")
+            result = planner.place(q_start, held.as_totem(), place, totems=world.standing())
+            return held, place, result
+        if "pick" not in task:
+            raise InvalidInput("pick", "missing: the gripper holds no totem to place")
+        totem = _pick(world, task["pick"])
         result = planner.pick_and_place(q_start, totem.cell, place, totems=world.standing())
         return totem, place, result
 

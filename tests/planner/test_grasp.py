@@ -121,3 +121,19 @@ def test_a_totem_off_its_cell_centre_is_grasped_on_its_axis(scene):
     assert np.linalg.norm(grasp - expected) < 1e-6
     place = fk(scene.robot, result.waypoints[4][-1])[:3, 3]
     assert np.linalg.norm(place - scene.grasp_position((9, 9))) < 1e-6
+
+
+def test_a_held_totem_is_carried_from_the_start_and_put_down(scene):
+    """The put-down alone: carrying from the start, open over the cell, home."""
+    planner = Planner(scene)
+    held = Totem((2, 2), scene.totem_radius_m, scene.totem_height_m, "h")
+    q_start = solve_ik_batch(scene.robot, (scene.grasp_position((9, 5)) + [0, 0, 0.1])[None],
+                             tool_down_rotation(np.array([0.0])))
+    q_start = q_start.q[0][q_start.within_limits[0]][0]
+    result = planner.place(q_start, held, (9, 9), totems=())
+    trajectory = result.trajectory
+    assert [e.action for e in trajectory.gripper] == ["open"]
+    place = fk(scene.robot, result.waypoints[1][-1])[:3, 3]
+    assert np.linalg.norm(place - scene.grasp_position((9, 9))) < 1e-6
+    assert np.allclose(trajectory.q[-1], scene.robot.q_home, atol=1e-6)
+    assert result.min_clearance_m >= scene.clearance_m

@@ -80,3 +80,16 @@ def test_a_totem_given_by_its_position_stands_in_the_cell_holding_it(scene):
     # the arm puts it down on a cell's centre
     placed = World(1, (totem,)).moved(totem.id, (9, 9)).totem(totem.id)
     assert placed.cell == (9, 9) and placed.offset_m == (0.0, 0.0)
+
+
+def test_a_held_totem_is_not_on_the_table(scene):
+    world = World(3, World.totems_from_json([{"id": "h", "cell": [2, 2], "status": "held"},
+                                             {"id": "s", "cell": [2, 2]}], scene))
+    world.validate(scene)  # the held one's cell is only where it was picked
+    assert world.held().id == "h"
+    assert [t.id for t in world.standing()] == ["s"]
+    assert world.at((2, 2)).id == "s"
+    with pytest.raises(TotemNotAvailable) as refused:
+        world.pickable(world.held())
+    assert refused.value.detail() == {"totem": "h", "status": "held"}
+    assert world.moved("h", (9, 9)).held() is None

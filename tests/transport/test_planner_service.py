@@ -187,6 +187,37 @@ def test_a_pick_of_a_totem_whose_place_is_unknown_is_refused(service):
     assert (kind, body["error"]["code"]) == ("err", "unknown_totem")
 
 
+def test_a_held_totem_is_carried_and_put_down_by_a_place_task(service):
+    """A client says the gripper holds t1: plans carry it, a pick or a descent
+    is refused, a task with only place puts it down, then it can be picked."""
+    _, client = service
+    (kind, world), = ask(client, KEYS.world, {"version": 1, "totems": [
+        {"id": "t1", "cell": [2, 2], "status": "held"}, {"id": "t2", "cell": [2, 2]}]})
+    assert kind == "ok", world  # held: not on the table, so (2, 2) is free for t2
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "t2", "place": [9, 9]})
+    assert (kind, body["error"]["code"]) == ("err", "invalid_input")
+    assert "holds totem 't1'" in body["error"]["message"]
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "to_cell": [9, 9]})
+    assert (kind, body["error"]["code"]) == ("err", "invalid_input")
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "t1", "place": [9, 9]})
+    assert kind == "err"
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "tasks": [
+        {"place": [9, 9]}, {"pick": "t1", "place": [9, 5]}, {"place": [1, 1]}]}, timeout=120)
+    assert kind == "ok", body
+    done = body["tasks"]
+    assert [t["status"] for t in done] == ["planned", "planned", "failed"]
+    assert [e["action"] for e in done[0]["trajectory"]["gripper"]] == ["open"]  # over (9, 9)
+    # the third: nothing is held any more once t1 stands in (9, 9)
+    assert done[2]["error"]["code"] == "invalid_input"
+    assert "holds no totem" in done[2]["error"]["message"]
+    (kind, world), = ask(client, KEYS.world, {"version": 1})
+    assert world["totems"][0]["status"] == "held"  # planned only: the world is unchanged
+    (kind, body), = ask(client, KEYS.world, {"version": 1, "totems": [
+        {"id": "a", "cell": [2, 2], "status": "held"},
+        {"id": "b", "cell": [9, 9], "status": "held"}]})
+    assert (kind, body["error"]["code"]) == ("err", "invalid_world")
+
+
 def test_chained_tasks_without_execute_plan_against_the_world_each_leaves(service):
     _, client = service
     tasks = [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [8, 3]},
