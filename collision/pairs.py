@@ -26,15 +26,20 @@ wrist/gripper/each finger, forearm vs gripper/each finger) is checked.
 from __future__ import annotations
 
 import itertools
+import math
 
-from collision.distance import segment_segment
-from collision.geometry import GRASPED_TOTEM, TableBox, arm_bodies, pose_bodies
+import numpy as np
+
+from collision.distance import capsule_cylinder, segment_segment
+from collision.geometry import GRASPED_TOTEM, TableBox, arm_bodies, lever_arms, pose_bodies
 from scenes.kinematics import frames as chain_frames
 from scenes.model import Robot
 
 __all__ = [
+    "FOLD_STEP_RAD",
     "carried_excluded_links",
     "excluded_self_pairs",
+    "fold_window",
     "grasp_contacts",
     "mounted_on_table",
     "self_collision_pairs",
@@ -103,3 +108,89 @@ def grasp_contacts(robot: Robot) -> frozenset[tuple[str, str]]:
     """The contacts of a grasp: each finger with the grasped totem (allowed
     while the fingers close around it, carry it, or leave it)."""
     return frozenset((finger, GRASPED_TOTEM) for finger in robot.gripper.finger_links)
+
+
+FOLD_STEP_RAD = 0.02
+"""Grid step of :func:`fold_window`'s certificate [rad]."""
+
+
+def fold_window(
+    robot: Robot, clearance_m: float, carried_m: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """The window of the fold q3 + q4 (elbow plus wrist pitch) [rad] inside
+    which nothing the wrist roll carries comes within ``clearance_m`` of the
+    upper arm, anywhere in the joint limits.
+
+    What rides the last joint frame (wrist, gripper, fingers; the carried
+    totem hangs from the tool) can reach the upper arm only by folding back
+    over it (q3 + q4 large) or under it (both at their lower limits). Their
+    distance to the upper arm depends on q3 and q4 alone: the upper arm
+    rides frame 2, and q5 turns about the tool axis, about which the carried
+    totem is symmetric and around which each off-axis body (a finger) is
+    replaced by its swept envelope, a cylinder on the axis. Certificate: the
+    distance on a grid of step ``FOLD_STEP_RAD`` over the (q3, q4) limits,
+    less the most it can change within half a step (the lever arms of
+    :func:`collision.geometry.lever_arms`); the window holds the home fold
+    and no grid cell whose fold range reaches a cell below the clearance.
+    The fold is linear along the straight joint interpolation, so a motion
+    whose knots are in the window is in it throughout.
+
+    Args:
+        carried_m: The carried totem's radius and height [m], if any.
+
+    Raises:
+        ValueError: Even the home fold is not certified (a robot file whose
+            bodies overlap the upper arm).
+    """
+    names = {b.name: b for b in arm_bodies(robot)}
+    upper = names["upper_arm"]
+    distal = [b for b in arm_bodies(robot) if b.frame == robot.dof]
+    j3, j4 = 2, 3  # elbow and wrist pitch (0-based)
+    g3 = np.arange(robot.lower[j3], robot.upper[j3] + FOLD_STEP_RAD, FOLD_STEP_RAD)
+    g4 = np.arange(robot.lower[j4], robot.upper[j4] + FOLD_STEP_RAD, FOLD_STEP_RAD)
+    q = np.zeros((len(g3), len(g4), robot.dof))
+    q[..., j3], q[..., j4] = g3[:, None], g4[None, :]
+    q = q.reshape(-1, robot.dof)
+    chain = chain_frames(robot, q)  # (N, dof + 2, 4, 4)
+
+    def at(frame: int, point: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+        return chain[:, frame, :3, :3] @ np.asarray(point, float) + chain[:, frame, :3, 3]
+
+    a, b = at(upper.frame, upper.from_m), at(upper.frame, upper.to_m)
+    n = len(q)
+    distance = np.full(n, np.inf)
+    extent = 0.0  # how far the distal bodies reach from the last joint frame's origin
+    for body in distal:
+        ends = np.array([body.from_m, body.to_m])
+        off_axis = float(np.max(np.hypot(ends[:, 0], ends[:, 1])))
+        extent = max(extent, float(np.max(np.linalg.norm(ends, axis=1))) + body.radius_m)
+        if off_axis < 1e-12:  # on the roll axis: the capsule itself
+            d, _, _ = segment_segment(a, b, at(body.frame, body.from_m), at(body.frame, body.to_m))
+            d = d - upper.radius_m - body.radius_m
+        else:  # swept about the roll axis: a cylinder covering it
+            low, high = ends[:, 2].min() - body.radius_m, ends[:, 2].max() + body.radius_m
+            centre = at(body.frame, (0.0, 0.0, (low + high) / 2.0))
+            d = capsule_cylinder(a, b, np.full(n, upper.radius_m), centre,
+                                 chain[:, body.frame, :3, :3], np.full(n, off_axis + body.radius_m),
+                                 np.full(n, high - low))
+        distance = np.minimum(distance, d)
+    if carried_m is not None:
+        radius_m, height_m = carried_m
+        tool = robot.dof + 1
+        centre = at(tool, (0.0, 0.0, height_m / 2.0))
+        distance = np.minimum(distance, capsule_cylinder(
+            a, b, np.full(n, upper.radius_m), centre, chain[:, tool, :3, :3],
+            np.full(n, radius_m), np.full(n, height_m)))
+        extent = max(extent, robot.tool_z_m + math.hypot(height_m, radius_m))
+    reach = lever_arms(robot, robot.dof, extent)
+    slack = 0.5 * FOLD_STEP_RAD * (reach[j3] + reach[j4])
+    fold = q[:, j3] + q[:, j4]
+    unsafe = fold[distance < clearance_m + slack]
+    home = float(robot.q_home[j3] + robot.q_home[j4])
+    # A cell spans its fold +- one step: keep every unsafe cell's span outside.
+    above, below = unsafe[unsafe > home], unsafe[unsafe < home]
+    high = float(above.min()) - FOLD_STEP_RAD if above.size else math.inf
+    low = float(below.max()) + FOLD_STEP_RAD if below.size else -math.inf
+    if not low < home < high or np.any(np.abs(unsafe - home) <= FOLD_STEP_RAD):
+        raise ValueError("the home fold is not clear of the upper arm: check the robot file")
+    return low, high

@@ -33,6 +33,14 @@ goal, the slots' totems, and a margin per (knot, sphere, slot) and per
 by raising one margin and solving again, with no rebuild. The checker
 verifies every solution against every totem, so a slot choice only decides
 how many re-solves a contact costs, never whether a contact passes.
+
+The arm's own pairs: the upright base is one more slot obstacle, filled by
+the caller like a totem for the bodies the checker pairs it with; with
+``fold_clearance_m`` every knot keeps the fold q3 + q4 inside
+:func:`collision.pairs.fold_window`, certified to keep the wrist's bodies
+and the carried totem off the upper arm (linear, so between knots too); the
+forearm cannot reach them within the joint limits (certified in
+tests/collision/test_pairs.py for the lab totem).
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ import casadi as ca
 import numpy as np
 
 from collision.geometry import lever_arms
+from collision.pairs import fold_window
 from planner.spheres import (
     Sphere,
     arm_spheres,
@@ -229,11 +238,13 @@ def totem_distances(
 
 def nearest_totems(distances: np.ndarray, slots: int) -> np.ndarray:
     """Each sphere's ``slots`` nearest totems at each knot, nearest first
-    (index into the totems; -1 for an empty slot), shape
-    (K + 1, spheres, slots), from :func:`totem_distances`."""
+    (index into the totems; -1 for an empty slot, and where the distance is
+    inf: a pair not to constrain), shape (K + 1, spheres, slots), from
+    :func:`totem_distances`."""
     out = np.full((*distances.shape[:2], slots), -1, dtype=int)
     order = np.argsort(distances, axis=2, kind="stable")[:, :, :slots]
-    out[:, :, : order.shape[2]] = order
+    nearest = np.take_along_axis(distances, order, axis=2)
+    out[:, :, : order.shape[2]] = np.where(np.isfinite(nearest), order, -1)
     return out
 
 
@@ -244,12 +255,18 @@ class TrajectoryOptimizer:
         robot: The arm.
         table_z_m: Height of the table plane [m].
         options: NLP settings.
+        fold_clearance_m: Keep every knot's fold q3 + q4 in the window where
+            nothing on the wrist comes this close to the upper arm
+            (:func:`collision.pairs.fold_window`, the scene's clearance); None:
+            no fold rows.
     """
 
-    def __init__(self, robot: Robot, table_z_m: float, options: OptimizerOptions | None = None):
+    def __init__(self, robot: Robot, table_z_m: float, options: OptimizerOptions | None = None,
+                 fold_clearance_m: float | None = None):
         self.robot = robot
         self.table_z_m = table_z_m
         self.options = options or OptimizerOptions()
+        self.fold_clearance_m = fold_clearance_m
         self._problems: dict[ProblemShape, _Problem] = {}
         # One thread at a time in this optimizer's solvers (see planner.symbolic).
         self._solve_lock = threading.Lock()
@@ -320,6 +337,12 @@ class TrajectoryOptimizer:
         # q[0] = q_start is fixed by its bounds (lbx = ubx in solve), not by a row.
         for k in range(knots):  # the step bound: rows 0 .. K dof - 1, bounds set per solve
             add(q[k + 1] - q[k], -opts.max_step_rad, opts.max_step_rad)
+        if self.fold_clearance_m is not None:
+            carried = ((shape.carried_radius_m, shape.carried_height_m) if shape.carrying
+                       else None)
+            low, high = fold_window(robot, self.fold_clearance_m, carried)
+            for k in range(1, knots + 1):  # linear: between knots too
+                add(q[k][2] + q[k][3], low, high)
         if shape.goal is GoalKind.JOINTS:
             add(q[knots] - goal, 0.0, 0.0)
         else:

@@ -25,6 +25,7 @@ from collision import (
     CheckerOptions,
     CollisionChecker,
     PathCheck,
+    PathPoint,
     WorldState,
     grasp_contacts,
 )
@@ -150,11 +151,13 @@ class Planner:
         self.scene = scene
         self.robot = scene.robot
         self.options = options or PlannerOptions()
-        self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer)
+        self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer,
+                                             fold_clearance_m=scene.clearance_m)
         self.checker = CollisionChecker(scene, CheckerOptions())
         self._reach = {c.cell: c for c in ik_map(scene)}
         self.allow_grasp = grasp_contacts(self.robot)
         """Contacts expected while the fingers close around (or leave) the totem."""
+        self._mounted, self._mounted_partners = _mounted_obstacles(scene, self.checker)
 
     @property
     def reach(self) -> dict[Cell, CellReach]:
@@ -469,8 +472,12 @@ class Planner:
         that knot (on the seed, then on the last solution), solves, and has
         the checker verify the dense path. Every pair closer than the
         clearance has its margin raised by its deficit (and a step) for the
-        next round; a pair the NLP does not model (arm with arm, carried
-        totem with arm) ends the seed.
+        next round. The base (a vertical body on the table) is one more
+        obstacle of the slots, for the bodies the checker pairs it with. The
+        NLP's fold window keeps the wrist's bodies and the carried totem off
+        the upper arm (certified, :func:`collision.pairs.fold_window`), and
+        the forearm cannot reach them (tests/collision/test_pairs.py); a pair
+        the NLP does not model ends the seed all the same.
         """
         opts = self.options
         knots = opts.optimizer.knots
@@ -481,10 +488,18 @@ class Planner:
             carried_height_m=world.attached.height_m if world.attached else 0.0,
         )
         standing = world.standing()
-        names = list(standing)
+        names = [*standing, *self._mounted]
         xyrh = np.array([[*self.scene.totem_position(t)[:2], t.radius_m, t.height_m]
-                         for t in standing.values()]).reshape(len(names), 4)
+                         for t in standing.values()] + list(self._mounted.values()))
+        xyrh = xyrh.reshape(len(names), 4)
         bodies = self.optimizer.bodies(shape)
+        # (sphere, obstacle) pairs the checker checks: every totem; a mounted body
+        # only for the bodies paired with it.
+        spheres = self.optimizer.spheres(shape)
+        paired = np.ones((len(spheres), len(names)), dtype=bool)
+        for column, mounted in enumerate(self._mounted, start=len(standing)):
+            partners = self._mounted_partners[mounted]
+            paired[:, column] = [s.body in partners for s in spheres]
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None
                         else opts.model_margin_m)
         candidates = []
@@ -500,7 +515,7 @@ class Planner:
             seed = np.linspace(q_start, q_end, knots + 1)
             margins = np.full((len(bodies), 1 + len(names)), start_margin)  # table, totems
             for round_index in range(opts.max_rounds + 1):
-                obstacles = self._obstacles(shape, seed, xyrh, margins)
+                obstacles = self._obstacles(shape, seed, xyrh, margins, paired)
                 started = time.perf_counter()
                 solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles)
                 if not solution.success:
@@ -525,16 +540,14 @@ class Planner:
                     break
                 first = contacts[0]
                 last_status = f"contact {first.link}-{first.obj}"
-                unmodelled = [c for c in contacts
-                              if c.link not in bodies or c.obj not in (TABLE, *names)]
+                pairs = [_modelled(c, bodies, [TABLE, *names]) for c in contacts]
+                unmodelled = [c for c, pair in zip(contacts, pairs, strict=True) if pair is None]
                 if round_index == opts.max_rounds or unmodelled:
                     candidates.append((math.inf, (unmodelled or contacts)[0], round_index, None))
                     break
-                for contact in contacts:
+                for contact, (b, column) in zip(contacts, pairs, strict=True):
                     # At least the clearance, plus what the checker found missing.
                     deficit = self.scene.clearance_m - contact.distance_m
-                    b = bodies.index(contact.link)
-                    column = 0 if contact.obj == TABLE else 1 + names.index(contact.obj)
                     margins[b, column] = (max(margins[b, column], self.scene.clearance_m)
                                           + deficit + opts.margin_step_m)
                     log.info("%s: checker contact %s-%s (%.1f mm), re-solving", name,
@@ -551,14 +564,16 @@ class Planner:
         raise NoSolutionFound(f"{name}: {last_status}", min(len(goal_configs), opts.max_seeds))
 
     def _obstacles(
-        self, shape: ProblemShape, q_knots: np.ndarray, xyrh: np.ndarray, margins: np.ndarray
+        self, shape: ProblemShape, q_knots: np.ndarray, xyrh: np.ndarray, margins: np.ndarray,
+        paired: np.ndarray,
     ) -> Obstacles:
-        """Each knot's nearest totems in its slots, with their pairs' margins.
+        """Each knot's nearest obstacles in its slots, with their pairs' margins.
 
         Args:
             q_knots: The knots the slots are chosen on, shape (K + 1, dof).
-            xyrh: Every standing totem, shape (T, 4) [m].
-            margins: Per body: the table's, then each totem's, (bodies, 1 + T).
+            xyrh: Every obstacle (standing totems, mounted bodies), shape (T, 4) [m].
+            margins: Per body: the table's, then each obstacle's, (bodies, 1 + T).
+            paired: Which (sphere, obstacle) pairs may fill a slot, (spheres, T).
         """
         optimizer = self.optimizer
         empty = optimizer.empty_obstacles(shape, 0.0)  # fresh arrays, filled here
@@ -567,6 +582,7 @@ class Planner:
             return replace(empty, table_margin_m=table_margin)
         spheres = optimizer.spheres(shape)
         distances = totem_distances(self.robot, spheres, q_knots, xyrh, self.scene.table_z_m)
+        distances[:, ~paired] = np.inf
         chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K+1, S, slots)
         used = chosen >= 0
         slots_xyrh = empty.slots_xyrh
@@ -620,10 +636,40 @@ class Planner:
         )
 
 
+def _modelled(contact: PathPoint, bodies: list[str],
+              obstacles: list[str]) -> tuple[int, int] | None:
+    """A checker contact as (body, obstacle column) of the NLP's margins, or
+    None for a pair the NLP has no slot for (the checker names self pairs in
+    robot-file order: a mounted body may come first)."""
+    for body, other in ((contact.link, contact.obj), (contact.obj, contact.link)):
+        if body in bodies and other in obstacles:
+            return bodies.index(body), obstacles.index(other)
+    return None
+
+
 def _yaw(robot: Robot, q: np.ndarray) -> float:
     """The yaw of the tool's x axis at q (pointing down: the grasp's yaw) [rad]."""
     pose = fk(robot, q)
     return math.atan2(pose[1, 0], pose[0, 0])
+
+
+def _mounted_obstacles(
+    scene: Scene, checker: CollisionChecker
+) -> tuple[dict[str, np.ndarray], dict[str, frozenset[str]]]:
+    """The arm's bodies fixed on the base plate that stand upright (the
+    base), each as the vertical cylinder covering it, (x, y, radius, height)
+    [m], and the bodies the checker pairs it with (the carried totem too)."""
+    out, partners = {}, {}
+    for capsule in scene.robot.collision:
+        a, b = np.array(capsule.from_m), np.array(capsule.to_m)
+        if capsule.frame != 0 or not np.allclose(a[:2], b[:2]):
+            continue  # only an upright capsule is a vertical cylinder
+        top = max(a[2], b[2]) + capsule.radius_m - scene.table_z_m
+        out[capsule.name] = np.array([a[0], a[1], capsule.radius_m, top])
+        partners[capsule.name] = frozenset(
+            {other for pair in checker.self_pairs if capsule.name in pair for other in pair
+             if other != capsule.name} | {GRASPED_TOTEM})
+    return out, partners
 
 
 def _reverse(path: GeometricPath) -> GeometricPath:
