@@ -25,6 +25,7 @@ wrist/gripper/each finger, forearm vs gripper/each finger) is checked.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -114,6 +115,7 @@ FOLD_STEP_RAD = 0.02
 """Grid step of :func:`fold_window`'s certificate [rad]."""
 
 
+@functools.lru_cache(maxsize=32)
 def fold_window(
     robot: Robot, clearance_m: float, carried_m: tuple[float, float] | None = None
 ) -> tuple[float, float]:
@@ -141,6 +143,8 @@ def fold_window(
     Raises:
         ValueError: Even the home fold is not certified (a robot file whose
             bodies overlap the upper arm).
+
+    Computed once per robot, clearance and carried size (a quarter second).
     """
     names = {b.name: b for b in arm_bodies(robot)}
     upper = names["upper_arm"]
