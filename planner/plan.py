@@ -391,8 +391,8 @@ class Planner:
             raise NoSolutionFound(
                 f"no IK branch goes straight down into {cell} within the joint limits", 0
             )
-        neighbours = {name: np.array([*scene.totem_position(t)[:2], t.radius_m, t.height_m])
-                      for name, t in world.standing().items() if name != GRASPED_TOTEM}
+        neighbours = {name: self._xyrh(t) for name, t in world.standing().items()
+                      if name != GRASPED_TOTEM}
         choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
                             scene.clearance_m, _yaw(self.robot, seeds[0]))
         if choice.yaw_rad is not None:  # the open fingers fit only at some rolls
@@ -405,11 +405,8 @@ class Planner:
                 raise NoSolutionFound(f"no IK branch at the wrist roll whose open fingers fit "
                                       f"goes straight down into {cell} within the joint limits", 0)
         clock.add("ik", started)
-        name = "to " + _cell_name(cell)
-        if choice.yaw_rad is None:
-            transfer = self._transfer(name, q_start, seeds, above, world, clock)
-        else:
-            transfer = self._transfer(name, q_start, seeds, None, world, clock)
+        transfer = self._transfer("to " + _cell_name(cell), q_start, seeds,
+                                  above if choice.yaw_rad is None else None, world, clock)
         q_above = transfer.path.waypoints[-1]
         started = time.perf_counter()
         line = self._vertical_line(q_above, above, grasp)
@@ -419,6 +416,11 @@ class Planner:
             allowed = ALLOW_SET_DOWN
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
         return transfer, descent
+
+    def _xyrh(self, totem: Totem) -> np.ndarray:
+        """A totem as the NLP's slots and the grasp's roll see it: its axis x,
+        y, radius and height [m]."""
+        return np.array([*self.scene.totem_position(totem)[:2], totem.radius_m, totem.height_m])
 
     def _descending(self, branches: list[np.ndarray], top: np.ndarray,
                     bottom: np.ndarray) -> list[np.ndarray]:
@@ -468,9 +470,9 @@ class Planner:
         earlier one failed): each is the goal itself, or with a
         ``position_goal`` (pointing down there, yaw free) the seed's end.
 
-        Each round fills every knot's totem slots with the totems nearest
-        that knot (on the seed, then on the last solution), solves, and has
-        the checker verify the dense path. Every pair closer than the
+        Each round fills every sphere's slot at every knot with the obstacle
+        nearest it there (on the seed, then on the last solution), solves,
+        and has the checker verify the dense path. Every pair closer than the
         clearance has its margin raised by its deficit (and a step) for the
         next round. The base (a vertical body on the table) is one more
         obstacle of the slots, for the bodies the checker pairs it with. The
@@ -489,9 +491,8 @@ class Planner:
         )
         standing = world.standing()
         names = [*standing, *self._mounted]
-        xyrh = np.array([[*self.scene.totem_position(t)[:2], t.radius_m, t.height_m]
-                         for t in standing.values()] + list(self._mounted.values()))
-        xyrh = xyrh.reshape(len(names), 4)
+        xyrh = np.array([*(self._xyrh(t) for t in standing.values()),
+                         *self._mounted.values()]).reshape(len(names), 4)
         bodies = self.optimizer.bodies(shape)
         # (sphere, obstacle) pairs the checker checks: every totem; a mounted body
         # only for the bodies paired with it.
