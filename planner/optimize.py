@@ -184,9 +184,11 @@ class _Problem:
 
 
 TABLE_PRUNE_M = 0.03
-"""A sphere whose lowest point over 20,000 sampled configurations stays this
-far above the table [m] gets no table constraint (the upper arm, the base):
-the collision checker still checks every body against the table."""
+"""A sphere that provably stays this far above the table [m] gets no table
+row (the upper arm): the collision checker still checks every body against
+the table."""
+PRUNE_STEP_RAD = 1e-3
+"""Grid step of the table prune's certificate [rad]."""
 
 
 def sphere_positions(robot: Robot, q: np.ndarray, spheres: list[Sphere]) -> np.ndarray:
@@ -200,12 +202,31 @@ def sphere_positions(robot: Robot, q: np.ndarray, spheres: list[Sphere]) -> np.n
 
 
 def _can_reach_table(robot: Robot, spheres: list[Sphere], table_z_m: float) -> list[bool]:
-    rng = np.random.default_rng(0)
-    q = rng.uniform(robot.lower, robot.upper, size=(20_000, robot.dof))
-    lowest = sphere_positions(robot, q, spheres)[:, :, 2].min(axis=0)  # (spheres,)
-    return [sphere.frame != 0  # fixed to the base plate: q cannot move it
-            and bool(z - sphere.radius_m - table_z_m < TABLE_PRUNE_M)
-            for sphere, z in zip(spheres, lowest, strict=True)]
+    """Which spheres may come within TABLE_PRUNE_M of the table.
+
+    Proven, not sampled: a sphere on the base plate never moves (no row); a
+    sphere on the frame of joint 1 or 2 has a height that depends on the
+    shoulder q2 alone (q1 turns about the vertical), so its lowest point over
+    q2's limits is certified on a grid of step PRUNE_STEP_RAD, less the most
+    it can move within half a step (its lever arm about joint 2); every
+    sphere farther out keeps its row.
+    """
+    shoulder = 1  # joint 2 (0-based)
+    q = np.zeros((int((robot.upper[shoulder] - robot.lower[shoulder]) / PRUNE_STEP_RAD) + 2,
+                  robot.dof))
+    q[:, shoulder] = np.minimum(robot.lower[shoulder] + PRUNE_STEP_RAD * np.arange(len(q)),
+                                robot.upper[shoulder])
+    near = []
+    for sphere, z in zip(spheres, sphere_positions(robot, q, spheres)[:, :, 2].T, strict=True):
+        if sphere.frame == 0:
+            near.append(False)  # fixed to the base plate: q cannot move it
+        elif sphere.frame <= shoulder + 1:
+            reach = lever_arms(robot, sphere.frame, float(np.linalg.norm(sphere.centre_m)))
+            lowest = z.min() - 0.5 * PRUNE_STEP_RAD * reach[shoulder]
+            near.append(bool(lowest - sphere.radius_m - table_z_m < TABLE_PRUNE_M))
+        else:
+            near.append(True)
+    return near
 
 
 def _body_lever_arms(robot: Robot, spheres: list[Sphere], bodies: list[str]) -> np.ndarray:

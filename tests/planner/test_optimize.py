@@ -85,3 +85,20 @@ def test_margin_parameter_pushes_the_path_away(scene):
         clearances.append(solution.min_model_distance_m + margin)
         assert solution.min_model_distance_m >= -1e-6
     assert clearances[1] >= 0.03 - 1e-6
+
+
+def test_spheres_without_a_table_row_never_come_near_the_table(scene):
+    """The table prune's certificate against 20,000 random configurations."""
+    from planner.optimize import TABLE_PRUNE_M, _can_reach_table, sphere_positions
+
+    optimizer = TrajectoryOptimizer(scene.robot, scene.table_z_m)
+    spheres = optimizer.spheres(ProblemShape(True, GoalKind.DOWN, 0.015, 0.065))
+    near = np.array(_can_reach_table(scene.robot, spheres, scene.table_z_m))
+    moving = np.array([s.frame > 0 for s in spheres])
+    assert (moving & ~near).sum() >= 8  # the upper arm's spheres have none
+    rng = np.random.default_rng(5)
+    q = rng.uniform(scene.robot.lower, scene.robot.upper, size=(20_000, scene.robot.dof))
+    lowest = sphere_positions(scene.robot, q, spheres)[:, :, 2].min(axis=0)
+    radius = np.array([s.radius_m for s in spheres])
+    gap = lowest - radius - scene.table_z_m
+    assert np.all(gap[moving & ~near] >= TABLE_PRUNE_M)
