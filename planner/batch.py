@@ -162,7 +162,8 @@ def run_task(task: Task) -> dict[str, Any]:
     """Plan one task from home with this process's planner.
 
     Returns:
-        ``{"plan": ..., "solve_ms": ..., "stages_ms": ..., "pid": ..., "builds": ...}``;
+        ``{"plan": ..., "solve_ms": ..., "stages_ms": ..., "pid": ..., "builds": ...,
+        "loads": ...}``;
         ``plan`` is deterministic, the rest is timing. A failure is a plan
         with ``success`` false and the typed error's code, message and data.
     """
@@ -193,9 +194,9 @@ def run_task(task: Task) -> dict[str, Any]:
                 "q_final_rad": [_round(v) for v in result.branches[-1]],
             }
         solve_ms = 1e3 * (time.perf_counter() - started)
-        builds = planner.optimizer.builds
+        builds, loads = planner.optimizer.builds, planner.optimizer.loads
     return {"plan": plan, "solve_ms": round(solve_ms, 3), "stages_ms": stages,
-            "pid": os.getpid(), "builds": builds}
+            "pid": os.getpid(), "builds": builds, "loads": loads}
 
 
 # --- running a list of tasks --------------------------------------------------
@@ -299,14 +300,17 @@ def _run(
             results, backend = _run_pool(tasks, count, bar), "process_pool"
     wall_s = time.perf_counter() - started
     builds: dict[int, int] = {}
+    loads: dict[int, int] = {}
     for result in results:
         builds[result["pid"]] = max(builds.get(result["pid"], 0), result["builds"])
+        loads[result["pid"]] = max(loads.get(result["pid"], 0), result["loads"])
     timing = {
         "backend": backend,
         "scheduler": scheduler,
         "workers": count,
         "processes": len(builds),
         "nlp_builds_total": sum(builds.values()),
+        "nlp_loads_total": sum(loads.values()),
         "wall_s": round(wall_s, 3),
         "solve_ms_total": round(sum(r["solve_ms"] for r in results), 1),
     }

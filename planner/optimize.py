@@ -49,13 +49,14 @@ import enum
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
 from collision.geometry import lever_arms
 from collision.pairs import fold_window
+from planner.nlp_cache import NlpCache
 from planner.spheres import (
     Sphere,
     arm_spheres,
@@ -280,18 +281,22 @@ class TrajectoryOptimizer:
             nothing on the wrist comes this close to the upper arm
             (:func:`collision.pairs.fold_window`, the scene's clearance); None:
             no fold rows.
+        cache: Where built NLPs are kept and looked up; None: always build.
     """
 
     def __init__(self, robot: Robot, table_z_m: float, options: OptimizerOptions | None = None,
-                 fold_clearance_m: float | None = None):
+                 fold_clearance_m: float | None = None, cache: NlpCache | None = None):
         self.robot = robot
         self.table_z_m = table_z_m
         self.options = options or OptimizerOptions()
         self.fold_clearance_m = fold_clearance_m
+        self.cache = cache or NlpCache(None)
         self._problems: dict[ProblemShape, _Problem] = {}
         # One thread at a time in this optimizer's solvers (see planner.symbolic).
         self._solve_lock = threading.Lock()
         self.builds = 0
+        """NLPs built here (the others were loaded from the cache)."""
+        self.loads = 0
         self.solves = 0
 
     def bodies(self, shape: ProblemShape) -> list[str]:
@@ -315,11 +320,44 @@ class TrajectoryOptimizer:
                 problem = self._problems.get(shape)
                 if problem is None:
                     start = time.perf_counter()
-                    problem = self._problems[shape] = self._build(shape)
-                    self.builds += 1
-                    log.info("built NLP %s in %.0f ms", shape,
+                    key = self._key(shape)
+                    problem = self._load(key)
+                    if problem is None:
+                        problem = self._build(shape)
+                        self.builds += 1
+                        self._store(key, problem)
+                        verb = "built"
+                    else:
+                        self.loads += 1
+                        verb = "loaded"
+                    self._problems[shape] = problem
+                    log.info("%s NLP %s in %.0f ms", verb, shape,
                              1e3 * (time.perf_counter() - start))
         return problem
+
+    def _key(self, shape: ProblemShape) -> str:
+        return self.cache.key(robot=repr(replace(self.robot, source="")),
+                              table_z_m=repr(float(self.table_z_m)), options=repr(self.options),
+                              shape=repr(shape), fold_clearance_m=repr(self.fold_clearance_m))
+
+    def _load(self, key: str) -> _Problem | None:
+        entry = self.cache.load(key)
+        if entry is None:
+            return None
+        serialized, a = entry
+        return _Problem(ca.Function.deserialize(serialized), a["lbx"], a["ubx"], a["lbg"],
+                        a["ubg"], [str(b) for b in a["bodies"]], slice(*map(int, a["distance"])),
+                        slice(*map(int, a["step"])), a["arms"])
+
+    def _store(self, key: str, problem: _Problem) -> None:
+        if self.cache.directory is None:
+            return
+        index = problem.distance_index, problem.step_index
+        self.cache.store(key, problem.solver.serialize(), {
+            "lbx": problem.lbx, "ubx": problem.ubx, "lbg": problem.lbg, "ubg": problem.ubg,
+            "bodies": np.array(problem.bodies), "arms": problem.arms,
+            "distance": np.array([index[0].start, index[0].stop]),
+            "step": np.array([index[1].start, index[1].stop])})
 
     def _build(self, shape: ProblemShape) -> _Problem:
         robot, opts = self.robot, self.options

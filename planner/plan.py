@@ -37,6 +37,7 @@ from planner.exceptions import (
 )
 from planner.grasp import choose_yaw
 from planner.ik import solve_ik, solve_ik_batch
+from planner.nlp_cache import NlpCache
 from planner.optimize import (
     GoalKind,
     Obstacles,
@@ -97,6 +98,9 @@ class PlannerOptions:
     margin_step_m: float = 0.003
     """Extra margin added to a pair, beyond its deficit, on each re-solve
     (a pair's margin is first raised to the clearance if it was below)."""
+    nlp_cache: bool = True
+    """Keep built NLPs on disk and load them in later processes
+    (:mod:`planner.nlp_cache`; ``$ARMPLAN_CACHE_DIR`` says where, or off)."""
     model_margin_m: float | None = None
     """The sphere model's starting margin [m]; None: the scene's clearance.
     (A smaller one makes the checker's re-solve loop do the work: tests use it.)"""
@@ -151,8 +155,10 @@ class Planner:
         self.scene = scene
         self.robot = scene.robot
         self.options = options or PlannerOptions()
-        self.optimizer = TrajectoryOptimizer(self.robot, scene.table_z_m, self.options.optimizer,
-                                             fold_clearance_m=scene.clearance_m)
+        self.optimizer = TrajectoryOptimizer(
+            self.robot, scene.table_z_m, self.options.optimizer,
+            fold_clearance_m=scene.clearance_m,
+            cache=NlpCache.default() if self.options.nlp_cache else None)
         self.checker = CollisionChecker(scene, CheckerOptions())
         self._reach = {c.cell: c for c in ik_map(scene)}
         self.allow_grasp = grasp_contacts(self.robot)

@@ -100,8 +100,10 @@ def test_map_json_is_the_same_on_one_and_two_workers(lab_map):
     assert timing["processes"] == 2
     # One NLP per shape, reused for every cell: a free roll, and a pinned one
     # where the open fingers must miss the totem in (2, 2); at most that per worker.
-    assert lab_map["timing"]["nlp_builds_total"] == 2
-    assert 2 <= timing["nlp_builds_total"] <= 2 * 2
+    made = {m: t["nlp_builds_total"] + t["nlp_loads_total"]
+            for m, t in (("one", lab_map["timing"]), ("two", timing))}
+    assert made["one"] == 2
+    assert 2 <= made["two"] <= 2 * 2
     assert lab_map["timing"]["backend"] == "inline"
     assert _canonical(two) == _canonical(lab_map)
     assert "timing" not in _canonical(two)
@@ -145,7 +147,7 @@ def test_pairs_on_a_dask_cluster_equal_the_local_result(small_pairs):
     assert timing["backend"] == "dask" and timing["scheduler"] == address
     assert 1 <= timing["processes"] <= 2
     # Three NLP shapes (to a cell, carrying, back home) per worker at most.
-    assert timing["nlp_builds_total"] <= 3 * timing["processes"]
+    assert timing["nlp_builds_total"] + timing["nlp_loads_total"] <= 3 * timing["processes"]
     assert _canonical(remote) == _canonical(small_pairs)
 
 

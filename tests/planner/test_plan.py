@@ -64,7 +64,7 @@ def test_every_reachable_cell_from_home(scene, planner):
         assert trajectory.min_clearance_m >= scene.clearance_m
     # One NLP per problem shape, reused for every cell: the free roll, and a
     # pinned roll where the open fingers must miss the totem in (2, 2).
-    assert planner.optimizer.builds == 2
+    assert planner.optimizer.builds + planner.optimizer.loads == 2
 
 
 def test_regression_scene_quintic_hits_planner_does_not():
@@ -210,15 +210,15 @@ def _busy_totems(scene, count, seed):
 def test_one_nlp_per_shape_serves_tables_of_any_size(scene):
     planner = Planner(scene)
     planner.warm_up()
-    builds = [planner.optimizer.builds]
+    builds = [planner.optimizer.builds + planner.optimizer.loads]
     for count in (1, 5, 20):
         totems = _busy_totems(scene, count, seed=count)
         free = next(c for c in [(9, 9), (1, 1), (9, 1), (1, 9), (8, 8)]
                     if all(t.cell != c for t in totems))
         result = planner.pick_and_place(scene.robot.q_home, totems[0].cell, free, totems=totems)
         assert result.trajectory.duration_s > 0
-        builds.append(planner.optimizer.builds)
-    assert len(set(builds)) == 1  # the warm-up's NLPs serve every table: none built here
+        builds.append(planner.optimizer.builds + planner.optimizer.loads)
+    assert len(set(builds)) == 1  # the warm-up's NLPs serve every table: none made here
 
 
 def test_the_carried_totem_travels_above_every_standing_totem(scene):
