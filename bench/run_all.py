@@ -15,8 +15,11 @@ after the other so that no two compete for the two cores:
 - ``timing``: TOPP-RA vs the time-optimal bound, Ruckig;
 - ``driver``: ``bench/bench_driver.py`` on the emulator, if that file exists.
 
-Every ratio is computed from figures measured in the same run. Exit status:
-0 when every section ran and every threshold holds, 1 otherwise.
+Every ratio is computed from figures measured in the same run. It refuses
+to run while the measured code has uncommitted changes (the doc names the
+commit it measured; ``--allow-dirty`` runs anyway and writes no doc). Exit
+status: 0 when every section ran and every threshold holds, 1 otherwise, 2
+for a dirty tree.
 """
 
 from __future__ import annotations
@@ -246,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
     parser.add_argument("--thresholds", default=str(ROOT / "bench" / "thresholds.toml"))
     parser.add_argument("--results", default=None, help="also write every figure as JSON")
+    parser.add_argument("--allow-dirty", action="store_true",
+                        help="run with uncommitted changes to the measured code (no doc)")
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS),
                         help="run only these sections (rrt and timing need plan)")
     args = parser.parse_args(argv)
@@ -257,6 +262,11 @@ def main(argv: list[str] | None = None) -> int:
 
     started = time.perf_counter()
     machine = _machine()
+    if machine["dirty"] and not args.allow_dirty:
+        print("run_all: the measured code has uncommitted changes "
+              f"({', '.join(machine['dirty'])}): commit them first, so that the doc names the "
+              "code it measured (--allow-dirty runs anyway and writes no doc)", file=sys.stderr)
+        return 2
     sections: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="armplan-bench-") as tmp:
         out_dir = Path(tmp)
@@ -290,13 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     if shown_path.is_relative_to(ROOT):
         shown_path = shown_path.relative_to(ROOT)
     doc = render(machine, sections, values, thresholds, total_s, BUDGET_S, shown_path)
-    Path(args.doc).write_text(doc + kept_sections(Path(args.doc)))
+    if not machine["dirty"]:
+        Path(args.doc).write_text(doc + kept_sections(Path(args.doc)))
     if args.results:
         Path(args.results).write_text(json.dumps(
             {"machine": machine, "sections": sections, "metrics": values,
              "thresholds": thresholds, "total_s": total_s}, indent=1) + "\n")
     print(f"\n[run_all] total {total_s:.1f} s (budget {BUDGET_S:.0f} s); "
-          f"wrote {args.doc}")
+          + ("no doc written (uncommitted changes)" if machine["dirty"] else f"wrote {args.doc}"))
     print(f"{'threshold':<58} {'value':>12} {'limit':>12}  result")
     for row in thresholds:
         value = "missing" if row["value"] is None else f"{row['value']:.4g}"

@@ -58,7 +58,7 @@ from planner.timing import (
     toppra_path,
 )
 from planner.workspace import CellReach, Reach, ik_map
-from scenes.exceptions import InvalidInput
+from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.kinematics import fk, tool_down_rotation
 from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
@@ -182,8 +182,9 @@ class Planner:
         return self.scene.grasp_position(cell, raise_m) + np.array([*offset_m, 0.0])
 
     def warm_up(self) -> None:
-        """Build the NLPs a pick-and-place in this scene needs (seconds, once):
-        their size does not depend on how many totems stand on the table."""
+        """Build (or load) the NLPs a pick-and-place in this scene needs, once:
+        their size does not depend on how many totems stand on the table;
+        then plan one motion, so the first request is as fast as the rest."""
         shapes = [ProblemShape(False, GoalKind.DOWN), ProblemShape(False, GoalKind.JOINTS)]
         sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
             (self.scene.totem_radius_m, self.scene.totem_height_m)}
@@ -191,6 +192,14 @@ class Planner:
                    for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
             self.optimizer.bodies(shape)
+        # One small plan on an empty table: the first one otherwise pays for
+        # the libraries and caches it uses first (measured 0.7 s over Zenoh).
+        cell = next((c for c, r in sorted(self._reach.items()) if r.status is Reach.GREEN), None)
+        if cell is not None:
+            try:
+                self.plan_to_cell(self.robot.q_home, cell, WorldState())
+            except ArmplanError as error:  # the real requests will say what is wrong
+                log.warning("warm-up plan to %s failed: %s", cell, error)
 
     # --- public motions ---------------------------------------------------
 
