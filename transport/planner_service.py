@@ -23,7 +23,7 @@ import json
 import logging
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -201,15 +201,38 @@ class PlannerService:
         return self
 
     def _warm_up(self) -> None:
-        """One warm-up job per worker thread (a barrier keeps them apart)."""
-        barrier = threading.Barrier(self.options.workers)
+        """Warm every worker thread's planner, one after the other, and return
+        once the first is warm: it serves while the others finish in the
+        background (their NLP loads would only queue behind its own, CasADi
+        construction being one at a time). A barrier first makes each job
+        hold a thread of its own.
 
-        def job() -> None:
-            self._planner().warm_up()
+        Raises:
+            Exception: The first worker's warm-up failed (a later one's is
+                logged; that worker then builds on its first request).
+        """
+        workers = self.options.workers
+        barrier = threading.Barrier(workers)
+        turns = [threading.Event() for _ in range(workers)]
+        turns[0].set()
+
+        def job(index: int) -> None:
             barrier.wait(timeout=120.0)
+            turns[index].wait()
+            try:
+                self._planner().warm_up()
+            finally:
+                if index + 1 < workers:
+                    turns[index + 1].set()
 
-        for future in [self._pool.submit(job) for _ in range(self.options.workers)]:
-            future.result(timeout=180.0)
+        def report(future: Future[None]) -> None:
+            if not future.cancelled() and future.exception() is not None:
+                log.error("a worker's warm-up failed: %s", future.exception())
+
+        futures = [self._pool.submit(job, index) for index in range(workers)]
+        for future in futures[1:]:
+            future.add_done_callback(report)
+        futures[0].result(timeout=180.0)
 
     def close(self) -> None:
         for entity in reversed(self._declared):

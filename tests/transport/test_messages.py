@@ -100,3 +100,11 @@ def test_fuzzed_bytes_never_crash(payload):
 def test_error_for_an_internal_exception_has_no_traceback():
     reply = json.loads(error_payload(RuntimeError("boom")))
     assert reply["error"] == {"code": "internal", "message": "RuntimeError: boom", "detail": {}}
+
+
+def test_replies_carry_no_non_finite_number():
+    from transport.messages import dumps
+
+    assert json.loads(dumps({"a": [1.0, float("inf")], "b": {"c": float("nan")}})) == {
+        "a": [1.0, None], "b": {"c": None}}
+    assert json.loads(dumps({"a": [1.5, 2]})) == {"a": [1.5, 2]}
