@@ -41,6 +41,9 @@ the caller like a totem for the bodies the checker pairs it with; with
 and the carried totem off the upper arm (linear, so between knots too); the
 forearm cannot reach them within the joint limits (certified in
 tests/collision/test_pairs.py for the lab totem).
+
+A built NLP is kept on disk by :mod:`planner.nlp_cache` and loaded by later
+processes instead of being built again.
 """
 
 from __future__ import annotations

@@ -193,9 +193,9 @@ class World:
             if not all(math.isfinite(v) and -half <= v < half for v in t.offset_m):
                 raise InvalidWorld(f"{where}.offset_m", f"{list(t.offset_m)} leaves the cell "
                                    f"(each in [-{half}, {half}) m)")
-        table = [t for t in self.totems if t.status is not TotemStatus.HELD]
-        for k, a in enumerate(table):
-            for b in table[k + 1:]:
+        table = [(k, t) for k, t in enumerate(self.totems) if t.status is not TotemStatus.HELD]
+        for n, (k, a) in enumerate(table):
+            for _, b in table[n + 1:]:
                 gap = float(np.linalg.norm(scene.totem_position(a.as_totem())
                                            - scene.totem_position(b.as_totem())))
                 if gap < a.radius_m + b.radius_m:
