@@ -115,8 +115,9 @@ class OptimizerOptions:
     """Slack of the pose goal [m]: far below the 0.5 mm acceptance."""
     ipopt: tuple[tuple[str, float | str], ...] = ()
     """Further IPOPT settings, ``(name, value)`` pairs. None by default:
-    ``mu_init = 1e-2`` with a warm start from the seed measured no faster on
-    the 44 lab cells with this NLP (113 against 109 ms median per plan)."""
+    ``mu_init = 1e-2`` with a warm start from the seed, the monotone mu
+    strategy, the probing or loqo oracles, IPOPT's NLP scaling off and larger
+    bound pushes all measured no faster (docs/planner.md)."""
 
 
 @dataclass(frozen=True)
@@ -458,6 +459,12 @@ class TrajectoryOptimizer:
                 "ipopt.acceptable_tol": 1e-4,
                 "ipopt.constr_viol_tol": 1e-7,
                 "ipopt.mu_strategy": "adaptive",
+                # MUMPS's own scaling and permuting-scaling of the KKT matrix
+                # cost more than they save here: 12 % faster plans, none failed
+                # (44 lab cells 51 -> 45 ms median, 16 pick-and-place tasks on
+                # 10-totem tables 196 -> 173 ms, two runs each).
+                "ipopt.mumps_scaling": 0,
+                "ipopt.mumps_permuting_scaling": 0,
                 **{f"ipopt.{key}": value for key, value in opts.ipopt},
             },
         )
