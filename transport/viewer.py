@@ -216,6 +216,8 @@ class ArmView:
                  TotemStatus.UNKNOWN: COLORS["totem_unknown"]}
         self._totems = []
         for totem in totems:
+            if totem.status is TotemStatus.HELD:
+                continue  # in the gripper, not on the table
             centre = self.scene.totem_position(totem.as_totem())
             self._totems.append(self.server.scene.add_cylinder(
                 f"/totems/{totem.id}",
@@ -341,7 +343,8 @@ class ArmView:
                 self._draw_totems(world.totems)
             counts = collections.Counter(t.status for t in world.totems)
             unsure = ", ".join(f"{counts[s]} {s.value}" for s in
-                               (TotemStatus.MOVING, TotemStatus.UNKNOWN) if counts[s])
+                               (TotemStatus.MOVING, TotemStatus.UNKNOWN, TotemStatus.HELD)
+                               if counts[s])
             self._world_status.content = (
                 f"**world:** revision {revision} · {len(world.totems)} totems"
                 + (f" ({unsure})" if unsure else ""))

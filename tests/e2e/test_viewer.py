@@ -392,7 +392,8 @@ def _check_world(browser: Browser, stack: Stack, client: Any, before: dict) -> N
                                                     {"id": "b", "cell": [9, 5]}]}
     good = {"version": 1, "revision": 7, "totems": [
         {"id": "a", "cell": [9, 5], "status": "known"},
-        {"id": "b", "cell": [9, 3], "status": "unknown"}]}
+        {"id": "b", "cell": [9, 3], "status": "unknown"},
+        {"id": "c", "cell": [2, 2], "status": "held"}]}  # in the gripper: not drawn
     last_put = [0.0]
 
     def world_shown() -> dict[str, np.ndarray] | None:
@@ -404,7 +405,7 @@ def _check_world(browser: Browser, stack: Stack, client: Any, before: dict) -> N
             time.sleep(0.5)
         text = browser.call("Runtime.evaluate", expression="document.body.innerText",
                             returnByValue=True)["result"]["value"]
-        if "world: revision 7 · 2 totems (1 unknown)" not in text:
+        if "world: revision 7 · 3 totems (1 unknown, 1 held)" not in text:
             assert "revision 6" not in text, text  # two totems in one cell: never drawn
             return None
         classes = _classes(browser.screenshot())
