@@ -50,6 +50,10 @@ def _accuracy(ok: np.ndarray, dp: np.ndarray, dr: np.ndarray) -> dict[str, float
     }
 
 
+SINGLE_TARGETS = 500
+"""Targets timed one call each, beside the batched call."""
+
+
 def _ours(robot, position, rotation, repeats: int) -> dict:  # type: ignore[no-untyped-def]
     def run():  # type: ignore[no-untyped-def]
         return solve_ik_batch(robot, position, rotation, robot.q_home, roll_symmetric=False)
@@ -61,6 +65,13 @@ def _ours(robot, position, rotation, repeats: int) -> dict:  # type: ignore[no-u
         run()
         samples.append((time.perf_counter() - started) / len(position) * 1e6)
     n = len(position)
+    single = []  # the same solver called with one target, as a caller with one goal does
+    for i in range(min(n, SINGLE_TARGETS)):
+        started = time.perf_counter()
+        solve_ik_batch(robot, position[i : i + 1],
+                       None if rotation is None else rotation[i : i + 1], robot.q_home,
+                       roll_symmetric=False)
+        single.append((time.perf_counter() - started) * 1e6)
     best = batch.q[:, 0, :]
     dp, dr = pose_errors(robot, best, position, rotation)
     solved = (batch.status == IkStatus.OK) & batch.within_limits[:, 0]
@@ -75,6 +86,8 @@ def _ours(robot, position, rotation, repeats: int) -> dict:  # type: ignore[no-u
         "timed_targets": n,
         "us_per_target": statistics.median(samples),
         "us_note": f"one batched call, median of {repeats}",
+        "us_single_median": statistics.median(single),
+        "single_targets": len(single),
         "solved": int(ok.sum()),
         "success_rate": float(ok.mean()),
         **_accuracy(ok, dp, dr),

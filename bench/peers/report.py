@@ -133,6 +133,10 @@ def _ik(result: dict[str, Any]) -> list[str]:
                       "larger): " + ", ".join(
                           f"{k} {_f(m['us_per_target_median'], 3)} µs"
                           for k, m in methods.items() if k != "ours") + ".", ""]
+        if ours.get("us_single_median") is not None:
+            lines += [f"armplan with one target per call (every branch, as for one goal; "
+                      f"median of {ours['single_targets']} calls): "
+                      f"{_f(ours['us_single_median'], 3)} µs.", ""]
     return lines
 
 
