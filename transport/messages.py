@@ -329,6 +329,29 @@ def _parse_int(text: str) -> int:
     return int(text)
 
 
+_BULK_ARRAYS: dict[str, dict[str, int]] = {"trajectory": {"t": 1, "q": 2, "qd": 2, "qdd": 2}}
+"""Per message kind, its numeric arrays (and their rank) checked in plain
+Python first: jsonschema spends about 5 µs a number (80 ms on a 240 kB
+trajectory). When they pass, the schema sees only their first two entries;
+when they do not, it sees the whole message and names the first bad entry."""
+
+
+def _numbers(row: Any) -> bool:
+    return isinstance(row, list) and all(type(v) is float or type(v) is int for v in row)
+
+
+def _bulk_ok(message: dict[str, Any], arrays: dict[str, int]) -> bool:
+    low, high = _JOINTS["minItems"], _JOINTS["maxItems"]
+    for key, rank in arrays.items():
+        value = message.get(key)
+        if rank == 1 and not _numbers(value):
+            return False
+        if rank == 2 and not (isinstance(value, list)
+                              and all(_numbers(r) and low <= len(r) <= high for r in value)):
+            return False
+    return True
+
+
 def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
     """Decode and validate a request of ``kind`` (a key of SCHEMAS).
 
@@ -346,7 +369,11 @@ def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
         raise MalformedRequest("payload", f"not JSON: {error}") from None
     if isinstance(message, dict) and "version" in message and message["version"] != VERSION:
         raise UnsupportedVersion(message["version"])
-    error = jsonschema.exceptions.best_match(_VALIDATORS[kind].iter_errors(message))
+    checked = message
+    bulk = _BULK_ARRAYS.get(kind)
+    if bulk and isinstance(message, dict) and _bulk_ok(message, bulk):
+        checked = {**message, **{key: message[key][:2] for key in bulk}}
+    error = jsonschema.exceptions.best_match(_VALIDATORS[kind].iter_errors(checked))
     if error is not None:
         where = "/".join(str(p) for p in error.absolute_path) or kind
         raise MalformedRequest(where, error.message[:300])

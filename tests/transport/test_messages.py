@@ -108,3 +108,35 @@ def test_replies_carry_no_non_finite_number():
     assert json.loads(dumps({"a": [1.0, float("inf")], "b": {"c": float("nan")}})) == {
         "a": [1.0, None], "b": {"c": None}}
     assert json.loads(dumps({"a": [1.5, 2]})) == {"a": [1.5, 2]}
+
+
+def _long_trajectory(n: int = 800) -> dict:
+    return {"version": 1, "joint_names": ["a", "b"], "t": [0.01 * k for k in range(n)],
+            "q": [[0.0, 0.1]] * n, "qd": [[0.0, 0.0]] * n, "qdd": [[0.0, 0.0]] * n}
+
+
+@pytest.mark.parametrize(("path", "value", "where"), [
+    (("q", 500, 1), "x", "q/500/1"),
+    (("qd", 799, 0), True, "qd/799/0"),
+    (("t", 650), None, "t/650"),
+    (("qdd", 3), [0.0] * 17, "qdd/3"),
+    (("q", 10), [], "q/10"),
+    (("t",), [0.0], "t"),
+])
+def test_a_bad_number_deep_in_a_trajectory_is_named(path, value, where):
+    """The bulk arrays' quick check lets nothing through that the schema
+    would refuse, and the error names the same entry."""
+    from transport.messages import SCHEMAS, MalformedRequest, parse_request
+
+    good = _long_trajectory()
+    assert parse_request("trajectory", json.dumps(good).encode()) == good
+    bad = json.loads(json.dumps(good))
+    target = bad
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    with pytest.raises(MalformedRequest) as error:
+        parse_request("trajectory", json.dumps(bad).encode())
+    assert error.value.name == where
+    # the full schema agrees that it is invalid
+    assert not jsonschema.Draft202012Validator(SCHEMAS["trajectory"]).is_valid(bad)
