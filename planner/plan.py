@@ -253,7 +253,7 @@ class Planner:
         totem = next((t for t in totems if t.cell == pick), None)
         if totem is None:
             raise InvalidInput("pick", f"no totem stands in cell {pick}")
-        self._check_place(place, totems)  # the picked totem's own cell is occupied, too
+        place = self._check_place(place, totems)  # the picked totem's own cell is occupied, too
         others = tuple(t for t in totems if t.cell != pick)
         q_start = self._start(q_start, WorldState(totems, pick, None))
         clock = _Clock()
@@ -282,7 +282,7 @@ class Planner:
         (default: the scene file's).
         """
         totems = self.scene.totems if totems is None else tuple(totems)
-        self._check_place(place, totems)
+        place = self._check_place(place, totems)
         q_start = self._start(q_start, WorldState(totems, None, held))
         clock = _Clock()
         return self._finish(self._put_down(q_start, held, place, totems, q_end, clock), clock)
@@ -300,8 +300,8 @@ class Planner:
         q_end: np.ndarray | None, clock: _Clock,
     ) -> list[_Part]:
         """Carrying ``totem`` from ``q_from``: to above ``place``, down, open,
-        up, and back to ``q_end`` (default home)."""
-        place = self.scene.check_cell(place)
+        up, and back to ``q_end`` (default home). ``place`` is checked
+        (:meth:`_check_place`)."""
         q_end = self.robot.q_home if q_end is None else q_end
         carrying = WorldState(others, None, totem)
         after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0))), place,
