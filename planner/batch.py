@@ -19,19 +19,19 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
-import multiprocessing
 import os
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from planner.ik import solve_ik
 from planner.plan import Planner, PlanResult
+from planner.pool import process_pool
 from planner.workspace import Reach, ik_map, ik_map_to_json
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.scene import Cell, Scene, Totem, load_scene
@@ -240,14 +240,9 @@ def _run_inline(tasks: list[Task], bar: _Progress) -> list[dict[str, Any]]:
 
 
 def _run_pool(tasks: list[Task], workers: int, bar: _Progress) -> list[dict[str, Any]]:
-    # forkserver: safe when the caller has threads (a Dask client, a GUI),
-    # and each worker still starts from a process with planner imported.
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["planner.batch", "toppra"])
     refs = list(dict.fromkeys(t.scene for t in tasks))
     out: list[dict[str, Any] | None] = [None] * len(tasks)
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                               initargs=(refs,))
+    pool = process_pool(workers, _init_worker, (refs,))
     try:
         futures = {pool.submit(run_task, task): index for index, task in enumerate(tasks)}
         for future in as_completed(futures):

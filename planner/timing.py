@@ -24,6 +24,7 @@ from scenes.trajectory import GripperEvent, Segment, Trajectory
 __all__ = [
     "GeometricPath",
     "LimitReport",
+    "NaturalCubic",
     "Piece",
     "TimingOptions",
     "assemble",
@@ -68,6 +69,47 @@ class Piece:
     gripper: str | None = None  # "open" / "close" at the piece's start
 
 
+class NaturalCubic:
+    """The natural cubic spline through (x_i, y_i), with its derivatives.
+
+    The same curve as scipy's ``CubicSpline(x, y, bc_type="natural")`` (what
+    TOPP-RA's ``SplineInterpolator`` builds), in plain numpy: importing
+    scipy.interpolate and TOPP-RA costs a process 1.5 s, more than a plan.
+    Beyond [x_0, x_n] the end polynomials continue.
+    """
+
+    def __init__(self, x: np.ndarray, y: np.ndarray) -> None:
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        h = np.diff(x)
+        slope = np.diff(y, axis=0) / h[:, None]
+        n = len(x)
+        m = np.zeros_like(y)  # second derivatives at the knots; 0 at the ends
+        if n > 2:
+            system = (np.diag(2.0 * (h[:-1] + h[1:])) + np.diag(h[1:-1], 1)
+                      + np.diag(h[1:-1], -1))
+            m[1:-1] = np.linalg.solve(system, 6.0 * np.diff(slope, axis=0))
+        self.x = x
+        # y(x_i + t) = c0 + c1 t + c2 t^2 + c3 t^3 on interval i.
+        self.c = np.stack([y[:-1], slope - h[:, None] * (2.0 * m[:-1] + m[1:]) / 6.0,
+                           m[:-1] / 2.0, (m[1:] - m[:-1]) / (6.0 * h[:, None])])
+
+    def __call__(self, s: np.ndarray | float, order: int = 0) -> np.ndarray:
+        """The curve (``order`` 0) or its derivative of that order at s."""
+        s = np.asarray(s, dtype=float)
+        i = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
+        t = (s - self.x[i])[..., None]
+        c0, c1, c2, c3 = self.c[:, i]
+        if order == 0:
+            return c0 + t * (c1 + t * (c2 + t * c3))
+        if order == 1:
+            return c1 + t * (2.0 * c2 + t * 3.0 * c3)
+        if order == 2:
+            return 2.0 * c2 + 6.0 * t * c3
+        if order == 3:
+            return np.broadcast_to(6.0 * c3, t.shape[:-1] + c3.shape[-1:]).copy()
+        return np.zeros(t.shape[:-1] + c3.shape[-1:])
+
+
 class GeometricPath:
     """The C2 spline through path waypoints, by normalised arc length s in [0, 1].
 
@@ -76,26 +118,34 @@ class GeometricPath:
     """
 
     def __init__(self, waypoints: np.ndarray) -> None:
-        import toppra as ta
-
         waypoints = np.asarray(waypoints, dtype=float)
         steps = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
         keep = np.concatenate([[True], steps > 1e-9])
         self.waypoints = waypoints[keep]
-        self.spline = None
+        self.s: np.ndarray | None = None
+        self.spline: NaturalCubic | None = None
         if len(self.waypoints) >= 2:
             s = np.concatenate([[0.0], np.cumsum(steps[keep[1:]])])
-            self.spline = ta.SplineInterpolator(s / s[-1], self.waypoints, bc_type="natural")
+            self.s = s / s[-1]
+            self.spline = NaturalCubic(self.s, self.waypoints)
 
     @property
     def is_point(self) -> bool:
         return self.spline is None
 
+    def toppra(self):  # type: ignore[no-untyped-def]
+        """The same spline as TOPP-RA's path object (imports TOPP-RA)."""
+        import toppra as ta
+
+        if self.s is None:
+            raise ValueError("a single point is not a path")
+        return ta.SplineInterpolator(self.s, self.waypoints, bc_type="natural")
+
     def sample(self, count: int) -> np.ndarray:
         """Points at ``count`` uniform values of s, shape (count, dof) [rad]."""
         if self.spline is None:
             return np.tile(self.waypoints[0], (count, 1))
-        return np.asarray(self.spline(np.linspace(0.0, 1.0, count)))
+        return self.spline(np.linspace(0.0, 1.0, count))
 
 
 def toppra_path(
@@ -152,7 +202,7 @@ def _toppra_once(
         constraints.append(_torque_constraint(robot, options.torque_scale))
     instance = algo.TOPPRA(
         constraints,
-        path.spline,
+        path.toppra(),
         gridpoints=np.linspace(0.0, 1.0, options.gridpoints + 1),
         solver_wrapper="seidel",
         parametrizer="ParametrizeConstAccel",
@@ -219,8 +269,7 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
     met by one exact uniform time scaling k (velocity / k, acceleration / k^2,
     jerk / k^3). The geometry is the verified path's, untouched.
     """
-    spline = path.spline
-    cubic = spline.cspl  # the scipy CubicSpline under TOPP-RA's interpolator
+    cubic = path.spline
     tangent = np.abs(np.asarray(cubic(np.linspace(0.0, 1.0, 2001), 1))).max(axis=0)
     tangent = np.maximum(tangent, 1e-9)
     profile = _ruckig_rest_to_rest(

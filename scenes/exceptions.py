@@ -30,6 +30,20 @@ class ArmplanError(Exception):
         """The error's data as JSON values (overridden where there is data)."""
         return {}
 
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        # Pickled as its class, message and attributes, never by calling
+        # __init__ again (whose arguments differ by class): an error raised
+        # in a worker process arrives whole.
+        return (_restore, (type(self), self.args, self.__dict__.copy()))
+
+
+def _restore(cls: type[ArmplanError], args: tuple[Any, ...],
+             state: dict[str, Any]) -> ArmplanError:
+    error = cls.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error
+
 
 class ConfigError(ArmplanError):
     """A robot, scene or service file is malformed.

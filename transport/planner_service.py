@@ -2,9 +2,10 @@
 
 Requests are parsed and validated on Zenoh's thread and answered at once
 when malformed; valid ones take a slot of a bounded pool (``busy`` beyond
-it, never an unbounded queue) and are planned by worker threads, each with
-its own :class:`~planner.plan.Planner` (the NLPs are built once per worker
-and reused). A request may start ``"from": "current"``, the driver's latest
+it, never an unbounded queue) and are served by worker threads, which plan
+in worker processes (:class:`~planner.pool.PlannerPool`: one
+:class:`~planner.plan.Planner` per process, its NLPs loaded once), so two
+cores plan two requests at once. A request may start ``"from": "current"``, the driver's latest
 published state; with ``"execute": true`` the planner sends the trajectory
 to the driver's ``execute`` queryable and reports its answer.
 
@@ -115,7 +116,14 @@ class ServiceOptions:
     """Settings of the planner service."""
 
     workers: int = 2
-    """Planning threads (each with its own planner and NLPs)."""
+    """Plans at once: worker processes (each with its own planner and NLPs)
+    and the threads that serve their requests."""
+    processes: bool = True
+    """Plan in worker processes; False: in the serving threads, each with
+    its own planner (one process's GIL: about 1.2x one thread's rate)."""
+    planner_factory: Any = None
+    """Makes a planner from the scene (a module-level callable); None:
+    :class:`~planner.plan.Planner`."""
     max_in_flight: int = 8
     """Requests planned or waiting at once; more are answered ``busy``."""
     warm_up: bool = True
@@ -155,6 +163,7 @@ class PlannerService:
         self._pool = ThreadPoolExecutor(self.options.workers, thread_name_prefix="plan")
         self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
         self._local = threading.local()
+        self._processes: Any = None  # the PlannerPool, with options.processes
         self._state_lock = threading.Lock()
         self._state: tuple[float, dict[str, Any]] | None = None
         self.driver_alive = False
@@ -188,9 +197,17 @@ class PlannerService:
                 keys.alive_driver, self._on_driver_liveliness, history=True
             ),
         ]
+        if self.options.processes:
+            from planner.pool import PlannerPool
+
+            self._processes = PlannerPool(self.scene, self.options.workers,
+                                          self.options.warm_up, self.options.planner_factory)
         if self.options.warm_up:
             try:
-                self._warm_up()
+                if self._processes is not None:
+                    self._processes.start()
+                else:
+                    self._warm_up()
             except Exception as error:
                 log.exception("warm-up failed")
                 self.close()
@@ -242,6 +259,8 @@ class PlannerService:
                 log.debug("undeclare failed", exc_info=True)
         self._declared = []
         self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._processes is not None:
+            self._processes.close()
         self.executions.close()
 
     # --- Zenoh callbacks (Zenoh's threads: quick, never raise) -------------------
@@ -314,6 +333,7 @@ class PlannerService:
             self._reply_error(query, error)
         finally:
             self._slots.release()
+            _finish(query)
 
     def _reply_error(self, query: zenoh.Query, error: BaseException) -> None:
         self._count("errors")
@@ -323,11 +343,15 @@ class PlannerService:
             log.debug("could not send the error reply", exc_info=True)
 
     def _planner(self):  # type: ignore[no-untyped-def]
+        """What plans for this thread: the worker processes, or this thread's planner."""
+        if self._processes is not None:
+            return self._processes
         planner = getattr(self._local, "planner", None)
         if planner is None:
             from planner.plan import Planner
 
-            planner = self._local.planner = Planner(self.scene)
+            factory = self.options.planner_factory or Planner
+            planner = self._local.planner = factory(self.scene)
         return planner
 
     def current_q(self) -> np.ndarray:
@@ -532,6 +556,17 @@ def _pick(world: World, pick: Any) -> WorldTotem:
     if totem is None:
         raise InvalidInput("pick", f"no totem stands in cell {tuple(pick)}")
     return world.pickable(totem)
+
+
+def _finish(query: zenoh.Query) -> None:
+    """End a query's replies now: the client's ``get`` returns at once. (A
+    Query is otherwise finalized only when the object is freed, and an
+    exception's traceback can keep it alive until the garbage collector
+    runs: the client would then wait for its timeout.)"""
+    try:
+        query.drop()
+    except Exception:  # already finalized
+        log.debug("query drop failed", exc_info=True)
 
 
 def _world_message(world: World) -> bytes:

@@ -58,7 +58,7 @@ def _plain_toppra_s(robot, path: GeometricPath, grid: int, scale: float) -> floa
     instance = algo.TOPPRA(
         [constraint.JointVelocityConstraint(np.stack([-v, v], axis=1)),
          constraint.JointAccelerationConstraint(np.stack([-a, a], axis=1))],
-        path.spline,
+        path.toppra(),
         gridpoints=np.linspace(0.0, 1.0, grid + 1),
         solver_wrapper="seidel",
         parametrizer="ParametrizeConstAccel",

@@ -106,3 +106,21 @@ def test_assemble_samples_at_rate_and_keeps_events(robot, waypoints):
     again = Trajectory.from_json(trajectory.to_json())
     assert np.array_equal(again.q, trajectory.q)
     assert again.gripper == trajectory.gripper
+
+
+def test_natural_cubic_is_scipys_natural_spline() -> None:
+    """The numpy spline the planner times is scipy's natural CubicSpline
+    (what TOPP-RA's interpolator builds), with its first three derivatives."""
+    from scipy.interpolate import CubicSpline
+
+    from planner.timing import NaturalCubic
+
+    rng = np.random.default_rng(3)
+    for count in (2, 3, 6, 17):
+        x = np.concatenate([[0.0], np.cumsum(rng.uniform(0.2, 1.0, count - 1))])
+        y = rng.normal(size=(count, 5))
+        ours, scipys = NaturalCubic(x, y), CubicSpline(x, y, bc_type="natural")
+        s = np.linspace(x[0] - 0.1, x[-1] + 0.1, 501)
+        for order in range(4):
+            assert np.allclose(ours(s, order), scipys(s, order), rtol=0, atol=1e-9), order
+        assert ours(float(x[1]), 1).shape == (5,)

@@ -104,19 +104,26 @@ def test_from_current_uses_the_published_state(service):
     assert np.allclose(body["trajectory"]["q"][0], q_now, atol=1e-9)
 
 
-def test_a_failed_warm_up_is_a_typed_start_failure_and_declares_nothing(
-    scene, endpoint, session_factory, monkeypatch
-):
-    from planner.plan import Planner
-    from transport.planner_service import ServiceStartFailed
+class BrokenPlanner:
+    """A planner whose warm-up fails (module level: worker processes import it)."""
 
-    def broken(self):  # type: ignore[no-untyped-def]
+    def __init__(self, scene) -> None:  # type: ignore[no-untyped-def]
+        self.scene = scene
+
+    def warm_up(self) -> None:
         raise MemoryError("no room for the NLP")
 
-    monkeypatch.setattr(Planner, "warm_up", broken)
+
+@pytest.mark.parametrize("processes", [True, False], ids=["processes", "threads"])
+def test_a_failed_warm_up_is_a_typed_start_failure_and_declares_nothing(
+    scene, endpoint, session_factory, processes
+):
+    from transport.planner_service import ServiceStartFailed
+
     session = session_factory(listen=[endpoint])
     client = session_factory(connect=[endpoint])
-    service = PlannerService(scene, session, KEYS, ServiceOptions(workers=2))
+    service = PlannerService(scene, session, KEYS, ServiceOptions(
+        workers=2, processes=processes, planner_factory=BrokenPlanner))
     with pytest.raises(ServiceStartFailed) as failure:
         service.start()
     assert failure.value.code == "start_failed"
