@@ -42,13 +42,16 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=50)
     parser.add_argument("--kind", choices=["plan", "ik"], default="plan")
     parser.add_argument("--port", type=int, default=17747)
+    parser.add_argument("--workers", type=int, default=2, help="the service's worker processes")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     endpoint = f"tcp/127.0.0.1:{args.port}"
     world_file = Path(tempfile.mkdtemp(prefix="armplan-bench-")) / "world.json"
+    launched = time.perf_counter()
     server = subprocess.Popen(
         [sys.executable, "-m", "transport.cli", "serve", "--listen", endpoint,
-         "--connect", "tcp/127.0.0.1:1", "--world-file", str(world_file)],
+         "--connect", "tcp/127.0.0.1:1", "--world-file", str(world_file),
+         "--workers", str(args.workers)],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
@@ -58,8 +61,10 @@ def main() -> None:
         while time.monotonic() < deadline:
             if any(r.ok for r in probe.liveliness().get(f"{PREFIX}/alive/planner", timeout=1)):
                 break
-            time.sleep(0.2)
+            time.sleep(0.05)
+        ready_s = time.perf_counter() - launched
         probe.close()
+        time.sleep(2.0)  # the other workers finish warming up
         latencies: list[float] = []
         outcome = {"ok": 0, "busy": 0, "error": 0, "lost": 0, "duplicated": 0}
         lock = threading.Lock()
@@ -100,10 +105,12 @@ def main() -> None:
     ms = np.array(latencies) * 1e3
     report = {
         "kind": args.kind, "clients": args.clients, "queries_per_client": args.queries,
+        "workers": args.workers, "ready_s": ready_s,
         "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()), "throughput_per_s": len(ms) / wall, **outcome,
     }
-    print(f"{args.clients} clients x {args.queries} {args.kind} queries: "
+    print(f"{args.workers} workers, ready in {ready_s:.2f} s; "
+          f"{args.clients} clients x {args.queries} {args.kind} queries: "
           f"p50 {report['p50_ms']:.0f} ms, p99 {report['p99_ms']:.0f} ms, "
           f"{report['throughput_per_s']:.1f}/s; ok {outcome['ok']}, busy {outcome['busy']}, "
           f"errors {outcome['error']}, lost {outcome['lost']}, duplicated {outcome['duplicated']}")

@@ -20,7 +20,9 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import select
 import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -53,11 +55,49 @@ class PlannerCrashed(ArmplanError):
 def process_pool(workers: int, initializer: Callable[..., None],
                  initargs: Sequence[Any]) -> ProcessPoolExecutor:
     """A process pool whose workers fork from a forkserver that has the
-    planner imported: safe when the caller has threads, and quick to start."""
+    planner imported: safe when the caller has threads, and quick to start.
+    Each worker ends when the calling process does, however it ends."""
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["planner.plan", "planner.batch"])
-    return ProcessPoolExecutor(workers, mp_context=context, initializer=initializer,
-                               initargs=tuple(initargs))
+    return ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+                               initargs=(os.getpid(), initializer, tuple(initargs)))
+
+
+def _start_worker(owner: int, initializer: Callable[..., None], initargs: tuple[Any, ...]
+                  ) -> None:
+    _exit_with(owner)
+    initializer(*initargs)
+
+
+def _exit_with(owner: int) -> None:
+    """End this worker when process ``owner`` ends. A worker forked by the
+    forkserver is not the owner's child, and it holds both ends of its own
+    task queue: killed with SIGKILL, the owner would leave it (and the
+    forkserver, which lives while a worker does) waiting for ever."""
+    try:
+        handle = os.pidfd_open(owner)
+    except (AttributeError, OSError):  # no pidfd (not Linux 5.3+): poll the pid
+        handle = None
+
+    def watch() -> None:
+        if handle is not None:
+            select.select([handle], [], [])  # readable once the owner has ended
+        else:
+            while _alive(owner):
+                time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="owner-watch", daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 # --- the worker side (module state of each worker process) -------------------
@@ -77,7 +117,7 @@ def _init_worker(scene: Scene, factory: Callable[[Scene], Any], warm: bool,
         if warm:
             planner.warm_up()
         _WORKER["planner"] = planner
-    except BaseException as error:  # noqa: BLE001 (kept, raised by every call)
+    except BaseException as error:  # kept, raised by every call
         log.exception("planner worker failed to start")
         _WORKER["failed"] = error
 

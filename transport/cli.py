@@ -364,7 +364,7 @@ def _parser() -> StrictParser:
 
     p = command("serve", "the planner service over Zenoh (loopback by default)")
     _zenoh_options(p)
-    p.add_argument("--workers", type=int, default=2, help="planning threads")
+    p.add_argument("--workers", type=int, default=2, help="planner processes")
     p.add_argument("--max-in-flight", type=int, default=8, help="busy beyond this")
     p.add_argument("--world-file", default=None,
                    help="the world's state file (default: "

@@ -228,7 +228,8 @@ def _service(real: bool):  # type: ignore[no-untyped-def]
     if key not in _cache:
         from transport.planner_service import PlannerService, ServiceOptions
 
-        service = PlannerService(_scene(), _NoDriver(), None, ServiceOptions(warm_up=False, processes=False))
+        service = PlannerService(_scene(), _NoDriver(), None,
+                                 ServiceOptions(warm_up=False, processes=False))
         if not real:
             service._local.planner = RecordingPlanner(_scene())
         _cache[key] = service

@@ -1,0 +1,120 @@
+"""Planner worker processes (planner/pool.py): real processes, real planners."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from planner.exceptions import BeyondJointLimits
+from planner.plan import Planner
+from planner.pool import PlannerCrashed, PlannerPool
+
+
+class StuckPlanner:
+    """A planner whose joint motions never end (module level: workers import it)."""
+
+    def __init__(self, scene) -> None:  # type: ignore[no-untyped-def]
+        self.inner = Planner(scene)
+
+    def plan_to_joints(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        time.sleep(600.0)
+
+    def plan_to_cell(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        return self.inner.plan_to_cell(*args, **kwargs)
+
+
+def test_a_worker_plans_what_this_process_plans_and_raises_typed_errors(scene):
+    pool = PlannerPool(scene, 1, warm_up=False)
+    try:
+        there = pool.plan_to_cell(scene.robot.q_home, (9, 9))
+        here = Planner(scene).plan_to_cell(scene.robot.q_home, (9, 9))
+        assert np.allclose(there.trajectory.q, here.trajectory.q, atol=1e-9)
+        assert there.trajectory.duration_s == pytest.approx(here.trajectory.duration_s)
+        with pytest.raises(BeyondJointLimits) as raised:
+            pool.plan_to_cell(scene.robot.q_home, (5, 6))
+        assert raised.value.code == "beyond_joint_limits"
+        assert raised.value.detail()["joint"] == "elbow"
+    finally:
+        pool.close()
+
+
+def test_a_killed_worker_fails_its_call_and_the_pool_serves_on(scene):
+    pool = PlannerPool(scene, 1, warm_up=False, factory=StuckPlanner)
+    outcome: list[BaseException] = []
+
+    def stuck() -> None:
+        try:
+            pool.plan_to_joints(scene.robot.q_home, scene.robot.q_home)
+        except BaseException as error:  # the test reads it
+            outcome.append(error)
+
+    try:
+        caller = threading.Thread(target=stuck)
+        caller.start()
+        deadline = time.monotonic() + 60.0
+        while not pool.pids() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the call is in the worker, asleep
+        for pid in pool.pids():
+            os.kill(pid, signal.SIGKILL)
+        caller.join(60.0)
+        assert not caller.is_alive()
+        assert len(outcome) == 1 and isinstance(outcome[0], PlannerCrashed), outcome
+        assert outcome[0].code == "planner_crashed"
+        # A new worker serves the next call.
+        result = pool.plan_to_cell(scene.robot.q_home, (9, 9))
+        assert result.trajectory.duration_s > 0.0
+        assert pool.restarts == 1
+    finally:
+        pool.close()
+
+
+OWNER = """
+import sys, time
+from planner.pool import PlannerPool
+from scenes.scene import load_scene
+if __name__ == "__main__":
+    pool = PlannerPool(load_scene(sys.argv[1]), 2, warm_up=False)
+    pool.start()
+    while len(pool.pids()) < 2:
+        time.sleep(0.05)
+    print(*pool.pids(), flush=True)
+    time.sleep(600)
+"""
+
+
+def test_workers_end_when_their_owner_is_killed(tmp_path, scene):
+    import subprocess
+    import sys
+
+    script = tmp_path / "owner.py"
+    script.write_text(OWNER)
+    owner = subprocess.Popen([sys.executable, str(script), scene.source],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in owner.stdout.readline().split()]  # type: ignore[union-attr]
+        assert len(pids) == 2
+        owner.kill()
+        owner.wait(10)
+        deadline = time.monotonic() + 20.0
+        alive = pids
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.1)
+            alive = [pid for pid in pids if _running(pid)]
+        assert alive == [], "workers outlived their owner"
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
