@@ -106,16 +106,21 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(scene: Scene, factory: Callable[[Scene], Any], warm: bool,
-                 log_level: int) -> None:
+                 log_level: int, turn: Any) -> None:
     """Pool initializer: this worker's planner, warmed up if asked. A failure
     is kept and raised by every call, so the caller sees what went wrong
-    (an initializer that raises only breaks the pool, without a reason)."""
+    (an initializer that raises only breaks the pool, without a reason).
+
+    Workers warm up one at a time (``turn``, a lock they share): the first
+    is ready sooner than if all loaded at once (4 NLP loads in 1.5 s alone,
+    1.9 s beside another worker's, measured), and it serves meanwhile."""
     logging.basicConfig(level=log_level,
                         format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
     try:
         planner = factory(scene)
         if warm:
-            planner.warm_up()
+            with turn:
+                planner.warm_up()
         _WORKER["planner"] = planner
     except BaseException as error:  # kept, raised by every call
         log.exception("planner worker failed to start")
@@ -164,7 +169,8 @@ class PlannerPool:
 
             factory = Planner
         self.scene, self.workers = scene, workers
-        self._initargs = (scene, factory, warm_up, logging.getLogger().getEffectiveLevel())
+        turn = multiprocessing.get_context("forkserver").Lock()
+        self._initargs = (scene, factory, warm_up, logging.getLogger().getEffectiveLevel(), turn)
         self._lock = threading.Lock()
         self._executor = self._new_executor()
         self.restarts = 0
