@@ -142,7 +142,13 @@ class Robot:
         return np.array([j.jerk_rad_s3 for j in self.joints])
 
     def with_tool(self, tool_z_m: float) -> Robot:
-        """A copy with another tool length (the report's 0.099 m, say)."""
+        """A copy with another tool length (the report's 0.099 m, say).
+
+        Raises:
+            InvalidInput: Not a length in (0, 0.5] m.
+        """
+        if not (math.isfinite(tool_z_m) and 0.0 < tool_z_m <= 0.5):
+            raise InvalidInput("tool", f"must be a length in (0, 0.5] m, got {tool_z_m}")
         return Robot(**{**self.__dict__, "tool_z_m": float(tool_z_m)})
 
     def to_ticks(self, q_rad: np.ndarray) -> np.ndarray:

@@ -130,6 +130,10 @@ class Scene:
     def totem_at(self, cell: Cell) -> Totem | None:
         return next((t for t in self.totems if t.cell == cell), None)
 
+    def with_robot(self, robot: Robot) -> Scene:
+        """A copy with another robot model (another tool length, say)."""
+        return replace(self, robot=robot)
+
     def with_totems(self, totems: tuple[Totem, ...]) -> Scene:
         """A copy with another set of totems (the scene as a task runs)."""
         return replace(self, totems=totems)

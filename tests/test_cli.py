@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 
@@ -25,6 +26,26 @@ def test_fk_json():
     payload = json.loads(result.stdout)
     assert payload["position"] == pytest.approx([0.296, 0.0, -0.011], abs=1e-12)
     assert payload["rotation"] == [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+
+
+def test_the_reports_tool_lengths_from_the_command_line():
+    """The report's FK check (q = 0, 9.9 cm tool: (29.6, 0, -1.1) cm) and its
+    8.9 cm tool, given to fk, ik and plan with --tool."""
+    home = ["0", "1.0472", "-0.5236", "0.5236", "0"]
+    lab = json.loads(run("fk", *home, "--json").stdout)["position"]
+    short = json.loads(run("fk", *home, "--tool", "0.089", "--json").stdout)["position"]
+    assert short == pytest.approx(lab, abs=1e-12)  # the robot file's 8.9 cm
+    long = json.loads(run("fk", *home, "--tool", "0.099", "--json").stdout)["position"]
+    assert np.linalg.norm(np.subtract(long, short)) == pytest.approx(0.010, abs=1e-12)
+    ik = json.loads(run("ik", "0.296", "0", "-0.011", "--tool", "0.099", "--json").stdout)
+    assert any(np.allclose(q, 0.0, atol=1e-9) for q in ik["solutions"])
+    planned = run("plan", "--to", "9,9", "--tool", "0.099", "--json")
+    assert planned.returncode == 0, planned.stderr
+    q_end = json.loads(planned.stdout)["q"][-1]
+    tip = json.loads(run("fk", *map(str, q_end), "--tool", "0.099", "--json").stdout)
+    assert tip["position"] == pytest.approx([0.16, 0.16, 0.065], abs=5e-4)
+    bad = run("fk", *home, "--tool", "nan", "--json")
+    assert bad.returncode != 0 and json.loads(bad.stdout)["error"]["code"] == "invalid_input"
 
 
 def test_ik_cell_json():

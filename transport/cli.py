@@ -69,7 +69,7 @@ def _cmd_fk(args: argparse.Namespace, scene: Scene) -> int:
     from scenes.kinematics import fk
     from scenes.model import validate_configuration
 
-    robot = scene.robot if args.tool is None else scene.robot.with_tool(args.tool)
+    robot = scene.robot
     q = validate_configuration(robot, _floats(args.q, "q"), "q")
     pose = fk(robot, q)
     payload = {"position": pose[:3, 3].tolist(), "rotation": pose[:3, :3].tolist()}
@@ -312,6 +312,9 @@ def _parser() -> StrictParser:
     def command(name: str, help_text: str) -> StrictParser:
         p = sub.add_parser(name, help=help_text)
         p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML file")
+        p.add_argument("--tool", type=float, default=None, metavar="M",
+                       help="tool length [m] instead of the robot file's (the report "
+                            "used 0.089 for its tasks, 0.099 in its FK check)")
         p.add_argument(
             "--json",
             nargs="?",
@@ -323,7 +326,6 @@ def _parser() -> StrictParser:
 
     p = command("fk", "forward kinematics: tool pose of a configuration")
     p.add_argument("q", nargs="+", help="Q1 ... Q5 [rad]")
-    p.add_argument("--tool", type=float, default=None, help="tool length override [m]")
     p.set_defaults(run=_cmd_fk)
 
     p = command("ik", "inverse kinematics, every branch, tool pointing down")
@@ -401,6 +403,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         scene = load_scene(args.scene)
+        if args.tool is not None:
+            scene = scene.with_robot(scene.robot.with_tool(args.tool))
         return int(args.run(args, scene))
     except ArmplanError as error:
         return _fail(error.code, str(error), error.detail(), as_json, EXIT_USER_ERROR)
