@@ -13,9 +13,12 @@ raise: nothing reaches the bus for a rejected trajectory),
 replies, the port lost) brakes the arm if the bus still carries writes,
 turns torque off on the servos that reported overload, overheating or bad
 voltage (the others keep holding: the arm would fall), and reports which
-servo and why. The executor retries the bus a few times a second and
-returns to idle once every servo answers cleanly; it never resumes the
-interrupted trajectory.
+servo and why. After a lost or garbled bus the executor retries a few times
+a second and returns to idle once every servo answers cleanly; after a
+servo error that turned torque off it only reads the bus (the state stays
+current) until a person calls :meth:`Executor.reset`: an arm that
+overheated or overloaded never powers up again by itself. It never resumes
+the interrupted trajectory.
 """
 
 from __future__ import annotations
@@ -43,7 +46,14 @@ from driver.exceptions import (
     UnexpectedBusError,
 )
 from driver.run import TrajectoryRun
-from driver.state import CommandSample, DriverState, Fault, ServoState, Status
+from driver.state import (
+    TORQUE_OFF_ERRORS,
+    CommandSample,
+    DriverState,
+    Fault,
+    ServoState,
+    Status,
+)
 from driver.tracking import Tracker, TrackingError
 from driver.validation import ValidationOptions, validate_trajectory
 from scenes.model import Robot
@@ -53,9 +63,6 @@ __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
 log = logging.getLogger(__name__)
 
-_TORQUE_OFF_ERRORS = ("input_voltage", "overheating", "overload")
-"""Error bits after which a servo's torque is turned off (the firmware's
-default Shutdown byte, 36, already does it for overheating and overload)."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,8 @@ class Executor:
         self._changed = threading.Condition(self._lock)
         self._wake = threading.Event()
         self._closing = False
+        self._reset_asked = 0  # resets asked for, and done by the bus thread
+        self._reset_done = 0
         self._thread: threading.Thread | None = None
         self._ids = itertools.count(1)
         # shared with callers, under _lock
@@ -271,6 +280,27 @@ class Executor:
         with self._lock:
             self._stop_requested = True
 
+    def reset(self, timeout_s: float = 5.0) -> DriverState:
+        """Clear a fault that waits for a person (overload, overheating,
+        input voltage): set the servos up again and turn torque on, if every
+        servo now answers cleanly. Any other fault clears by itself; in any
+        other state this does nothing.
+
+        Returns:
+            The state after the attempt: ``idle``, or ``fault`` with what
+            still stands in the way (the servo's error bits, say).
+        """
+        with self._lock:
+            self._reset_asked += 1
+            asked = self._reset_asked
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._reset_done >= asked:
+                    break
+            time.sleep(0.005)
+        return self.state()
+
     def command_log(self) -> list[CommandSample]:
         """Every commanded state since start (with ``record=True``)."""
         with self._lock:
@@ -289,14 +319,29 @@ class Executor:
                 with self._lock:
                     if self._closing:
                         break
+                    asked = self._reset_asked
+                reset = asked > self._reset_done
                 if self._mode in (_Mode.CONNECTING, _Mode.FAULT):
-                    if time.monotonic() >= self._next_retry_s:
+                    waits = self._fault is not None and self._fault.needs_reset
+                    if reset and waits:
+                        log.warning("reset asked after: %s", self._fault.message)  # type: ignore[union-attr]
                         self._recover(bus)
+                    elif time.monotonic() >= self._next_retry_s:
+                        if waits:
+                            self._probe(bus)
+                        else:
+                            self._recover(bus)
                         self._next_retry_s = time.monotonic() + self.options.retry_period_s
                     self._publish()
+                    if reset:
+                        with self._lock:
+                            self._reset_done = asked
                     self._wake.wait(min(self.options.retry_period_s, 0.05))
                     next_s = time.monotonic()
                     continue
+                if reset:  # nothing to reset
+                    with self._lock:
+                        self._reset_done = asked
                 try:
                     self._cycle_once(bus)
                 except Exception as error:  # a fault, not a dead thread
@@ -350,6 +395,14 @@ class Executor:
         self._fault = None
         self._run = None
         self._mode = _Mode.IDLE
+
+    def _probe(self, bus: Bus) -> None:
+        """Read the servos while a fault waits for a reset (nothing written)."""
+        try:
+            if bus.is_open:
+                self._readout = bus.read_state()
+        except Exception as error:  # telemetry only: the fault stands either way
+            log.debug("probe failed: %s", error)
 
     def _cycle_once(self, bus: Bus) -> None:
         self._cycle += 1
@@ -513,7 +566,7 @@ class Executor:
         fault = self._fault
         if fault is None or fault.servo_id is None:
             return
-        if not any(e in _TORQUE_OFF_ERRORS for e in fault.errors):
+        if not any(e in TORQUE_OFF_ERRORS for e in fault.errors):
             return
         try:
             bus.set_torque(False, [fault.servo_id])

@@ -115,9 +115,17 @@ class Fault:
             t_s=time.monotonic(),
         )
 
+    @property
+    def needs_reset(self) -> bool:
+        """A servo error that turned torque off (overload, overheating, input
+        voltage): the arm stays unpowered there until a person resets it
+        (``Executor.reset``, ``armplan driver reset``), never by itself."""
+        return self.cause == "servo_error" and any(e in TORQUE_OFF_ERRORS for e in self.errors)
+
     def to_json(self) -> dict[str, Any]:
         return {
             "cause": self.cause,
+            "needs_reset": self.needs_reset,
             "message": self.message,
             "servo_id": self.servo_id,
             "joint": self.joint,
@@ -126,6 +134,12 @@ class Fault:
             "code": self.code,
             "detail": self.detail,
         }
+
+
+TORQUE_OFF_ERRORS = ("input_voltage", "overheating", "overload")
+"""Error bits after which a servo's torque is turned off (the firmware's
+default Shutdown byte, 36, already does it for overheating and overload),
+and stays off until a reset."""
 
 
 @dataclass(frozen=True)

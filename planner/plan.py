@@ -242,8 +242,10 @@ class Planner:
     ) -> PlanResult:
         """Pick the totem in ``pick``, place it in ``place``, return to ``q_end``.
 
-        start -> above pick -> down -> close -> up -> above place -> down ->
-        open -> up -> q_end (default home). The carried totem travels with
+        start -> above pick -> open -> down -> close -> up -> above place ->
+        down -> open -> up -> q_end (default home). The gripper opens above
+        the pick, whatever it was left at: a closed one would come down onto
+        the totem, and the descent allows the fingers to touch it. The carried totem travels with
         the gripper and then stands in its new cell. ``totems`` is the table
         as it stands now (default: the scene file's).
         """
@@ -261,6 +263,7 @@ class Planner:
         carrying = WorldState(others, None, totem)
 
         to_pick, down_pick = self._visit(q_start, pick, before, clock, offset_m=totem.offset_m)
+        to_pick = replace(to_pick, gripper_after="open")
         up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
                         carrying, ALLOW_SET_DOWN)
         down_pick = replace(down_pick, gripper_after="close")

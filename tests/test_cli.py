@@ -120,7 +120,7 @@ def test_plan_pick_place_json_and_plot(tmp_path):
     assert len(payload["joint_names"]) == 5
     n = len(payload["t"])
     assert len(payload["q"]) == len(payload["qd"]) == len(payload["qdd"]) == n
-    assert [g["action"] for g in payload["gripper"]] == ["close", "open"]
+    assert [g["action"] for g in payload["gripper"]] == ["open", "close", "open"]
     assert payload["min_clearance_m"] >= 0.005
     assert set(payload["timing_ms"]) == {"ik", "optimize", "check", "parameterize"}
     assert plot.read_bytes()[:4] == b"\x89PNG"

@@ -175,9 +175,65 @@ def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) 
     return EXIT_OK
 
 
+def _reset_parser() -> StrictParser:
+    parser = StrictParser(
+        prog="armplan driver reset",
+        description="Power the servos up again after a fault that turned torque off "
+        "(overload, overheating, input voltage): a person's decision, never automatic.",
+    )
+    parser.add_argument("--zenoh-config", default=None,
+                        help="Zenoh config file (JSON5; with access control: the operator's)")
+    parser.add_argument("--connect", action="append", default=[],
+                        help="the driver's endpoint (default tcp/127.0.0.1:7448)")
+    parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
+    parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
+    parser.add_argument("--timeout-s", type=float, default=10.0, metavar="S")
+    return parser
+
+
+def main_reset(argv: list[str]) -> int:
+    """``armplan driver reset [Zenoh options]``: ask the driver to reset; 0 once
+    it is idle, 1 while the fault stands (it says why), 2 if no driver answered."""
+    import json
+
+    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
+    from transport.keys import Keys
+
+    prog = "armplan driver reset"
+    try:
+        args = _reset_parser().parse_args(argv)
+        robot = load_robot(args.robot)
+        session = open_session(SessionSettings(
+            connect=args.connect or ([] if args.zenoh_config else [DEFAULT_DRIVER_ENDPOINT]),
+            config_file=args.zenoh_config))
+    except UsageError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    except ArmplanError as error:
+        return _fail(prog, str(error), EXIT_USAGE)
+    try:
+        key = Keys.for_robot(robot.name, args.prefix).reset
+        for reply in session.get(key, timeout=args.timeout_s):
+            if reply.ok is None:
+                return _fail(prog, reply.err.payload.to_bytes().decode(), EXIT_FAILURE)
+            answer = json.loads(reply.ok.payload.to_bytes())
+            print(json.dumps(answer, indent=1))
+            if answer["status"] == "idle":
+                return EXIT_OK
+            fault = answer.get("fault") or {}
+            return _fail(prog, f"still {answer['status']}: {fault.get('message', '')}",
+                         EXIT_FAILURE)
+    finally:
+        session.close()
+    return _fail(prog, f"no driver answered on {key} (is it running, and may this "
+                 "session reset it?)", EXIT_USAGE)
+
+
 def main_driver(argv: list[str]) -> int:
     """``armplan driver (--port DEV | --sim) [--run TRAJ.json] [--robot FILE]
-    [--rate HZ] [Zenoh options]``; returns the exit status."""
+    [--rate HZ] [Zenoh options]``, or ``armplan driver reset ...``; returns
+    the exit status."""
+    if argv[:1] == ["reset"]:
+        return main_reset(argv[1:])
     prog = "armplan driver"
     try:
         args = _driver_parser().parse_args(argv)

@@ -1,9 +1,11 @@
-"""The driver's side of the protocol: ``execute``, ``stop``, ``state``, ``status``.
+"""The driver's side of the protocol: ``execute``, ``reset``, ``stop``, ``state``, ``status``.
 
 Binds a :class:`driver.executor.Executor` to a Zenoh session. An accepted
 trajectory is held whole by the executor, so it is finished even if the
 planner (or any client) goes away mid-motion; only ``stop`` or a fault ends
-it early. State is published at 50 Hz, status on every change and at 1 Hz.
+it early. A fault that turned a servo's torque off waits for a query on
+``reset`` (a person's decision: the ACL grants it to the planner and
+operator users only). State is published at 50 Hz, status on every change and at 1 Hz.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class DriverNode:
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._declared: list[Any] = []
-        self.counters = {"execute": 0, "accepted": 0, "rejected": 0, "stop": 0}
+        self.counters = {"execute": 0, "accepted": 0, "rejected": 0, "stop": 0, "reset": 0}
 
     def start(self) -> DriverNode:
         keys, session = self.keys, self.session
@@ -57,6 +59,7 @@ class DriverNode:
         self._status_pub = session.declare_publisher(keys.status, encoding=JSON)
         self._declared = [
             session.declare_queryable(keys.execute, self._on_execute),
+            session.declare_queryable(keys.reset, self._on_reset),
             session.declare_subscriber(keys.stop, self._on_stop),
             self._state_pub,
             self._status_pub,
@@ -100,6 +103,23 @@ class DriverNode:
                 query.reply_err(error_payload(error), encoding=JSON)
             except Exception:
                 log.debug("could not send the rejection", exc_info=True)
+
+    def _on_reset(self, query: zenoh.Query) -> None:
+        """Reset a fault that waits for a person; the reply is the driver's
+        status after the attempt (``idle``, or the fault still standing)."""
+        self.counters["reset"] += 1
+        try:
+            state = self.executor.reset().to_json()
+            log.warning("reset asked: now %s", state["status"])
+            reply = {"version": VERSION, "status": state["status"], "fault": state.get("fault"),
+                     "last_fault": state.get("last_fault")}
+            query.reply(query.key_expr, dumps(reply), encoding=JSON)
+        except Exception as error:
+            log.exception("reset failed")
+            try:
+                query.reply_err(error_payload(error), encoding=JSON)
+            except Exception:
+                log.debug("could not send the reset error", exc_info=True)
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
         del sample  # any message on stop means stop

@@ -1,7 +1,7 @@
 """Key expressions of the armplan protocol, under one prefix.
 
 Default prefix ``armplan/<robot name>``. Queryables: ``plan``, ``ik``,
-``map``, ``world`` (planner), ``execute`` (driver). Topics: ``stop`` (driver
+``map``, ``world`` (planner), ``execute`` and ``reset`` (driver). Topics: ``stop`` (driver
 subscribes), ``state`` (driver publishes at 50 Hz), ``status`` (driver
 publishes on change and at 1 Hz), ``world/changes`` (planner publishes every
 new world revision), ``tasks/progress`` (planner publishes each task of a
@@ -55,6 +55,10 @@ class Keys:
     @property
     def execute(self) -> str:
         return self._key("execute")
+
+    @property
+    def reset(self) -> str:
+        return self._key("reset")
 
     @property
     def stop(self) -> str:

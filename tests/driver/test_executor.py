@@ -287,10 +287,32 @@ def test_overload_stops_and_turns_that_servo_off(
     torque = {i: emulator.registers(i)["torque_enable"] for i in range(1, 7)}
     assert torque == {1: 1, 2: 0, 3: 1, 4: 1, 5: 1, 6: 1}  # the others keep the arm up
     assert json.dumps(executor.state().to_json())  # the report is plain JSON
+    assert executor.state().fault.to_json()["needs_reset"] is True  # type: ignore[union-attr]
     emulator.clear_faults()
-    state = _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+    time.sleep(1.0)  # ten retry periods: a fault that needs a person stays
+    state = executor.state()
+    assert state.status is Status.FAULT and state.fault is not None
+    assert emulator.registers(2)["torque_enable"] == 0
+    assert state.servos[1].errors == ()  # the probe keeps the state current
+    state = executor.reset()
+    assert state.status is Status.IDLE, state.fault
     assert emulator.registers(2)["torque_enable"] == 1
     assert state.last_fault is not None and state.last_fault.errors == ("overload",)
+
+
+def test_a_reset_while_the_overload_stands_changes_nothing(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    emulator.set_overload(4)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None and state.fault.needs_reset
+    state = executor.reset()
+    assert state.status is Status.FAULT and state.fault is not None
+    assert state.fault.errors == ("overload",)
+    assert emulator.registers(4)["torque_enable"] == 0
+    emulator.clear_faults()
+    assert executor.reset().status is Status.IDLE
+    assert executor.reset().status is Status.IDLE  # idle: nothing to reset
 
 
 def test_port_that_vanishes_and_comes_back(

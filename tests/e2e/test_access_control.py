@@ -1,6 +1,6 @@
 """The documented access-controlled setup (deploy/zenoh/): only the planner's
-credentials may query the driver's execute key; sessions without valid
-credentials reach nothing."""
+credentials may query the driver's execute key, the planner's and the
+operator's its reset key; sessions without valid credentials reach nothing."""
 
 from __future__ import annotations
 
@@ -44,8 +44,18 @@ def test_only_the_planner_may_execute(tmp_path):
         try:
             assert query(direct, f"{PREFIX}/execute", plan[0][1]["trajectory"],
                          timeout=5.0) == []
+            assert query(direct, f"{PREFIX}/reset", {}, timeout=3.0) == []  # nor reset
         finally:
             direct.close()
+        # The operator may reset the driver (idle: nothing to do), not execute.
+        operator = client_session([stack.driver_ep], "operator", passwords["operator"])
+        try:
+            (kind, answer), = query(operator, f"{PREFIX}/reset", {})
+            assert kind == "ok" and answer["status"] == "idle", answer
+            assert query(operator, f"{PREFIX}/execute", plan[0][1]["trajectory"],
+                         timeout=3.0) == []
+        finally:
+            operator.close()
         # Through the planner (the planner's credentials): accepted.
         wait_driver_idle(observer)
         kind, body = query(observer, f"{PREFIX}/plan",

@@ -53,7 +53,7 @@ def test_pick_and_place_runs_and_the_servos_end_where_the_plan_ends(stack):
     execution = reply["execution"]
     assert execution["accepted"] is True, execution
     trajectory = reply["trajectory"]
-    assert [g["action"] for g in trajectory["gripper"]] == ["close", "open"]
+    assert [g["action"] for g in trajectory["gripper"]] == ["open", "close", "open"]
     state = _wait_finished(client, execution["trajectory_id"], execution["expected_s"] + 30)
     final = trajectory["q"][-1]
     for present, planned in zip(state["q_rad"], final, strict=True):

@@ -9,17 +9,22 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import dynamixel_sdk
 import numpy as np
 import pytest
 
+from driver.bus import BusOptions
+from driver.emulator import EmulatorConfig
+from driver.emulator_process import EmulatorProcess
 from driver.moves import chain
 from driver.sdk import set_latency_timer
+from driver.state import Status
 from scenes.model import Robot
 from tests.driver.settings import CLI_COMM_TIMEOUT_S, CLI_LATENCY_MS, TEST_LATENCY_MS
-from transport.driver_cli import main_driver
+from transport.driver_cli import home_positions, main_driver
 
 pytestmark = pytest.mark.timeout(40)
 
@@ -165,3 +170,48 @@ def test_driver_serves_until_sigint() -> None:
         if process.poll() is None:
             process.kill()
             process.wait(5)
+
+
+def test_a_torque_off_fault_waits_for_armplan_driver_reset(robot: Robot, capsys) -> None:
+    """Over a real Zenoh session: an overload keeps the servo unpowered until
+    ``armplan driver reset``; a reset while the overload stands says so."""
+    from driver.executor import Executor, ExecutorOptions
+    from transport.config import SessionSettings, open_session
+    from transport.driver_cli import main_reset
+    from transport.driver_node import DriverNode
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
+    executor = Executor(robot, emulator.path, ExecutorOptions(
+        bus=BusOptions(latency_timer_ms=CLI_LATENCY_MS), comm_timeout_s=CLI_COMM_TIMEOUT_S))
+    session = open_session(SessionSettings(listen=[endpoint]))
+    node = None
+    try:
+        assert executor.start().status is Status.IDLE
+        node = DriverNode(executor, session).start()
+        emulator.set_overload(2)
+        state = executor.wait_for(lambda s: s.status is Status.FAULT, 10.0)
+        assert state.fault is not None and state.fault.needs_reset
+        assert main_reset(["--connect", endpoint]) == 1  # the overload stands
+        assert "still fault" in capsys.readouterr().err
+        emulator.clear_faults()
+        time.sleep(0.5)
+        assert executor.state().status is Status.FAULT  # nothing clears it but a person
+        assert emulator.registers(2)["torque_enable"] == 0
+        assert main_reset(["--connect", endpoint]) == 0
+        assert json.loads(capsys.readouterr().out)["status"] == "idle"
+        assert emulator.registers(2)["torque_enable"] == 1
+        assert node.counters["reset"] == 2
+    finally:
+        if node is not None:
+            node.close()
+        session.close()
+        executor.close()
+        emulator.stop()
+
+
+def test_a_reset_with_no_driver_says_so(capsys) -> None:
+    from transport.driver_cli import main_reset
+
+    assert main_reset(["--connect", f"tcp/127.0.0.1:{_free_port()}", "--timeout-s", "1"]) == 2
+    assert "no driver answered" in capsys.readouterr().err
