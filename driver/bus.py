@@ -333,7 +333,8 @@ class Bus:
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
         Return Level 2, angle limits = tick range (if enabled), goal = the
         present position clamped to the range (so nothing jumps), a slow
-        moving speed, then Torque Enable. EEPROM is written only where it
+        moving speed; the gripper's Torque Limit from the robot file; then
+        Torque Enable. EEPROM is written only where it
         differs.
 
         Returns:
@@ -370,6 +371,16 @@ class Bus:
             speed = speed_units(self.options.setup_speed_rad_s)
             self._again(self.write, spec.servo_id, MX28.moving_speed, speed)
             self._again(self.write, spec.servo_id, MX28.goal_position, goal)
+        # Torque Limit (RAM: the firmware copies Max Torque into it at power-on
+        # and zeroes it on an alarm shutdown): Max Torque again for the joints,
+        # the robot file's fraction for the gripper, whose grip then presses
+        # under it without stalling into the overload alarm.
+        gripper = self.robot.gripper
+        for spec in self.servos:
+            limit = (round(MX28.torque_limit.hi * gripper.torque_limit)
+                     if spec.servo_id == gripper.servo_id
+                     else self._again(self.read, spec.servo_id, MX28.max_torque))
+            self._write_if_different(spec.servo_id, MX28.torque_limit, limit)
         for spec in self.servos:
             self._again(self.write, spec.servo_id, MX28.torque_enable, 1)
         log.info("bus %s: %d servos ready", self.port_path, len(self.servos))

@@ -29,6 +29,7 @@ from driver.protocol1 import (
     encode_status,
 )
 from driver.servo_model import MotionModel, ServoModel
+from driver.table_world import WorldModel
 
 __all__ = ["COUNTER_NAMES", "BusModel"]
 
@@ -60,6 +61,7 @@ class BusModel:
         baud_code: Baud Rate register of every servo (1 = 1 Mbps, as the
             lab configured them; the factory's is 34).
         motion: Physical constants of the servos.
+        world: What the gripper can close on (none: it always closes freely).
     """
 
     def __init__(
@@ -68,8 +70,10 @@ class BusModel:
         now_s: float,
         baud_code: int = 1,
         motion: MotionModel | None = None,
+        world: WorldModel | None = None,
     ) -> None:
         self.motion = motion or MotionModel()
+        self.world = world
         self.servos: list[ServoModel] = []
         for servo_id, tick in positions.items():
             servo = ServoModel(servo_id, tick, now_s, self.motion)
@@ -86,6 +90,8 @@ class BusModel:
         self._counts["bytes_in"] += packet.size
         for servo in self.servos:
             servo.advance(now_s)
+        if self.world is not None:
+            self.world.update(self.servo)
         if not packet.checksum_ok:
             self._counts["bad_checksum"] += 1
             self._log.append((now_s, "bad_checksum", packet.servo_id))
@@ -251,6 +257,10 @@ class BusModel:
     def instruction_log(self) -> list[tuple[float, str, int]]:
         """The last instructions: (time [s], name, ID), oldest first."""
         return list(self._log)
+
+    def world_state(self) -> dict[str, Any] | None:
+        """The totems standing and held (None without a world)."""
+        return None if self.world is None else self.world.to_json()
 
     def servo(self, index_id: int) -> ServoModel:
         """The servo created with an ID (whatever its ID register says now)."""

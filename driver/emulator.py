@@ -31,6 +31,7 @@ from typing import Any, Protocol
 from driver.bus_model import BusModel
 from driver.protocol1 import PacketParser
 from driver.servo_model import MotionModel
+from driver.table_world import TableWorld, WorldModel
 
 __all__ = ["ControlChannel", "EmulatorConfig", "EmulatorControl", "PtyEmulator"]
 
@@ -58,6 +59,8 @@ class EmulatorConfig:
         adapter_latency_s: Extra delay before a reply reaches the host [s],
             as a USB-serial adapter adds (FTDI: its latency timer, 16 ms by
             default, 1 ms as usually set for Dynamixel buses). 0 in tests.
+        world: The table and its totems, for the gripper to close on
+            (None: the fingers always close freely).
     """
 
     positions: Mapping[int, int] = field(default_factory=lambda: {i: 2048 for i in range(1, 7)})
@@ -67,6 +70,7 @@ class EmulatorConfig:
     baud_code: int = 1
     motion: MotionModel = field(default_factory=MotionModel)
     adapter_latency_s: float = 0.0
+    world: TableWorld | None = None
 
 
 class ControlChannel(Protocol):
@@ -103,6 +107,11 @@ class EmulatorControl:
     def instruction_log(self) -> list[tuple[float, str, int]]:
         """Recent instructions as (monotonic time [s], name, ID)."""
         return [tuple(x) for x in self._call("instruction_log")]  # type: ignore[misc]
+
+    def world_state(self) -> dict[str, Any] | None:
+        """The emulated table: totems standing ``[x, y, radius, height]`` and
+        the one held (None without a world)."""
+        return self._call("world_state")  # type: ignore[no-any-return]
 
     def registers(self, servo_id: int) -> dict[str, int]:
         """All named registers of a servo, as it would report them now."""
@@ -167,7 +176,8 @@ class PtyEmulator(EmulatorControl):
         self.config = config or EmulatorConfig()
         self._clock = clock
         self.model = BusModel(
-            self.config.positions, clock(), self.config.baud_code, self.config.motion
+            self.config.positions, clock(), self.config.baud_code, self.config.motion,
+            None if self.config.world is None else WorldModel(self.config.world),
         )
         self._lock = threading.RLock()
         self._master: int | None = None

@@ -22,6 +22,7 @@ from typing import Any
 
 from driver.emulator import EmulatorConfig, EmulatorControl, PtyEmulator
 from driver.servo_model import MotionModel
+from driver.table_world import TableWorld
 
 __all__ = ["EmulatorProcess", "config_from_json", "config_to_json"]
 
@@ -64,6 +65,7 @@ def config_to_json(config: EmulatorConfig) -> str:
             "baud_code": config.baud_code,
             "motion": dataclasses.asdict(config.motion),
             "adapter_latency_s": config.adapter_latency_s,
+            "world": None if config.world is None else config.world.to_json(),
         }
     )
 
@@ -79,6 +81,7 @@ def config_from_json(text: str) -> EmulatorConfig:
         baud_code=int(data["baud_code"]),
         motion=MotionModel(**data["motion"]),
         adapter_latency_s=float(data["adapter_latency_s"]),
+        world=None if data.get("world") is None else TableWorld.from_json(data["world"]),
     )
 
 

@@ -16,6 +16,7 @@ __all__ = [
     "CommError",
     "DriverError",
     "DriverNotReady",
+    "GraspFailed",
     "GripperEventWhileMoving",
     "JointLimitExceeded",
     "KinematicLimitExceeded",
@@ -307,6 +308,33 @@ class BusError(DriverError):
     """The port, the wire or a servo failed."""
 
     code = "bus_error"
+
+
+class GraspFailed(DriverError):
+    """After closing on an object, the gripper does not hold it.
+
+    Attributes:
+        outcome: ``missed`` (the fingers reached their goal, pressing on
+            nothing: the object is not there) or ``jammed`` (they press, but
+            not at the object's width: on something else, or stuck).
+        width_m: The gap between the fingers as read [m].
+        expected_m: The object's width [m].
+        load: Present Load of the gripper servo (fraction of its maximum).
+    """
+
+    code = "grasp_failed"
+
+    def __init__(self, outcome: str, width_m: float, expected_m: float, load: float) -> None:
+        self.outcome, self.width_m, self.expected_m, self.load = outcome, width_m, expected_m, load
+        what = ("nothing between the fingers" if outcome == "missed"
+                else "the fingers press on something else, or are stuck")
+        super().__init__(
+            f"grasp {outcome}: {what} (gap {1e3 * width_m:.1f} mm for a {1e3 * expected_m:.1f} "
+            f"mm object, load {load:.2f}); the trajectory is abandoned before the lift")
+
+    def detail(self) -> dict[str, Any]:
+        return {"outcome": self.outcome, "width_m": self.width_m, "expected_m": self.expected_m,
+                "load": self.load}
 
 
 class UnexpectedBusError(BusError):

@@ -40,6 +40,7 @@ from driver.exceptions import (
     BusError,
     CommError,
     DriverNotReady,
+    GraspFailed,
     PortUnavailable,
     ServoError,
     TickLimitExceeded,
@@ -57,7 +58,7 @@ from driver.state import (
 from driver.tracking import Tracker, TrackingError
 from driver.validation import ValidationOptions, validate_trajectory
 from scenes.model import Robot
-from scenes.trajectory import Trajectory
+from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
@@ -163,6 +164,7 @@ class Executor:
         self._run: TrajectoryRun | None = None
         self._gripper_tick = robot.gripper.open_tick
         self._gripper_speed_rad_s = 1.0
+        self._grip: GripperEvent | None = None  # a close on an object, checked as its hold ends
         self._fault: Fault | None = None
         self._last_fault: Fault | None = None
         self._failures = 0
@@ -463,6 +465,10 @@ class Executor:
             self._tracker.halt()
             self._enter_fault(bus, Fault.tracking(str(error)), brake=False)
             return
+        except GraspFailed as error:  # at rest, holding: no brake, no lift
+            self._tracker.halt()
+            self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
+            return
         q = np.clip(self._tracker.q, self.robot.lower, self.robot.upper)
         ticks = [int(t) for t in self.robot.to_ticks(q)]
         speeds = [
@@ -501,22 +507,54 @@ class Executor:
             self._finish_motion(bus)
 
     def _advance_run(self) -> bool:
-        """One cycle along the trajectory; True once it is finished."""
+        """One cycle along the trajectory; True once it is finished.
+
+        Raises:
+            GraspFailed: The hold after a close on an object ended without
+                the object between the fingers.
+        """
         if self._run is None:
             return self._tracker.brake()
-        done, action = self._run.advance(self._tracker, self.dt_s)
-        if action is not None:
-            self._actuate_gripper(action)
+        done, event = self._run.advance(self._tracker, self.dt_s)
+        if event is not None:
+            self._actuate_gripper(event)
+        elif self._grip is not None and self._run.hold_cycles == 0:
+            grip, self._grip = self._grip, None
+            self._check_grasp(grip)
         return done
 
-    def _actuate_gripper(self, action: str) -> None:
+    def _actuate_gripper(self, event: GripperEvent) -> None:
+        """Start opening or closing: a close on an object aims a squeeze
+        inside its width (the servo presses with its proportional torque,
+        under its torque limit) and is checked when the hold ends."""
         gripper = self.robot.gripper
-        self._gripper_tick = gripper.open_tick if action == "open" else gripper.closed_tick
+        if event.action == "open":
+            self._gripper_tick = gripper.open_tick
+        elif event.width_m is None:
+            self._gripper_tick = gripper.closed_tick
+        else:
+            self._gripper_tick = gripper.tick_for_width(event.width_m - gripper.squeeze_m)
+            self._grip = event
         span_rad = abs(gripper.open_tick - gripper.closed_tick) * self.robot.rad_per_tick
         # a little faster than the span over the actuation time: the servo
         # accelerates and settles within it
         self._gripper_speed_rad_s = 1.5 * span_rad / max(gripper.actuation_time_s, 0.05)
-        log.info("gripper %s", action)
+        log.info("gripper %s%s", event.action,
+                 "" if event.width_m is None else f" on {1e3 * event.width_m:.1f} mm")
+
+    def _check_grasp(self, event: GripperEvent) -> None:
+        """Holding, or :class:`GraspFailed` (``missed`` / ``jammed``), from the
+        gripper's present position and load at the end of the close."""
+        gripper, readout = self.robot.gripper, self._readout
+        assert event.width_m is not None and readout is not None
+        reading = readout.by_id(gripper.servo_id)
+        width = gripper.width_at(reading.position_tick)
+        load = abs(reading.load)
+        if load >= gripper.min_grip_load and abs(width - event.width_m) <= gripper.grip_tolerance_m:
+            log.info("holding: gap %.1f mm, load %.2f", 1e3 * width, load)
+            return
+        outcome = "missed" if load < gripper.min_grip_load else "jammed"
+        raise GraspFailed(outcome, width, event.width_m, load)
 
     def _finish_motion(self, bus: Bus) -> None:
         if self._mode is _Mode.FAULT_BRAKING:

@@ -17,6 +17,7 @@ import numpy as np
 
 from driver.tracking import Tracker
 from driver.validation import CheckedTrajectory
+from scenes.trajectory import GripperEvent
 
 __all__ = ["TrajectoryRun"]
 
@@ -43,12 +44,12 @@ class TrajectoryRun:
     hold_cycles: int = 0
     approaching: bool = True
 
-    def advance(self, tracker: Tracker, dt_s: float) -> tuple[bool, str | None]:
+    def advance(self, tracker: Tracker, dt_s: float) -> tuple[bool, GripperEvent | None]:
         """One control cycle along the trajectory.
 
         Returns:
-            Whether the trajectory is finished, and the gripper action
-            (``"open"`` / ``"close"``) to start in this cycle, if any.
+            Whether the trajectory is finished, and the gripper event to
+            start in this cycle, if any.
         """
         plan = self.plan
         if self.approaching:
@@ -65,12 +66,12 @@ class TrajectoryRun:
         )
         if event_t <= t_next:
             # stand at the event's sample while the gripper moves
-            action = plan.gripper[self.next_event].action
+            event = plan.gripper[self.next_event]
             self.t_s = event_t
             self.next_event += 1
             self.hold_cycles = self.event_cycles - 1
             self._track_at(tracker, event_t, rest=True)
-            return False, action
+            return False, event
         t_target = min(self.t_s + tracker.lookahead_s, event_t, plan.duration_s)
         self.t_s = t_next
         rest = t_target >= min(event_t, plan.duration_s)

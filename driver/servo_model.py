@@ -7,6 +7,15 @@ speed), a proportional term (gain from P Gain) and the speed from which it
 can still brake at the acceleration limit (Goal Acceleration, 0 = the motor's
 own limit); the velocity itself changes at most by that acceleration.
 Everything is integrated lazily, in sub-steps, up to the time of each packet.
+
+An object in the horn's way (:attr:`ServoModel.stop_below`, set by the
+emulator's world: the totem between the gripper's fingers) stops it; the
+servo then presses with the proportional torque of its position error
+(KP = P Gain / 8 of the e-manual, full torque at 1024 ticks x KP: a model),
+reported as Present Load and capped by Torque Limit. A demand above the
+limit for ``overload_after_s`` raises the overload error; the alarm
+shutdown then turns torque off and sets Torque Limit to 0, as the firmware
+does.
 """
 
 from __future__ import annotations
@@ -49,6 +58,9 @@ class MotionModel:
     step_s: float = 0.0005
     ambient_c: float = 32.0
     supply_v: float = 12.0
+    overload_after_s: float = 0.5
+    """How long a torque demand above Torque Limit lasts before the overload
+    error [s] (a model figure: the e-manual gives none)."""
 
 
 class ServoModel:
@@ -85,6 +97,9 @@ class ServoModel:
         self.voltage_v = motion.supply_v
         self.angle_error = False
         self.registered: tuple[int, bytes] | None = None
+        self.stop_below: float | None = None
+        """An object the horn cannot pass going down in ticks (None: none)."""
+        self._over_limit_s = 0.0  # how long the demand has exceeded Torque Limit
         self._stale = True  # RAM registers need a refresh even at rest
 
     def touch(self) -> None:
@@ -195,8 +210,10 @@ class ServoModel:
         elapsed = now_s - self._t_s
         if elapsed <= 0.0:
             return
+        self._press(elapsed)
         if self.status_error() & self.value(MX28.shutdown):
             self._store(MX28.torque_enable, 0)
+            self._store(MX28.torque_limit, 0)  # alarm shutdown, as the firmware does
         if not self._at_rest():
             cap, accel, gain = self._limits()
             torque = bool(self.value(MX28.torque_enable))
@@ -219,6 +236,28 @@ class ServoModel:
         else:
             self._acceleration_tick_s2 = 0.0
         self._refresh(now_s)
+
+    def demand(self) -> float:
+        """The torque the controller asks for against the object in the way,
+        a fraction of the maximum (0 when nothing blocks the horn)."""
+        if self.stop_below is None or not self.value(MX28.torque_enable) or self.wheel_mode:
+            return 0.0
+        error = self.stop_below - self.value(MX28.goal_position)
+        if error <= 0.0 or self.position_tick > self.stop_below + 0.5:
+            return 0.0
+        return (self.value(MX28.p_gain) / 8.0) * error / 1024.0
+
+    def _press(self, elapsed: float) -> None:
+        """Count how long the demand exceeds Torque Limit; overload after
+        ``overload_after_s``."""
+        limit = self.value(MX28.torque_limit) / 1023.0
+        if self.demand() > limit:
+            self._over_limit_s += elapsed
+            if self._over_limit_s >= self.motion.overload_after_s and not self.overload:
+                self.overload = True
+                self._stale = True
+        else:
+            self._over_limit_s = 0.0
 
     def _at_rest(self) -> bool:
         if self.velocity_tick_s != 0.0:
@@ -273,6 +312,11 @@ class ServoModel:
         if wheel:
             return False
         self.position_tick = max(0.0, min(4095.0, self.position_tick))
+        if self.stop_below is not None and self.position_tick < self.stop_below <= (
+                self.position_tick - self.velocity_tick_s * h):
+            # the object stops the horn where it stands
+            self.position_tick, self.velocity_tick_s = self.stop_below, 0.0
+            return True
         if not torque:
             return self.velocity_tick_s == 0.0
         if abs(goal - self.position_tick) < 0.05 and abs(self.velocity_tick_s) < accel * h:
@@ -292,6 +336,8 @@ class ServoModel:
         _, accel, _ = self._limits()
         if self.overload:
             load = 1.0
+        elif self.demand() > 0.0:  # pressing on the object, capped by Torque Limit
+            load = -min(self.demand(), self.value(MX28.torque_limit) / 1023.0)
         elif self.value(MX28.torque_enable):
             # friction in the direction of motion plus inertia
             load = (

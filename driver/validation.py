@@ -214,7 +214,7 @@ def validate_trajectory(
         q=q,
         qd=qd,
         qdd=qdd,
-        gripper=tuple(GripperEvent(e.t_s - t0, e.action) for e in trajectory.gripper),
+        gripper=tuple(GripperEvent(e.t_s - t0, e.action, e.width_m) for e in trajectory.gripper),
     )
     rest = options.rest_tolerance_rad_s
     j = int(np.argmax(np.abs(qd[-1])))

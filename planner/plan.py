@@ -113,6 +113,7 @@ class _Part:
     world: WorldState
     allowed: frozenset[tuple[str, str]]
     gripper_after: str | None = None
+    grip_width_m: float | None = None  # the object a close grips [m]
     rounds: int = 0  # re-solves after a checker contact
     verified: PathCheck | None = None
     """The checker's verdict on this very path, world and allowed set, when
@@ -266,7 +267,7 @@ class Planner:
         to_pick = replace(to_pick, gripper_after="open")
         up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
                         carrying, ALLOW_SET_DOWN)
-        down_pick = replace(down_pick, gripper_after="close")
+        down_pick = replace(down_pick, gripper_after="close", grip_width_m=2.0 * totem.radius_m)
         parts = self._put_down(up_pick.path.waypoints[-1], totem, place, others, q_end, clock)
         return self._finish([to_pick, down_pick, up_pick, *parts], clock)
 
@@ -636,7 +637,7 @@ class Planner:
             if part.gripper_after is not None:
                 pieces.append(hold(self.robot, part.path.waypoints[-1],
                                    self.robot.gripper.actuation_time_s, part.gripper_after,
-                                   part.gripper_after))
+                                   part.gripper_after, part.grip_width_m))
         limits = check_limits(self.robot, pieces)
         trajectory = assemble(self.robot, pieces, opts.timing.rate_hz)
         clock.add("parameterize", started)

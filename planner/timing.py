@@ -67,6 +67,7 @@ class Piece:
     duration_s: float
     evaluate: Evaluate
     gripper: str | None = None  # "open" / "close" at the piece's start
+    gripper_width_m: float | None = None  # a close's object width [m]
 
 
 class NaturalCubic:
@@ -337,16 +338,18 @@ def ruckig_move(robot: Robot, q_from: np.ndarray, q_to: np.ndarray, name: str) -
 
 
 def hold(
-    robot: Robot, q: np.ndarray, duration_s: float, name: str, gripper: str | None = None
+    robot: Robot, q: np.ndarray, duration_s: float, name: str, gripper: str | None = None,
+    width_m: float | None = None,
 ) -> Piece:
-    """Stand still at ``q`` for ``duration_s`` (e.g. while the gripper acts)."""
+    """Stand still at ``q`` for ``duration_s`` (e.g. while the gripper acts;
+    ``width_m``: the object a close grips)."""
     q = np.asarray(q, dtype=float)
 
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(np.atleast_1d(t))
         return np.tile(q, (n, 1)), np.zeros((n, robot.dof)), np.zeros((n, robot.dof))
 
-    return Piece(name, float(duration_s), evaluate, gripper)
+    return Piece(name, float(duration_s), evaluate, gripper, width_m)
 
 
 def assemble(
@@ -366,7 +369,7 @@ def assemble(
             local = local[1:]  # the previous piece ended at this instant
         q, qd, qdd = piece.evaluate(local)
         if piece.gripper is not None:
-            events.append(GripperEvent(t0, piece.gripper))
+            events.append(GripperEvent(t0, piece.gripper, piece.gripper_width_m))
         segments.append(Segment(piece.name, t0, t0 + piece.duration_s))
         times.append(t0 + local)
         qs.append(q)

@@ -75,6 +75,31 @@ class Gripper:
     closed_tick: int
     actuation_time_s: float
     finger_links: tuple[str, ...] = ()
+    open_width_m: float = 0.044
+    """Gap between the fingers at ``open_tick`` [m]."""
+    closed_width_m: float = 0.0
+    """Gap between the fingers at ``closed_tick`` [m] (linear in between)."""
+    torque_limit: float = 0.3
+    """The gripper servo's Torque Limit (register 34), a fraction of its
+    maximum torque, written at setup."""
+    squeeze_m: float = 0.003
+    """A close goal lies this far inside the object's width: the servo
+    presses with its proportional torque, below the limit."""
+    grip_tolerance_m: float = 0.004
+    """A grasp holds when the fingers stop within this of the object's width."""
+    min_grip_load: float = 0.05
+    """Present Load (fraction of the maximum) that says the fingers press."""
+
+    def tick_for_width(self, width_m: float) -> int:
+        """The gripper tick for a gap between the fingers [m], in range."""
+        span = self.open_width_m - self.closed_width_m
+        fraction = min(1.0, max(0.0, (width_m - self.closed_width_m) / span))
+        return round(self.closed_tick + fraction * (self.open_tick - self.closed_tick))
+
+    def width_at(self, tick: float) -> float:
+        """The gap between the fingers at a gripper tick [m]."""
+        fraction = (tick - self.closed_tick) / (self.open_tick - self.closed_tick)
+        return self.closed_width_m + fraction * (self.open_width_m - self.closed_width_m)
 
 
 @dataclass(frozen=True)
@@ -220,8 +245,19 @@ def load_robot(path: str | Path) -> Robot:
         closed_tick=gripper_table.integer("closed_tick", 0, servo.ticks_per_rev - 1),
         actuation_time_s=gripper_table.number("actuation_time_s", 0.0, 10.0),
         finger_links=gripper_table.strings("finger_links"),
+        open_width_m=gripper_table.number("open_width_m", 0.0, 0.2, default=0.044),
+        closed_width_m=gripper_table.number("closed_width_m", 0.0, 0.2, default=0.0),
+        torque_limit=gripper_table.number("torque_limit", 0.0, 1.0, positive=True, default=0.3),
+        squeeze_m=gripper_table.number("squeeze_m", 0.0, 0.02, default=0.003),
+        grip_tolerance_m=gripper_table.number("grip_tolerance_m", 0.0, 0.02, positive=True,
+                                              default=0.004),
+        min_grip_load=gripper_table.number("min_grip_load", 0.0, 1.0, positive=True,
+                                           default=0.05),
     )
     gripper_table.close()
+    if gripper.open_width_m <= gripper.closed_width_m or gripper.open_tick == gripper.closed_tick:
+        raise root.error("gripper", "open_width_m must exceed closed_width_m, and "
+                         "open_tick differ from closed_tick")
     capsules = tuple(_read_capsule(t, len(joints)) for t in root.tables("collision"))
     robot = Robot(
         name=root.string("name"),

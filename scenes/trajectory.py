@@ -24,10 +24,16 @@ GRIPPER_ACTIONS = ("open", "close")
 
 @dataclass(frozen=True)
 class GripperEvent:
-    """Open or close the gripper at time ``t_s`` (the arm holds still)."""
+    """Open or close the gripper at time ``t_s`` (the arm holds still).
+
+    A ``close`` on an object names its width: the driver closes a little
+    inside it (under the gripper's torque limit) and then checks the grasp;
+    without a width it closes fully (nothing is expected between the fingers).
+    """
 
     t_s: float
     action: str
+    width_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,9 @@ class Trajectory:
             "q": self.q.tolist(),
             "qd": self.qd.tolist(),
             "qdd": self.qdd.tolist(),
-            "gripper": [{"t": e.t_s, "action": e.action} for e in self.gripper],
+            "gripper": [{"t": e.t_s, "action": e.action}
+                        | ({} if e.width_m is None else {"width_m": e.width_m})
+                        for e in self.gripper],
             "segments": [{"name": s.name, "t0": s.t0_s, "t1": s.t1_s} for s in self.segments],
             "min_clearance_m": (
                 None if math.isinf(self.min_clearance_m) else self.min_clearance_m
@@ -120,15 +128,19 @@ class Trajectory:
         arrays = {k: _array(data, k, (n, len(names))) for k in ("q", "qd", "qdd")}
         events = []
         for index, item in enumerate(data.get("gripper", [])):
+            width = item.get("width_m") if isinstance(item, dict) else None
             if (
                 not isinstance(item, dict)
                 or item.get("action") not in GRIPPER_ACTIONS
                 or not _finite_number(item.get("t"))
+                or (width is not None and not (_finite_number(width) and 0.0 < width < 1.0))
             ):
                 raise InvalidInput(
-                    f"gripper[{index}]", "must be {t: number, action: open|close}"
+                    f"gripper[{index}]",
+                    "must be {t: number, action: open|close, width_m?: (0, 1) m}",
                 )
-            events.append(GripperEvent(float(item["t"]), item["action"]))
+            events.append(GripperEvent(float(item["t"]), item["action"],
+                                       None if width is None else float(width)))
         segments = []
         for index, item in enumerate(data.get("segments", [])):
             if not isinstance(item, dict) or not isinstance(item.get("name"), str) or not (

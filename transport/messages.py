@@ -240,7 +240,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                     "type": "object",
                     "required": ["t", "action"],
                     "properties": {"t": {"type": "number"},
-                                   "action": {"enum": ["open", "close"]}},
+                                   "action": {"enum": ["open", "close"]},
+                                   "width_m": {"type": "number", "exclusiveMinimum": 0,
+                                               "description": "[m], a close's object: "
+                                               "the driver grips it and checks the grasp"}},
                 },
             },
             "segments": {

@@ -307,3 +307,40 @@ def test_in_thread_emulator_has_the_same_api(robot) -> None:
         assert ph.ping(port, 1) == (29, COMM_SUCCESS, 0)
         port.closePort()
         assert emulator.counts()["ping"] == 2
+
+
+def _pressing_servo(goal: int, torque_limit: int):  # type: ignore[no-untyped-def]
+    """A gripper servo at 512 closing on an object at 349 ticks (30 mm)."""
+    model = BusModel({6: 512}, now_s=0.0)
+    servo = model.servo(6)
+    servo.memory[MX28.torque_enable.address] = 1
+    assert servo.write(MX28.torque_limit.address, torque_limit.to_bytes(2, "little")) == 0
+    servo.stop_below = 349.0
+    assert servo.write(MX28.goal_position.address, goal.to_bytes(2, "little")) == 0
+    return servo
+
+
+def _load(servo) -> float:  # type: ignore[no-untyped-def]
+    raw = servo.value(MX28.present_load)
+    return (raw & 0x3FF) / 1000.0 * (-1.0 if raw & 0x400 else 1.0)
+
+
+def test_an_object_stops_the_fingers_and_they_press_with_the_p_torque() -> None:
+    servo = _pressing_servo(goal=314, torque_limit=307)  # 3 mm inside, limit 0.3
+    for k in range(1, 201):
+        servo.advance(k * 0.005)
+    assert servo.position_tick == 349.0 and servo.velocity_tick_s == 0.0
+    # KP = 32 / 8 = 4 on 35 ticks: 4 * 35 / 1024 of the maximum, toward closing
+    assert _load(servo) == pytest.approx(-4 * 35 / 1024, abs=1e-3)
+    assert not servo.overload and servo.value(MX28.torque_enable) == 1
+
+
+def test_closing_to_zero_on_an_object_overloads_and_the_alarm_shuts_torque_off() -> None:
+    servo = _pressing_servo(goal=0, torque_limit=307)  # the old close: tick 0
+    for k in range(1, 81):  # 0.4 s: pressing at the limit, not yet an alarm
+        servo.advance(k * 0.005)
+    assert not servo.overload and _load(servo) == pytest.approx(-0.3, abs=2e-3)
+    for k in range(81, 161):
+        servo.advance(k * 0.005)
+    assert servo.overload and servo.status_error() & ErrorBit.OVERLOAD
+    assert servo.value(MX28.torque_enable) == 0 and servo.value(MX28.torque_limit) == 0

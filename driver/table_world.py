@@ -1,0 +1,110 @@
+"""What the emulated gripper closes on: totems standing on the table.
+
+The emulator's servos know nothing of the arm; this world does. Before each
+packet it reads the joint servos' positions, puts the tool tip where the
+robot file's kinematics say, and when the open fingers stand around a totem
+(the tip within its radius of the totem's axis, between the table and
+:data:`ABOVE_TOP_M` over the totem's top, pointing down) it places the
+totem in the gripper servo's way
+(:attr:`~driver.servo_model.ServoModel.stop_below` at the totem's width).
+Closed on it, the totem travels with the gripper; opened again, it stands
+where the tip is. With nothing there the fingers close to their goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+from scenes.kinematics import fk
+from scenes.model import Robot, load_robot
+
+__all__ = ["TableTotem", "TableWorld", "WorldModel"]
+
+RELEASE_MARGIN_M = 0.001
+"""The fingers let go once their gap exceeds the totem's width by this [m]."""
+ABOVE_TOP_M = 0.005
+"""The tool tip (the fingers' closing point) may stand this far above a
+totem's top and still close on it [m]: the lab grasps with the tip at the
+top (z = 0.065 m on a 0.065 m totem), and tracking leaves it a little high."""
+
+
+@dataclass(frozen=True)
+class TableTotem:
+    """A totem standing on the table (or held): its axis and size [m]."""
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    height_m: float
+
+
+@dataclass(frozen=True)
+class TableWorld:
+    """The emulator's table: the robot file (for the arm's kinematics and the
+    gripper's geometry), the totems and the table's height [m]."""
+
+    robot_file: str
+    totems: tuple[TableTotem, ...] = ()
+    table_z_m: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"robot_file": self.robot_file, "table_z_m": self.table_z_m,
+                "totems": [[t.x_m, t.y_m, t.radius_m, t.height_m] for t in self.totems]}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TableWorld:
+        return cls(str(data["robot_file"]), tuple(TableTotem(*map(float, t))
+                                                  for t in data["totems"]),
+                   float(data["table_z_m"]))
+
+
+class WorldModel:
+    """The table as the emulated arm moves in it."""
+
+    def __init__(self, world: TableWorld) -> None:
+        self.robot: Robot = load_robot(world.robot_file)
+        self.table_z_m = world.table_z_m
+        self.standing: list[TableTotem] = list(world.totems)
+        self.held: TableTotem | None = None
+
+    def _tick_of_width(self, width_m: float) -> float:
+        g = self.robot.gripper
+        fraction = (width_m - g.closed_width_m) / (g.open_width_m - g.closed_width_m)
+        return g.closed_tick + fraction * (g.open_tick - g.closed_tick)
+
+    def update(self, servo_of: Any) -> None:
+        """Place the totems for the servos' present positions (``servo_of``:
+        servo ID -> its :class:`~driver.servo_model.ServoModel`)."""
+        robot, gripper = self.robot, self.robot.gripper
+        servo = servo_of(gripper.servo_id)
+        width = gripper.width_at(servo.position_tick)
+        pose = fk(robot, robot.from_ticks([servo_of(j.servo_id).position_tick
+                                           for j in robot.joints]))
+        tip, down = pose[:3, 3], pose[2, 2] < -0.9
+        if self.held is not None:
+            if width > 2.0 * self.held.radius_m + RELEASE_MARGIN_M:
+                # let go: it stands where the tip is
+                self.standing.append(replace(self.held, x_m=float(tip[0]), y_m=float(tip[1])))
+                self.held, servo.stop_below = None, None
+            else:
+                servo.stop_below = self._tick_of_width(2.0 * self.held.radius_m)
+            return
+        servo.stop_below = None
+        for totem in self.standing:
+            between = ((tip[0] - totem.x_m) ** 2 + (tip[1] - totem.y_m) ** 2 <= totem.radius_m ** 2
+                       and self.table_z_m <= tip[2]
+                       <= self.table_z_m + totem.height_m + ABOVE_TOP_M)
+            if down and between and width >= 2.0 * totem.radius_m:
+                servo.stop_below = self._tick_of_width(2.0 * totem.radius_m)
+                if servo.position_tick <= servo.stop_below + 0.5:  # closed on it
+                    self.standing.remove(totem)
+                    self.held = totem
+                return
+
+    def to_json(self) -> dict[str, Any]:
+        def totem(t: TableTotem) -> list[float]:
+            return [t.x_m, t.y_m, t.radius_m, t.height_m]
+
+        return {"standing": [totem(t) for t in self.standing],
+                "held": None if self.held is None else totem(self.held)}
