@@ -84,6 +84,9 @@ class ExecutorOptions:
         speed_floor_rad_s: Moving speed added to it [rad/s] (a cap of 0
             would mean none at all to the servo).
         lookahead_s: Tracking lookahead [s] (see :mod:`driver.tracking`).
+        lead_s: Each goal is sent this far ahead along the commanded motion
+            (q + qd * lead), so the servos, which trail a moving goal, are
+            where the plan is; None: the robot file's ``servo.response_lag_s``.
         record: Keep every commanded state (for tests and diagnostics).
         torque_off_on_close: Turn torque off when the executor closes.
     """
@@ -97,6 +100,7 @@ class ExecutorOptions:
     speed_factor: float = 1.5
     speed_floor_rad_s: float = 0.2
     lookahead_s: float = 0.05
+    lead_s: float | None = None
     record: bool = False
     torque_off_on_close: bool = False
 
@@ -164,6 +168,8 @@ class Executor:
         self._run: TrajectoryRun | None = None
         self._gripper_tick = robot.gripper.open_tick
         self._gripper_speed_rad_s = 1.0
+        self._lead_s = (robot.servo.response_lag_s if self.options.lead_s is None
+                        else self.options.lead_s)
         self._grip: GripperEvent | None = None  # a close on an object, checked as its hold ends
         self._fault: Fault | None = None
         self._last_fault: Fault | None = None
@@ -469,7 +475,8 @@ class Executor:
             self._tracker.halt()
             self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
             return
-        q = np.clip(self._tracker.q, self.robot.lower, self.robot.upper)
+        q = np.clip(self._tracker.q + self._tracker.qd * self._lead_s,
+                    self.robot.lower, self.robot.upper)
         ticks = [int(t) for t in self.robot.to_ticks(q)]
         speeds = [
             self.options.speed_factor * abs(v) + self.options.speed_floor_rad_s

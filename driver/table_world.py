@@ -18,6 +18,7 @@ from typing import Any
 
 from scenes.kinematics import fk
 from scenes.model import Robot, load_robot
+from scenes.scene import Scene
 
 __all__ = ["TableTotem", "TableWorld", "WorldModel"]
 
@@ -47,6 +48,13 @@ class TableWorld:
     robot_file: str
     totems: tuple[TableTotem, ...] = ()
     table_z_m: float = 0.0
+
+    @classmethod
+    def of_scene(cls, scene: Scene, robot_file: str | None = None) -> TableWorld:
+        """A scene's totems on its table (its robot file unless another is given)."""
+        totems = tuple(TableTotem(*map(float, scene.totem_position(t)[:2]), t.radius_m,
+                                  t.height_m) for t in scene.totems)
+        return cls(robot_file or scene.robot.source, totems, scene.table_z_m)
 
     def to_json(self) -> dict[str, Any]:
         return {"robot_file": self.robot_file, "table_z_m": self.table_z_m,

@@ -62,6 +62,10 @@ class ServoBus:
     ticks_per_rev: int
     stall_torque_nm: float
     no_load_speed_rad_s: float
+    response_lag_s: float = 0.0
+    """How far a servo's position trails a moving goal [s]: the driver sends
+    each goal this far ahead along the motion, so the horn is where the
+    plan is (0: no lead)."""
 
 
 @dataclass(frozen=True)
@@ -236,6 +240,7 @@ def load_robot(path: str | Path) -> Robot:
         ticks_per_rev=servo_table.integer("ticks_per_rev", 2),
         stall_torque_nm=servo_table.number("stall_torque_nm", positive=True),
         no_load_speed_rad_s=servo_table.number("no_load_speed_rad_s", positive=True),
+        response_lag_s=servo_table.number("response_lag_s", 0.0, 0.2, default=0.0),
     )
     servo_table.close()
     gripper_table = root.table("gripper")

@@ -29,9 +29,11 @@ from driver.emulator import EmulatorConfig, PtyEmulator
 from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
 from driver.state import DriverState, Status
-from scenes import DEFAULT_ROBOT
+from driver.table_world import TableWorld
+from scenes import DEFAULT_ROBOT, DEFAULT_SCENE
 from scenes.exceptions import ArmplanError
 from scenes.model import Robot, load_robot
+from scenes.scene import load_scene
 from scenes.trajectory import Trajectory, load_trajectory
 from transport.cli_parser import StrictParser, UsageError
 
@@ -88,6 +90,10 @@ def _driver_parser() -> StrictParser:
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", help="serial device of the bus (e.g. /dev/ttyUSB0)")
     where.add_argument("--sim", action="store_true", help="start the MX-28 emulator and use it")
+    parser.add_argument(
+        "--sim-scene", default=str(DEFAULT_SCENE), metavar="FILE",
+        help="with --sim: the scene whose totems stand on the emulated table, for the "
+        "gripper to close on (default: the lab scene)")
     parser.add_argument(
         "--run", metavar="TRAJ.json", help="execute this trajectory file, then exit"
     )
@@ -252,7 +258,9 @@ def main_driver(argv: list[str]) -> int:
         trajectory = load_trajectory(args.run, "--run") if args.run else None
         with _until_signal() as done:
             if args.sim:
-                emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
+                table = TableWorld.of_scene(load_scene(args.sim_scene), args.robot)
+                emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot),
+                                                          world=table))
                 log.info("emulator on %s", emulator.path)
             port = emulator.path if emulator is not None else args.port
             options = ExecutorOptions(
@@ -293,6 +301,9 @@ def _emulator_parser() -> StrictParser:
     )
     parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file: IDs and home")
     parser.add_argument("--link", default=None, help="also make this symlink to the pty")
+    parser.add_argument("--scene", default=str(DEFAULT_SCENE), metavar="FILE",
+                        help="the scene whose totems stand on the emulated table "
+                        "(default: the lab scene)")
     parser.add_argument(
         "--adapter-latency-ms",
         type=float,
@@ -304,7 +315,7 @@ def _emulator_parser() -> StrictParser:
 
 
 def main_emulator(argv: list[str]) -> int:
-    """``armplan emulator [--robot FILE] [--link PATH]``: print the pty's path,
+    """``armplan emulator [--robot FILE] [--scene FILE] [--link PATH]``: print the pty's path,
     answer until SIGINT or SIGTERM; returns the exit status."""
     prog = "armplan emulator"
     try:
@@ -321,6 +332,7 @@ def main_emulator(argv: list[str]) -> int:
             positions=home_positions(robot),
             link=args.link,
             adapter_latency_s=args.adapter_latency_ms / 1000.0,
+            world=TableWorld.of_scene(load_scene(args.scene), args.robot),
         )
         emulator = PtyEmulator(config)
     except ArmplanError as error:

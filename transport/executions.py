@@ -41,6 +41,8 @@ class Pending:
         totem_id: The totem it carries.
         place: Where it sets the totem down.
         outcome: ``done`` or ``aborted`` once decided.
+        fault: For an abort seen in the driver's state, its fault then (a
+            missed grasp, an overload...), or None.
         world_revision: The world's revision after the outcome was applied.
     """
 
@@ -48,6 +50,7 @@ class Pending:
     totem_id: str
     place: Cell
     outcome: str | None = None
+    fault: dict[str, Any] | None = None
     world_revision: int | None = None
     applied: threading.Event = field(default_factory=threading.Event)
 
@@ -92,6 +95,8 @@ class ExecutionTracker:
                 outcome = _outcome(pending, state)
                 if outcome is not None:
                     pending.outcome = outcome
+                    if outcome == "aborted":
+                        pending.fault = state.get("fault") or state.get("last_fault")
                     ended.append(self._pending.pop(pending.trajectory_id))
         for pending in ended:
             self._worker.submit(self._apply, pending)

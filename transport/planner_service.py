@@ -432,9 +432,11 @@ class PlannerService:
                     outcome = self._finished(execution, pending)
                     entry["status"] = "done" if outcome == "done" else "failed"
                     if outcome != "done":
+                        fault = pending.fault if pending is not None else None
+                        why = f" ({fault['message']})" if fault else ""
                         entry["error"] = {"code": "execution_failed",
-                                          "message": f"task {index}: the execution {outcome}",
-                                          "detail": {"outcome": outcome}}
+                                          "message": f"task {index}: the execution {outcome}{why}",
+                                          "detail": {"outcome": outcome, "fault": fault}}
                     entry["world_revision"] = self.world.get().revision
                 else:
                     entry["status"] = "planned"

@@ -1,12 +1,13 @@
 """The executor end to end: real SDK, emulator in its own process, a pty.
 
-Tracking tolerance stated here: during motion at up to 1.9 rad/s the
-emulated present positions stay within TRACKING_TOLERANCE_TICKS (40 ticks,
-3.5 deg) of the plan at the same trajectory time, and within
-FINAL_TOLERANCE_TICKS once the trajectory has ended. The gap is a lag: the
-servo's proportional lag, the hold of each goal for a period and the wire;
-fitted over a run it is LAG_S or less (about 18 ms measured; 23 to 31 ticks
-at the peak speed on a loaded 2-core machine).
+Tracking tolerance stated here: during motion at up to 1.9 rad/s, with each
+goal led by the robot file's response lag (20 ms), the emulated present
+positions stay within LED_TOLERANCE_TICKS (11 ticks, 1 deg) of the plan at
+the same trajectory time, and within FINAL_TOLERANCE_TICKS once the
+trajectory has ended. Without the lead the gap is a lag (the servo's
+proportional lag, the hold of each goal for a period and the wire) of LAG_S
+or less, fitted over a run (about 18 ms measured; 23 to 31 ticks at the
+peak speed on a loaded 2-core machine), within TRACKING_TOLERANCE_TICKS.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
 pytestmark = pytest.mark.timeout(40)
 
 TRACKING_TOLERANCE_TICKS = 40
+LED_TOLERANCE_TICKS = 11  # 1 degree
 FINAL_TOLERANCE_TICKS = 1
 LAG_S = 0.025
 WRITES = ("write", "reg_write", "action", "sync_write", "reset")
@@ -63,9 +65,10 @@ def _wait(executor: Executor, predicate, timeout_s: float = 10.0):
     return state
 
 
-def test_trajectory_is_followed_within_the_tick_tolerance(
-    robot: Robot, emulator: EmulatorProcess, executor: Executor
-) -> None:
+def _follow(robot: Robot, emulator: EmulatorProcess, executor: Executor
+            ) -> tuple[np.ndarray, float, list]:  # type: ignore[type-arg]
+    """Run a long move; the present-minus-plan gaps [tick] at each command's
+    trajectory time, the least-squares lag [s] of present behind plan, the rows."""
     goal = robot.q_home + GOAL_OFFSET
     trajectory = point_to_point(robot, robot.q_home, goal)
     plan = validate_trajectory(robot, trajectory, robot.q_home)
@@ -82,16 +85,37 @@ def test_trajectory_is_followed_within_the_tick_tolerance(
             speeds.append(sign * qd / robot.rad_per_tick)
     gap, speed = np.array(gaps), np.array(speeds)
     assert len(gap) > 100
-    assert np.max(np.abs(gap)) <= TRACKING_TOLERANCE_TICKS
-    assert np.max(np.abs(gap)) >= 5  # the lag is real: the test can tell
-    lag_s = -float(np.sum(gap * speed) / np.sum(speed * speed))
-    assert 0.0 < lag_s <= LAG_S
     time.sleep(0.3)
     final = np.array([emulator.registers(j.servo_id)["present_position"] for j in robot.joints])
     assert np.max(np.abs(final - robot.to_ticks(goal))) <= FINAL_TOLERANCE_TICKS
+    return gap, -float(np.sum(gap * speed) / np.sum(speed * speed)), rows
+
+
+def test_trajectory_is_followed_within_one_degree(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    """Goals led by the robot file's response lag: the servos are where the
+    plan is, within 1 degree (11 ticks), with no lag left to fit."""
+    gap, lag_s, rows = _follow(robot, emulator, executor)
+    assert np.max(np.abs(gap)) <= LED_TOLERANCE_TICKS
+    assert abs(lag_s) <= 0.005
     # commanded states never leave the limits
     qd = np.array([r.qd for r in rows])
     assert np.max(np.abs(qd) / robot.velocity) <= 1.02 + 1e-9
+
+
+def test_without_the_lead_the_servos_trail_the_plan(
+    robot: Robot, emulator: EmulatorProcess
+) -> None:
+    """The lag the lead makes up: without it present positions trail the plan
+    by a period of goal hold plus the servo's proportional lag."""
+    options = ExecutorOptions(record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S,
+                              lead_s=0.0)
+    with Executor(robot, emulator.path, options) as executor:
+        gap, lag_s, _ = _follow(robot, emulator, executor)
+    assert np.max(np.abs(gap)) <= TRACKING_TOLERANCE_TICKS
+    assert np.max(np.abs(gap)) > LED_TOLERANCE_TICKS  # the lag is real: the test can tell
+    assert 0.012 < lag_s <= LAG_S
 
 
 def test_exactly_one_sync_write_and_one_bulk_read_per_cycle(
