@@ -24,10 +24,13 @@ __all__ = ["TableTotem", "TableWorld", "WorldModel"]
 
 RELEASE_MARGIN_M = 0.001
 """The fingers let go once their gap exceeds the totem's width by this [m]."""
-ABOVE_TOP_M = 0.005
+ABOVE_TOP_M = 0.010
 """The tool tip (the fingers' closing point) may stand this far above a
-totem's top and still close on it [m]: the lab grasps with the tip at the
-top (z = 0.065 m on a 0.065 m totem), and tracking leaves it a little high."""
+totem's top and still close on it [m]. The lab grasps with the tip at the
+top (z = 0.065 m on a 0.065 m totem) and, at the yellow cells, 6.5 mm above
+it: the real finger pads must reach that far below the tool point (NOT
+MEASURED: the robot file's finger capsules end at it). Check on the arm by
+closing on a totem at a yellow cell's grasp height."""
 
 
 @dataclass(frozen=True)

@@ -124,3 +124,16 @@ def test_natural_cubic_is_scipys_natural_spline() -> None:
         for order in range(4):
             assert np.allclose(ours(s, order), scipys(s, order), rtol=0, atol=1e-9), order
         assert ours(float(x[1]), 1).shape == (5,)
+
+
+def test_the_robot_files_limits_are_within_the_datasheets_line(robot) -> None:
+    """Every joint's velocity and acceleration limit is one the MX-28 can
+    give at 12 V against the gravity it holds (planner/limits.py, no
+    derating: the derated table is in the robot file's comments)."""
+    from planner.limits import joint_bounds
+
+    for joint, bound in zip(robot.joints, joint_bounds(robot, derate=1.0), strict=True):
+        assert joint.velocity_rad_s <= bound.velocity_rad_s, joint.name
+        assert joint.acceleration_rad_s2 <= bound.acceleration_rad_s2, joint.name
+    shoulder = joint_bounds(robot)[1]  # derated: the one the file says it exceeds
+    assert shoulder.velocity_rad_s == pytest.approx(1.54, abs=0.01)
