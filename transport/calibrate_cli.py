@@ -49,6 +49,10 @@ def _parser() -> StrictParser:
     parser.add_argument("--yes", action="store_true", help="save without asking")
     parser.add_argument("--no-sign-check", action="store_true", help="do not move any joint")
     parser.add_argument(
+        "--lag", action="store_true",
+        help="instead: measure how far the servos trail a moving goal (the wrist roll turns "
+        "1 rad and back) and write servo.response_lag_s")
+    parser.add_argument(
         "--latency-ms",
         type=float,
         default=BusOptions().latency_timer_ms,
@@ -86,9 +90,33 @@ def _report(robot: Robot, result: CalibrationResult) -> None:
         )
 
 
+def _offer(robot_path: Path, out: Path, new_text: str, yes: bool, ask: Ask) -> None:
+    """Show the change as a diff; save it on ``--yes`` or an interactive y."""
+    validate_robot_text(new_text, out)
+    diff = "".join(
+        difflib.unified_diff(
+            robot_path.read_text().splitlines(keepends=True),
+            new_text.splitlines(keepends=True),
+            fromfile=str(robot_path),
+            tofile=str(out),
+        )
+    )
+    print(diff if diff else f"no change: {robot_path} is already calibrated", flush=True)
+    save = yes
+    if not save:
+        answer = ask(Question(QuestionKind.SAVE, f"Save {out}? [y/N] "))
+        save = answer is not None and answer.strip().lower() == "y"
+    if save:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(new_text)
+        print(f"saved {out}: use it with --robot {out}", flush=True)
+    else:
+        print(f"not saved ({out} unchanged)", flush=True)
+
+
 def main(argv: list[str], ask: Ask | None = None) -> int:
     """``armplan calibrate (--port DEV | --sim) [--robot FILE] [--out FILE]
-    [--yes] [--no-sign-check]``; returns the exit status.
+    [--yes] [--no-sign-check | --lag]``; returns the exit status.
 
     Args:
         argv: Arguments after ``calibrate``.
@@ -116,35 +144,25 @@ def main(argv: list[str], ask: Ask | None = None) -> int:
         if args.sim:
             emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot)))
         port = emulator.path if emulator is not None else args.port
-        bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
-        bus.open()
-        options = CalibrationOptions(check_signs=not args.no_sign_check)
-        result = calibrate(bus, robot, ask, options)
-        _report(robot, result)
-        old_text = robot_path.read_text()
-        new_text = rewrite_robot_text(
-            old_text, robot.joint_names, result.new_offsets, result.new_signs
-        )
-        validate_robot_text(new_text, out)
-        diff = "".join(
-            difflib.unified_diff(
-                old_text.splitlines(keepends=True),
-                new_text.splitlines(keepends=True),
-                fromfile=str(robot_path),
-                tofile=str(out),
-            )
-        )
-        print(diff if diff else f"no change: {robot_path} is already calibrated", flush=True)
-        save = args.yes
-        if not save:
-            answer = ask(Question(QuestionKind.SAVE, f"Save {out}? [y/N] "))
-            save = answer is not None and answer.strip().lower() == "y"
-        if save:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(new_text)
-            print(f"saved {out}: use it with --robot {out}", flush=True)
+        if args.lag:
+            from driver.lag import measure_lag, rewrite_lag_text
+
+            found = measure_lag(robot, port, BusOptions(latency_timer_ms=args.latency_ms),
+                                comm_timeout_s=1.0 if args.sim else 0.1)
+            print(f"{found.joint}: present trails the goal by {1e3 * found.lag_s:.1f} ms "
+                  f"(largest gap {found.max_gap_rad:.4f} rad over {found.cycles} cycles, "
+                  "no lead)")
+            new_text = rewrite_lag_text(robot_path.read_text(), max(0.0, found.lag_s))
         else:
-            print(f"not saved ({out} unchanged)", flush=True)
+            bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
+            bus.open()
+            options = CalibrationOptions(check_signs=not args.no_sign_check)
+            result = calibrate(bus, robot, ask, options)
+            _report(robot, result)
+            new_text = rewrite_robot_text(
+                robot_path.read_text(), robot.joint_names, result.new_offsets, result.new_signs
+            )
+        _offer(robot_path, out, new_text, args.yes, ask)
         return EXIT_OK
     except CalibrationError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)

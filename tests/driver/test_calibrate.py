@@ -249,6 +249,23 @@ def test_sim_on_the_shipped_file_changes_nothing(
     assert not out.exists()
 
 
+def test_lag_is_measured_on_the_emulator_and_written(tmp_path: Path, capsys) -> None:
+    """``--lag`` on the emulated bus: the wrist roll's lag behind a moving
+    goal, fitted with no lead, written as servo.response_lag_s (nothing else
+    changes); the robot file's 20 ms is what it measures."""
+    out = tmp_path / "lagged.toml"
+    assert main(["--sim", "--lag", "--out", str(out), "--yes",
+                 "--latency-ms", str(TEST_LATENCY_MS)]) == 0
+    printed = capsys.readouterr().out
+    assert "wrist_roll: present trails the goal by" in printed
+    measured = load_robot(out).servo.response_lag_s
+    assert 0.012 <= measured <= 0.025, measured
+    shipped = Path(DEFAULT_ROBOT).read_text().splitlines()
+    changed = [(a, b) for a, b in zip(shipped, out.read_text().splitlines(), strict=True)
+               if a != b]
+    assert len(changed) == 1 and changed[0][0].startswith("response_lag_s")
+
+
 def test_rewrite_keeps_everything_but_the_values() -> None:
     text = (
         "# head\n[servo]\ntick_offset = 5   # not a joint: untouched\n"

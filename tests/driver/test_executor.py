@@ -29,6 +29,7 @@ from driver.exceptions import (
     TrajectoryShapeError,
 )
 from driver.executor import Executor, ExecutorOptions
+from driver.lag import fit_lag
 from driver.moves import chain, point_to_point
 from driver.state import Status
 from driver.validation import validate_trajectory
@@ -76,19 +77,12 @@ def _follow(robot: Robot, emulator: EmulatorProcess, executor: Executor
     state = executor.wait_idle(accepted.expected_s + 5.0)
     assert state.status is Status.IDLE and state.last_trajectory_id == accepted.trajectory_id
     rows = [c for c in executor.command_log() if c.trajectory_id == accepted.trajectory_id]
-    gaps, speeds = [], []  # [tick], [tick/s] in the servos' frame
-    sign = np.array([j.tick_sign for j in robot.joints])
-    for row in rows:
-        if row.t_traj_s and row.t_traj_s > 0:
-            q, qd, _ = plan.sample(row.t_traj_s)
-            gaps.append(np.array(row.present_ticks[:5]) - robot.to_ticks(q))
-            speeds.append(sign * qd / robot.rad_per_tick)
-    gap, speed = np.array(gaps), np.array(speeds)
+    lag_s, gap = fit_lag(robot, plan, rows)
     assert len(gap) > 100
     time.sleep(0.3)
     final = np.array([emulator.registers(j.servo_id)["present_position"] for j in robot.joints])
     assert np.max(np.abs(final - robot.to_ticks(goal))) <= FINAL_TOLERANCE_TICKS
-    return gap, -float(np.sum(gap * speed) / np.sum(speed * speed)), rows
+    return gap, lag_s, rows
 
 
 def test_trajectory_is_followed_within_one_degree(
