@@ -47,7 +47,7 @@ from planner.optimize import (
     nearest_totems,
     totem_distances,
 )
-from planner.spheres import attached_spheres
+from planner.spheres import arm_spheres, attached_spheres
 from planner.timing import (
     GeometricPath,
     Piece,
@@ -57,9 +57,9 @@ from planner.timing import (
     hold,
     toppra_path,
 )
-from planner.workspace import CellReach, Reach, ik_map
+from planner.workspace import CellReach, Reach, cell_target, ik_map
 from scenes.exceptions import ArmplanError, InvalidInput
-from scenes.kinematics import fk, tool_down_rotation
+from scenes.kinematics import fk, frames, tool_down_rotation
 from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
 from scenes.trajectory import Trajectory
@@ -68,9 +68,10 @@ __all__ = ["PlanResult", "Planner", "PlannerOptions"]
 
 log = logging.getLogger(__name__)
 
-RAISE_SLACK_M = 1e-4
-"""Added to a yellow cell's smallest raise, so its IK is inside the limits
-by more than rounding [m]."""
+SHORT_MOVE_RAD = 0.01
+"""A joint move no longer than this on every joint is the straight line [rad]."""
+TABLE_PLANE = "table plane"
+"""The obstacle named when a configuration is below the table's plane."""
 
 ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
 """The carried totem stands on the table at the bottom of a place."""
@@ -176,11 +177,11 @@ class Planner:
         moved by ``offset_m`` (x, y) for a totem standing off the centre.
 
         Raises:
-            CellOutOfGrid, OutOfReach, BeyondJointLimits: The cell is red.
+            CellOutOfGrid, InvalidInput (the robot's cell), OutOfReach,
+            BeyondJointLimits: The cell is red (the message says why).
         """
-        reach = self._reach[self.scene.check_cell(cell)]
-        raise_m = reach.raise_m + RAISE_SLACK_M if reach.status is Reach.YELLOW else 0.0
-        return self.scene.grasp_position(cell, raise_m) + np.array([*offset_m, 0.0])
+        grasp, _ = cell_target(self.scene, self._reach, cell)
+        return grasp + np.array([*offset_m, 0.0])
 
     def warm_up(self) -> None:
         """Build (or load) the NLPs a pick-and-place in this scene needs, once:
@@ -263,7 +264,11 @@ class Planner:
         before = WorldState(totems, pick, None)
         carrying = WorldState(others, None, totem)
 
-        to_pick, down_pick = self._visit(q_start, pick, before, clock, offset_m=totem.offset_m)
+        try:
+            to_pick, down_pick = self._visit(q_start, pick, before, clock,
+                                             offset_m=totem.offset_m)
+        except ArmplanError as error:
+            raise error.within(f"pick {pick}") from None
         to_pick = replace(to_pick, gripper_after="open")
         up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
                         carrying, ALLOW_SET_DOWN)
@@ -292,11 +297,9 @@ class Planner:
         return self._finish(self._put_down(q_start, held, place, totems, q_end, clock), clock)
 
     def _check_place(self, place: Cell, totems: tuple[Totem, ...]) -> Cell:
-        place = self.scene.check_cell(place)
+        place = self.scene.check_table_cell(place, "place")
         if any(t.cell == place for t in totems):
             raise InvalidInput("place", f"cell {place} is already occupied")
-        if place == self.scene.robot_cell:
-            raise InvalidInput("place", f"cannot place in {place}: it is the robot's cell")
         return place
 
     def _put_down(
@@ -311,10 +314,13 @@ class Planner:
         after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0))), place,
                            None)
         try:
-            to_place, down_place = self._visit(q_from, place, carrying, clock,
-                                               self._carry_height_m(place, carrying))
-        except NoSolutionFound:  # too high to reach there: the usual approach
-            to_place, down_place = self._visit(q_from, place, carrying, clock)
+            try:
+                to_place, down_place = self._visit(q_from, place, carrying, clock,
+                                                   self._carry_height_m(place, carrying))
+            except NoSolutionFound:  # too high to reach there: the usual approach
+                to_place, down_place = self._visit(q_from, place, carrying, clock)
+        except ArmplanError as error:
+            raise error.within(f"place {place}") from None
         down_place = replace(down_place, gripper_after="open")
         up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp)
         home = self._transfer(
@@ -347,7 +353,28 @@ class Planner:
         clearance = self.checker.clearance(q, world)
         if clearance.distance_m < self.scene.clearance_m:
             raise error(clearance.link, clearance.obj, clearance.distance_m)
+        self._check_above_table_plane(q, world, error)
         return q
+
+    def _check_above_table_plane(
+        self, q: np.ndarray, world: WorldState,
+        error: type[StartInCollision] | type[GoalInCollision],
+    ) -> None:
+        """Beyond the table's edge the checker's table ends, but the NLP keeps
+        every body above the table's plane (a bench, say): a configuration
+        below it is refused here, naming the body, not failed by the solver."""
+        spheres = [s for s in arm_spheres(self.robot) if s.frame != 0]  # not the base plate's
+        if world.attached is not None:
+            spheres += attached_spheres(self.robot, world.attached.radius_m,
+                                        world.attached.height_m)
+        chain = frames(self.robot, q)
+        low = {s.body: math.inf for s in spheres}
+        for s in spheres:
+            z = float(chain[s.frame][2, :3] @ np.array(s.centre_m) + chain[s.frame][2, 3])
+            low[s.body] = min(low[s.body], z - s.radius_m - self.scene.table_z_m)
+        body = min(low, key=low.get)  # type: ignore[arg-type]
+        if low[body] < self.scene.clearance_m:
+            raise error(body, TABLE_PLANE, low[body])
 
     def _check_in_limits(self, q: np.ndarray, name: str) -> None:
         from planner.exceptions import BeyondJointLimits
@@ -436,6 +463,22 @@ class Planner:
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
         return transfer, descent
 
+    def _short_move(self, name: str, q_start: np.ndarray, q_end: np.ndarray,
+                    world: WorldState, clock: _Clock) -> _Part | None:
+        """A joint goal within SHORT_MOVE_RAD of the start: the straight joint
+        line, if the checker clears it (None: optimize as usual). The NLP's
+        knots would only add solver noise to a move this small (a zero move
+        took 0.26 s of motion), and staying put is a valid, trivial plan."""
+        if float(np.max(np.abs(q_end - q_start))) > SHORT_MOVE_RAD:
+            return None
+        started = time.perf_counter()
+        path = GeometricPath(np.array([q_start, q_end]))
+        check = self.checker.check_path(path.sample(self.options.check_samples), world)
+        clock.add("check", started)
+        if not check.collision_free:
+            return None
+        return _Part(name, path, world, frozenset(), verified=check)
+
     def _xyrh(self, totem: Totem) -> np.ndarray:
         """A totem as the NLP's slots and the grasp's roll see it: its axis x,
         y, radius and height [m]."""
@@ -522,6 +565,10 @@ class Planner:
             paired[:, column] = [s.body in partners for s in spheres]
         start_margin = (self.scene.clearance_m if opts.model_margin_m is None
                         else opts.model_margin_m)
+        if position_goal is None:
+            short = self._short_move(name, q_start, goal_configs[0], world, clock)
+            if short is not None:
+                return short
         candidates = []
         last_status = "no seed"
         for q_end in goal_configs[: opts.max_seeds]:

@@ -378,6 +378,10 @@ def assemble(
         t0 += piece.duration_s
     t = np.concatenate(times)
     keep = np.concatenate([[True], np.diff(t) > 1e-9])
+    if np.count_nonzero(keep) < 2:  # no motion at all: stand still for one period
+        t, keep = np.array([0.0, 1.0 / rate_hz]), np.array([True, True])
+        qs, qds, qdds = ([np.tile(x[0][:1], (2, 1))] for x in (qs, qds, qdds))
+        segments = [Segment(segments[-1].name, 0.0, 1.0 / rate_hz)] if segments else []
     return Trajectory(
         joint_names=tuple(robot.joint_names),
         t=t[keep],

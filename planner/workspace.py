@@ -13,10 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from planner.ik import solve_ik_batch
+from planner.ik import solve_ik, solve_ik_batch
+from scenes.exceptions import ArmplanError
 from scenes.scene import Cell, Scene
 
-__all__ = ["CellReach", "Reach", "ik_map", "ik_map_to_json"]
+__all__ = ["CellReach", "Reach", "cell_target", "ik_answer", "ik_map", "ik_map_to_json"]
 
 RAISE_STEP_M = 0.0005
 """Grid step of the raise search [m], refined by bisection afterwards."""
@@ -77,6 +78,78 @@ def ik_map(scene: Scene) -> list[CellReach]:
                 )
             )
     return out
+
+
+RAISE_SLACK_M = 1e-4
+"""Added to a yellow cell's smallest raise, so its IK is inside the limits
+by more than rounding [m]."""
+
+
+def cell_target(scene: Scene, reach: dict[Cell, CellReach], cell: Cell
+                ) -> tuple[np.ndarray, float]:
+    """Where the tool tip grasps in ``cell`` [m] and by how much that point is
+    raised above the grasp height [m] (0 for a green cell); ``reach`` is the
+    scene's IK map by cell.
+
+    Raises:
+        CellOutOfGrid; InvalidInput: the robot's cell.
+        OutOfReach, BeyondJointLimits: A red cell; the message says how far
+            the cell is from the base and whether that is too near or too far.
+    """
+    cell = scene.check_table_cell(cell)
+    here = reach[cell]
+    if here.status is Reach.GREEN:
+        return scene.grasp_position(cell), 0.0
+    if here.status is Reach.YELLOW:
+        assert here.raise_m is not None
+        raise_m = here.raise_m + RAISE_SLACK_M
+        return scene.grasp_position(cell, raise_m), raise_m
+    distance = float(np.linalg.norm(scene.cell_center(cell)[:2]))
+    reached = [float(np.linalg.norm(scene.cell_center(c)[:2])) for c, r in reach.items()
+               if r.status is not Reach.RED]
+    side = ("too close to the base to reach pointing down" if reached and distance < min(reached)
+            else "too far from the base" if reached and distance > max(reached)
+            else "not reachable pointing down")
+    context = (f"cell {cell} is {distance:.3f} m from the base axis, {side} (even "
+               f"{scene.max_raise_m * 1e3:.0f} mm above the grasp height)")
+    try:
+        solve_ik(scene.robot, scene.grasp_position(cell))
+    except ArmplanError as error:  # the IK's own reason, with the cell's
+        raise error.within(context) from None
+    raise AssertionError(f"{cell} is red in the map but its IK succeeds")  # pragma: no cover
+
+
+def ik_answer(scene: Scene, reach: dict[Cell, CellReach], cell: Cell | None = None,
+              position: np.ndarray | None = None, yaw: float | None = None) -> dict[str, Any]:
+    """Every IK branch for a cell's grasp point (raised for a yellow cell, and
+    so stated) or for a tool position, pointing down (at ``yaw``, else the
+    yaw free): what ``armplan ik`` prints and the ``ik`` queryable answers.
+
+    Raises:
+        InvalidInput: Both or neither of cell and position; a yaw with a cell.
+        CellOutOfGrid, OutOfReach, BeyondJointLimits: As :func:`cell_target`.
+    """
+    from scenes.exceptions import InvalidInput
+    from scenes.kinematics import tool_down_rotation
+
+    if (cell is None) == (position is None):
+        raise InvalidInput("ik", "give either a position X Y Z or a cell I,J")
+    raise_m = 0.0
+    if cell is not None:
+        if yaw is not None:
+            raise InvalidInput("yaw", "give a yaw with a position, not with a cell")
+        position, raise_m = cell_target(scene, reach, cell)
+    rotation = None if yaw is None else tool_down_rotation(float(yaw))
+    solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
+    answer: dict[str, Any] = {
+        "position": np.asarray(position, dtype=float).tolist(),
+        "joint_names": list(scene.robot.joint_names),
+        "solutions": [s.q.tolist() for s in solutions],
+        "within_limits": [s.within_limits for s in solutions],
+    }
+    if cell is not None:
+        answer["raise_m"] = raise_m
+    return answer
 
 
 def _refine(scene: Scene, cell: Cell, low: float, high: float) -> float:

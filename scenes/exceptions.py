@@ -30,6 +30,18 @@ class ArmplanError(Exception):
         """The error's data as JSON values (overridden where there is data)."""
         return {}
 
+    def reply_detail(self) -> dict[str, Any]:
+        """``detail()``, with the context :meth:`within` gave, if any: what
+        an error reply and ``--json`` carry."""
+        context = self.__dict__.get("context")
+        return {**self.detail(), "context": context} if context else self.detail()
+
+    def within(self, context: str) -> ArmplanError:
+        """The same error, its message led by ``context`` (which cell, which
+        part of a task), kept in ``context`` for the error reply."""
+        return _restore(type(self), (f"{context}: {self}",),
+                        {**self.__dict__, "context": context})
+
     def __reduce__(self):  # type: ignore[no-untyped-def]
         # Pickled as its class, message and attributes, never by calling
         # __init__ again (whose arguments differ by class): an error raised

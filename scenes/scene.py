@@ -97,6 +97,19 @@ class Scene:
             raise CellOutOfGrid(cell, self.rows, self.cols)
         return (int(i), int(j))
 
+    def check_table_cell(self, cell: Cell, name: str = "cell") -> Cell:
+        """A grid cell that is not the robot's own (the arm's base stands there).
+
+        Raises:
+            CellOutOfGrid: Off the grid.
+            InvalidInput: The robot's cell.
+        """
+        cell = self.check_cell(cell)
+        if cell == self.robot_cell:
+            raise InvalidInput(name, f"{cell} is the robot's cell: the arm's base stands "
+                               "there, there is nothing to reach or to put down")
+        return cell
+
     def cell_center(self, cell: Cell) -> np.ndarray:
         """Centre of a cell on the table plane, shape (3,) [m] (base frame)."""
         i, j = self.check_cell(cell)

@@ -162,3 +162,69 @@ def test_serve_with_a_corrupt_world_file_fails_at_once_naming_it(tmp_path):
     assert result.returncode == 2, result.stderr
     assert f"{world}: world.totems[1].cell: [2, 2] already holds totem 't1'" in result.stderr
     assert json.loads(result.stdout)["error"]["code"] == "bad_world_file"
+
+
+# --- what a new user tripped on (each failed before its fix) -------------------
+
+
+def _error(*args: str) -> dict:  # type: ignore[type-arg]
+    result = run(*args, "--json")
+    assert result.returncode != 0, result.stdout
+    return json.loads(result.stdout)["error"]
+
+
+def test_a_goal_where_the_arm_already_is_is_a_trivial_plan():
+    home = "0,1.0472,-0.5236,0.5236,0"
+    result = run("plan", "--to-joints", home, "--json")
+    assert result.returncode == 0, result.stderr
+    trajectory = json.loads(result.stdout)
+    assert trajectory["t"][-1] <= 0.011  # stands still for one sample period
+    assert np.ptp(np.array(trajectory["q"]), axis=0).max() == 0.0
+    tiny = run("plan", "--to-joints", "0.001,1.0472,-0.5236,0.5236,0", "--json")
+    assert tiny.returncode == 0 and json.loads(tiny.stdout)["t"][-1] < 0.06
+
+
+def test_a_goal_under_the_table_plane_names_the_body():
+    error = _error("plan", "--to-joints", "0,0,0,0,0")
+    assert error["code"] == "goal_in_collision"
+    assert error["detail"]["link"].startswith("finger_")
+    assert error["detail"]["object"] == "table plane"
+
+
+def test_the_robots_cell_and_cells_too_close_to_the_base_say_so():
+    for args in (("ik", "--cell", "5,5"), ("plan", "--to", "5,5"),
+                 ("plan", "--pick", "2,2", "--place", "5,5")):
+        assert "is the robot's cell" in _error(*args)["message"], args
+    near = _error("ik", "--cell", "5,6")
+    assert near["code"] == "beyond_joint_limits"
+    assert "0.040 m from the base axis, too close to the base" in near["message"]
+
+
+def test_a_failing_pick_and_place_names_the_cell_that_failed():
+    error = _error("plan", "--pick", "2,2", "--place", "5,4")
+    assert error["message"].startswith("place (5, 4): ")
+    assert error["detail"]["context"] == "place (5, 4)"
+
+
+def test_negative_numbers_in_every_spelling_are_values():
+    assert run("fk", "0", "1", "-1e-05", "0", "0").returncode == 0
+    planned = run("plan", "--to", "9,5", "--from", "-0.5,1.2,-0.6,0.4,0.2", "--json")
+    assert planned.returncode == 0, planned.stderr
+    assert json.loads(planned.stdout)["q"][0] == pytest.approx([-0.5, 1.2, -0.6, 0.4, 0.2])
+
+
+def test_a_missing_output_directory_is_an_error_and_nothing_is_created(tmp_path):
+    target = tmp_path / "no" / "such" / "x.json"
+    result = run("plan", "--to", "9,9", "--json", str(target))
+    assert result.returncode == 2
+    assert "does not exist" in result.stderr, result.stderr
+    assert not (tmp_path / "no").exists()
+
+
+def test_plain_ik_names_joints_units_and_the_legend_and_states_a_raise():
+    out = run("ik", "--cell", "2,3").stdout
+    assert "base_yaw" in out and "[rad]" in out and "ok: within the joint limits" in out
+    assert "grasp point raised 6.6 mm" in out
+    raised = json.loads(run("ik", "--cell", "2,3", "--json").stdout)
+    assert raised["raise_m"] == pytest.approx(0.0066, abs=2e-4)
+    assert raised["position"][2] == pytest.approx(0.065 + raised["raise_m"])

@@ -38,11 +38,25 @@ def _emit(payload: dict[str, Any], stream: Any = None) -> None:
     (stream or sys.stdout).write("\n")
 
 
+def _check_output(path: str | None, option: str) -> None:
+    """An output file's directory must exist: it is never created (a typo
+    would otherwise leave directories anywhere, /nonexistent/ included).
+
+    Raises:
+        InvalidInput: It does not.
+    """
+    if path is None or path == "-":
+        return
+    parent = Path(path).parent
+    if not parent.is_dir():
+        raise InvalidInput(option, f"the directory {parent} does not exist (create it first)")
+
+
 def _write_json(path: str, payload: dict[str, Any]) -> None:
     if path == "-":
         _emit(payload)
         return
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _check_output(path, "--json")
     Path(path).write_text(json.dumps(payload, indent=1) + "\n")
 
 
@@ -82,32 +96,30 @@ def _cmd_fk(args: argparse.Namespace, scene: Scene) -> int:
 
 
 def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
-    from planner.ik import solve_ik
-    from scenes.kinematics import tool_down_rotation
+    from planner.workspace import ik_answer, ik_map
 
-    if args.cell is not None:
-        if args.xyz:
-            raise InvalidInput("ik", "give either X Y Z or --cell, not both")
-        position = scene.grasp_position(scene.check_cell(parse_cell(args.cell)))
-    elif len(args.xyz) == 3:
-        position = _floats(args.xyz, "position")
-    else:
+    if args.cell is not None and args.xyz:
+        raise InvalidInput("ik", "give either X Y Z or --cell, not both")
+    if args.cell is None and len(args.xyz) != 3:
         raise InvalidInput("position", "give X Y Z [m] or --cell I,J")
-    rotation = None
-    if args.yaw is not None:
-        rotation = tool_down_rotation(float(_floats([args.yaw], "yaw")[0]))
-    solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
-    payload = {
-        "position": position.tolist(),
-        "solutions": [s.q.tolist() for s in solutions],
-        "within_limits": [s.within_limits for s in solutions],
-    }
+    answer = ik_answer(
+        scene, {c.cell: c for c in ik_map(scene)},
+        cell=None if args.cell is None else parse_cell(args.cell),
+        position=None if args.cell is not None else _floats(args.xyz, "position"),
+        yaw=None if args.yaw is None else float(_floats([args.yaw], "yaw")[0]))
     if args.json:
-        _emit(payload)
-    else:
-        for s in solutions:
-            mark = "ok " if s.within_limits else "lim"
-            print(mark, np.array2string(s.q, precision=5, floatmode="fixed"))
+        _emit(answer)
+        return 0
+    x, y, z = answer["position"]
+    print(f"tool tip at ({x:.4f}, {y:.4f}, {z:.4f}) m, pointing down"
+          + (f"; grasp point raised {1e3 * answer['raise_m']:.1f} mm (a yellow cell: "
+             "straight down at the grasp height leaves the joint limits)"
+             if answer.get("raise_m") else ""))
+    names = "  ".join(f"{n:>11}" for n in answer["joint_names"])
+    print(f"      {names}   [rad]")
+    for q, ok in zip(answer["solutions"], answer["within_limits"], strict=True):
+        print(f"{'ok ' if ok else 'lim'}   " + "  ".join(f"{v:>11.5f}" for v in q))
+    print("ok: within the joint limits; lim: a branch beyond them")
     return 0
 
 
@@ -402,12 +414,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
+        _check_output(args.json, "--json")
+        _check_output(getattr(args, "png", None), "--png")
         scene = load_scene(args.scene)
         if args.tool is not None:
             scene = scene.with_robot(scene.robot.with_tool(args.tool))
         return int(args.run(args, scene))
     except ArmplanError as error:
-        return _fail(error.code, str(error), error.detail(), as_json, EXIT_USER_ERROR)
+        return _fail(error.code, str(error), error.reply_detail(), as_json, EXIT_USER_ERROR)
     except KeyboardInterrupt:
         return _fail("interrupted", "interrupted", {}, as_json, 130)
 

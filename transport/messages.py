@@ -379,8 +379,22 @@ def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
     error = jsonschema.exceptions.best_match(_VALIDATORS[kind].iter_errors(checked))
     if error is not None:
         where = "/".join(str(p) for p in error.absolute_path) or kind
+        if error.validator == "oneOf" and not error.absolute_path and kind in _ONE_GOAL:
+            given = sorted(set(message) & set(_ONE_GOAL[kind][1])) if isinstance(
+                message, dict) else []
+            raise MalformedRequest(where, f"{_ONE_GOAL[kind][0]}; got "
+                                   f"{', '.join(given) if given else 'none'}")
         raise MalformedRequest(where, error.message[:300])
     return message
+
+
+_ONE_GOAL = {
+    "plan_request": ("needs exactly one goal: to_cell [i, j], to_joints [q1, ..., q5] (rad), "
+                     "pick + place (cells, or a totem id to pick), place alone (puts down the "
+                     "totem the gripper holds), or tasks [{pick, place}, ...]",
+                     ("to_cell", "to_joints", "pick", "place", "tasks")),
+}
+"""For a request whose goal fields do not make exactly one goal: what it needs."""
 
 
 def dumps(message: dict[str, Any]) -> bytes:
@@ -405,7 +419,7 @@ def _finite(value: Any) -> Any:
 def error_payload(error: BaseException) -> bytes:
     """The error reply for any exception (internal ones say so, no traceback)."""
     if isinstance(error, ArmplanError):
-        body = {"code": error.code, "message": str(error), "detail": error.detail()}
+        body = {"code": error.code, "message": str(error), "detail": error.reply_detail()}
     else:
         body = {"code": "internal", "message": f"{type(error).__name__}: {error}", "detail": {}}
     return dumps({"version": VERSION, "error": body})

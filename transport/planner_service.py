@@ -164,6 +164,7 @@ class PlannerService:
         self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
         self._local = threading.local()
         self._processes: Any = None  # the PlannerPool, with options.processes
+        self._reach: Any = None  # the IK map by cell, for ik requests (made on the first)
         self._state_lock = threading.Lock()
         self._state: tuple[float, dict[str, Any]] | None = None
         self.driver_alive = False
@@ -516,27 +517,16 @@ class PlannerService:
         return json.loads(error_payload(DriverUnavailable("no reply to execute")))
 
     def _ik(self, request: dict[str, Any]) -> dict[str, Any]:
-        from planner.ik import solve_ik
-        from scenes.kinematics import tool_down_rotation
+        from planner.workspace import ik_answer, ik_map
 
-        scene = self.scene
-        if "cell" in request:
-            if "yaw" in request:
-                raise InvalidInput("yaw", "give a yaw with a position, not with a cell")
-            position = scene.grasp_position(scene.check_cell(tuple(request["cell"])))
-        else:
-            position = _finite_array(request["position"], "position")
-        rotation = (
-            tool_down_rotation(float(_finite_array([request["yaw"]], "yaw")[0]))
-            if "yaw" in request
-            else None
-        )
-        solutions = solve_ik(scene.robot, position, rotation, include_beyond_limits=True)
-        return {
-            "position": position.tolist(),
-            "solutions": [s.q.tolist() for s in solutions],
-            "within_limits": [s.within_limits for s in solutions],
-        }
+        if self._reach is None:
+            self._reach = {c.cell: c for c in ik_map(self.scene)}
+        return ik_answer(
+            self.scene, self._reach,
+            cell=tuple(request["cell"]) if "cell" in request else None,
+            position=_finite_array(request["position"], "position") if "position" in request
+            else None,
+            yaw=float(_finite_array([request["yaw"]], "yaw")[0]) if "yaw" in request else None)
 
     def _map(self, request: dict[str, Any]) -> dict[str, Any]:
         from planner.workspace import ik_map, ik_map_to_json

@@ -140,3 +140,17 @@ def test_a_bad_number_deep_in_a_trajectory_is_named(path, value, where):
     assert error.value.name == where
     # the full schema agrees that it is invalid
     assert not jsonschema.Draft202012Validator(SCHEMAS["trajectory"]).is_valid(bad)
+
+
+def test_a_plan_request_without_one_goal_names_the_goal_fields() -> None:
+    from transport.messages import MalformedRequest, parse_request
+
+    for payload, named in ((b'{"version": 1}', "none"),
+                           (b'{"version": 1, "to_cell": [9, 9], "to_joints": [0, 0, 0, 0, 0]}',
+                            "to_cell, to_joints")):
+        with pytest.raises(MalformedRequest) as error:
+            parse_request("plan_request", payload)
+        message = str(error.value)
+        for field in ("to_cell", "to_joints", "pick + place", "place alone", "tasks"):
+            assert field in message
+        assert message.endswith(f"got {named}")
