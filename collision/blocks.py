@@ -36,7 +36,7 @@ from collision.distance import (
 )
 from collision.geometry import TableBox
 
-__all__ = ["Block", "Hit", "PairPlan", "Posed", "build_blocks", "resolve"]
+__all__ = ["Block", "Hit", "PairPlan", "Posed", "build_blocks", "resolve", "resolve_groups"]
 
 Exact = Callable[[np.ndarray], np.ndarray]
 
@@ -464,13 +464,37 @@ def resolve(blocks: list[Block], margin: float | None) -> tuple[Hit | None, Hit 
     entries = _Entries(blocks)
     if len(entries.rows) == 0:
         return None, None
-    best_upper = float(np.min(entries.upper))
-    candidates = np.nonzero(entries.lower <= best_upper)[0]
+    minimum = _smallest(entries, np.arange(len(entries.rows)))
+    return _first(entries, margin), minimum
+
+
+def resolve_groups(blocks: list[Block], margin: float | None, group_of_pair: np.ndarray
+                   ) -> tuple[Hit | None, list[Hit | None]]:
+    """The first entry closer than ``margin``, and the smallest entry of each
+    group of pairs (``group_of_pair``: a group number per pair index; None
+    for a group with no entry), each exact as in :func:`resolve`."""
+    entries = _Entries(blocks)
+    groups = group_of_pair[entries.pairs] if len(entries.rows) else np.zeros(0, int)
+    count = int(group_of_pair.max()) + 1 if len(group_of_pair) else 0
+    smallest = [_smallest(entries, np.nonzero(groups == g)[0]) for g in range(count)]
+    return (_first(entries, margin) if len(entries.rows) else None), smallest
+
+
+def _smallest(entries: _Entries, among: np.ndarray) -> Hit | None:
+    """The smallest of the entries ``among``, exact."""
+    if len(among) == 0:
+        return None
+    best_upper = float(np.min(entries.upper[among]))
+    candidates = among[entries.lower[among] <= best_upper]
     values = entries.exact(candidates)
     k = candidates[int(np.argmin(values))]
-    minimum = Hit(int(entries.rows[k]), int(entries.pairs[k]), float(entries.value[k]))
+    return Hit(int(entries.rows[k]), int(entries.pairs[k]), float(entries.value[k]))
+
+
+def _first(entries: _Entries, margin: float | None) -> Hit | None:
+    """The first entry (by row) closer than ``margin``, exact; None if none."""
     if margin is None:
-        return None, minimum
+        return None
     proven = entries.upper < margin
     last = int(entries.rows[proven].min()) if np.any(proven) else int(entries.rows.max())
     doubt = np.nonzero((entries.lower < margin) & ~proven & (entries.rows <= last))[0]
@@ -479,10 +503,10 @@ def resolve(blocks: list[Block], margin: float | None) -> tuple[Hit | None, Hit 
         if len(found):
             last = min(last, int(entries.rows[found].min()))
         elif not np.any(proven):
-            return None, minimum
+            return None
     elif not np.any(proven):
-        return None, minimum
+        return None
     at_row = np.nonzero((entries.rows == last) & (entries.lower < margin))[0]
     values = entries.exact(at_row)
     k = at_row[int(np.argmin(values))]
-    return Hit(last, int(entries.pairs[k]), float(entries.value[k])), minimum
+    return Hit(last, int(entries.pairs[k]), float(entries.value[k]))

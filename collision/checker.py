@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from collision.blocks import Hit, PairPlan, Posed, build_blocks, resolve
+from collision.blocks import Hit, PairPlan, Posed, build_blocks, resolve, resolve_groups
 from collision.constants import DEFAULT_MAX_STEP_M
 from collision.exceptions import UnknownCollisionName
 from collision.geometry import (
@@ -147,6 +147,10 @@ class PathCheck:
             and the ones in between).
         max_step_m: The largest displacement bound of any point between
             consecutive checked samples [m] (at most the option's).
+        min_world: The smallest distance to the world: the table and the
+            standing totems (the arm's and the carried totem's).
+        min_self: The smallest distance between the arm's own bodies and the
+            totem it carries.
     """
 
     collision_free: bool
@@ -155,6 +159,14 @@ class PathCheck:
     min_clearance: PathPoint | None
     samples_checked: int
     max_step_m: float
+    min_world: PathPoint | None = None
+    min_self: PathPoint | None = None
+
+
+def is_world(obj: str) -> bool:
+    """Whether a checked pair's object is the world (the table, a standing
+    totem), not the arm itself or the totem it carries."""
+    return obj == TABLE or obj.startswith("totem(")
 
 
 class CollisionChecker:
@@ -270,9 +282,13 @@ class CollisionChecker:
             raise InvalidInput("margin", f"must be finite, got {margin}")
         plan = self._plan(world, allowed)
         q_dense, index, s, step_m = self.densify(q_path, world.attached)
-        first, minimum = resolve(
-            build_blocks(self._pose(q_dense, world), plan, self.table, margin), margin
+        group = np.array([0 if is_world(obj) else 1 for _, obj in plan.names], dtype=int)
+        first, (nearest_world, nearest_self) = resolve_groups(
+            build_blocks(self._pose(q_dense, world), plan, self.table, margin), margin,
+            np.append(group, [0, 1]),  # both groups exist, with or without pairs
         )
+        found = [h for h in (nearest_world, nearest_self) if h is not None]
+        minimum = min(found, key=lambda h: h.distance_m) if found else None
 
         def point(hit: Hit | None) -> PathPoint | None:
             if hit is None:
@@ -290,6 +306,8 @@ class CollisionChecker:
             min_clearance=point(minimum),
             samples_checked=len(q_dense),
             max_step_m=step_m,
+            min_world=point(nearest_world),
+            min_self=point(nearest_self),
         )
         if first is not None:
             logger.debug("contact %s", result.first_contact)

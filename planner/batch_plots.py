@@ -90,7 +90,7 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
 
     Left: IK reach (green / yellow / red, as the report's figure) with a red
     cross where IK reaches the cell but no plan was found. Right: motion time
-    from home to each cell [s], labelled with the plan's minimum clearance.
+    from home to each cell [s], labelled with the plan's smallest distance to the world.
     """
     entries = result["cells"]
     figure, (left, right) = plt.subplots(1, 2, figsize=(13, 6.8), layout="constrained")
@@ -136,7 +136,7 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
         right.add_patch(plt.Circle((totem.cell[0] + 0.33, totem.cell[1] + 0.33), 0.1,
                                    color="#263238", zorder=4))
     figure.colorbar(image, ax=right, shrink=0.75, label="motion time from home [s]")
-    right.set_title("motion time [s] and minimum clearance [mm]")
+    right.set_title("motion time [s] and smallest distance to the world [mm]")
     summary = result["summary"]
     reachable = summary["green"]["cells"] + summary["yellow"]["cells"]
     done = summary["green"]["planned"] + summary["yellow"]["planned"]

@@ -301,6 +301,8 @@ class TrajectoryOptimizer:
         self.builds = 0
         """NLPs built here (the others were loaded from the cache)."""
         self.loads = 0
+        self.setup_ms = 0.0
+        """Time spent building or loading NLPs [ms] (not in any plan's timing)."""
         self.solves = 0
 
     def bodies(self, shape: ProblemShape) -> list[str]:
@@ -335,8 +337,9 @@ class TrajectoryOptimizer:
                         self.loads += 1
                         verb = "loaded"
                     self._problems[shape] = problem
-                    log.info("%s NLP %s in %.0f ms", verb, shape,
-                             1e3 * (time.perf_counter() - start))
+                    elapsed_ms = 1e3 * (time.perf_counter() - start)
+                    self.setup_ms += elapsed_ms
+                    log.info("%s NLP %s in %.0f ms", verb, shape, elapsed_ms)
         return problem
 
     def _key(self, shape: ProblemShape) -> str:

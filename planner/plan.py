@@ -16,6 +16,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +63,7 @@ from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.kinematics import fk, frames, tool_down_rotation
 from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
-from scenes.trajectory import Trajectory
+from scenes.trajectory import Segment, Trajectory
 
 __all__ = ["PlanResult", "Planner", "PlannerOptions"]
 
@@ -664,8 +665,8 @@ class Planner:
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
         """Verify the straight parts, time every part, assemble."""
         opts = self.options
-        minimum = math.inf
-        for part in parts:
+        nearest: dict[str, tuple[PathPoint, int]] = {}  # kind -> (place, part index)
+        for index, part in enumerate(parts):
             started = time.perf_counter()
             check = part.verified or self.checker.check_path(
                 part.path.sample(opts.check_samples), part.world, allowed=part.allowed
@@ -675,11 +676,15 @@ class Planner:
                 contact = check.first_contact
                 raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
                                            contact.s)
-            if check.min_clearance is not None:
-                minimum = min(minimum, check.min_clearance.distance_m)
+            for kind, point in (("world", check.min_world), ("self", check.min_self)):
+                if point is not None and (kind not in nearest
+                                          or point.distance_m < nearest[kind][0].distance_m):
+                    nearest[kind] = (point, index)
         started = time.perf_counter()
         pieces: list[Piece] = []
+        motion_piece: list[int] = []  # each part's piece (and segment) index
         for part in parts:
+            motion_piece.append(len(pieces))
             pieces.append(toppra_path(self.robot, part.path, part.name, opts.timing))
             if part.gripper_after is not None:
                 pieces.append(hold(self.robot, part.path.waypoints[-1],
@@ -688,8 +693,13 @@ class Planner:
         limits = check_limits(self.robot, pieces)
         trajectory = assemble(self.robot, pieces, opts.timing.rate_hz)
         clock.add("parameterize", started)
+        clearance = {kind: _clearance_at(trajectory, trajectory.segments[motion_piece[index]],
+                                         point)
+                     for kind, (point, index) in nearest.items()}
+        minimum = nearest["world"][0].distance_m if "world" in nearest else math.inf
         trajectory = Trajectory(
-            **{**trajectory.__dict__, "min_clearance_m": minimum, "timing_ms": dict(clock.ms)}
+            **{**trajectory.__dict__, "min_clearance_m": minimum, "clearance": clearance,
+               "timing_ms": dict(clock.ms)}
         )
         return PlanResult(
             trajectory=trajectory,
@@ -701,6 +711,17 @@ class Planner:
             limits={"position": limits.position, "velocity": limits.velocity,
                     "acceleration": limits.acceleration, "jerk": limits.jerk},
         )
+
+
+def _clearance_at(trajectory: Trajectory, segment: Segment, point: PathPoint
+                  ) -> dict[str, Any]:
+    """A smallest distance as a plan reports it: the pair, the distance and
+    when along the motion (the sample of its part nearest the place)."""
+    inside = np.nonzero((trajectory.t >= segment.t0_s - 1e-9)
+                        & (trajectory.t <= segment.t1_s + 1e-9))[0]
+    gap = np.linalg.norm(trajectory.q[inside] - np.array(point.q_rad), axis=1)
+    return {"distance_m": point.distance_m, "link": point.link, "object": point.obj,
+            "t_s": float(trajectory.t[inside[int(np.argmin(gap))]])}
 
 
 def _modelled(contact: PathPoint, bodies: list[str],

@@ -113,7 +113,8 @@ def plot_trajectory(robot: Robot, trajectory: Trajectory, path: str | Path) -> N
     axes[0].legend(ncol=5, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 1.25))
     axes[-1].set_xlabel("time [s]  (dotted: limits, grey: segment starts)")
     figure.suptitle(
-        f"{trajectory.duration_s:.2f} s, clearance {trajectory.min_clearance_m * 1e3:.1f} mm",
+        f"{trajectory.duration_s:.2f} s, smallest distance to the world "
+        f"{trajectory.min_clearance_m * 1e3:.1f} mm",
         y=1.0,
     )
     _save(figure, path)

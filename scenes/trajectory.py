@@ -57,7 +57,11 @@ class Trajectory:
         qdd: Accelerations, shape (N, dof) [rad/s^2].
         gripper: Gripper events in time order.
         segments: Named parts of the motion.
-        min_clearance_m: Smallest verified distance to the world [m].
+        min_clearance_m: Smallest verified distance to the world (the table
+            and the standing totems) [m].
+        clearance: Where the smallest distances are: ``world`` and ``self``
+            (between the arm's own bodies and the totem it carries), each
+            ``{distance_m, link, object, t_s}``.
         timing_ms: Planning time per stage [ms].
     """
 
@@ -69,6 +73,7 @@ class Trajectory:
     gripper: tuple[GripperEvent, ...] = ()
     segments: tuple[Segment, ...] = ()
     min_clearance_m: float = math.inf
+    clearance: dict[str, dict[str, Any]] = field(default_factory=dict)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -95,6 +100,7 @@ class Trajectory:
             "min_clearance_m": (
                 None if math.isinf(self.min_clearance_m) else self.min_clearance_m
             ),
+            "clearance": {k: dict(v) for k, v in self.clearance.items()},
             "timing_ms": dict(self.timing_ms),
         }
 
@@ -149,12 +155,16 @@ class Trajectory:
                 raise InvalidInput(f"segments[{index}]", "must be {name, t0, t1}")
             segments.append(Segment(item["name"], float(item["t0"]), float(item["t1"])))
         clearance = data.get("min_clearance_m")
+        places = data.get("clearance")
+        places = ({str(k): dict(v) for k, v in places.items() if isinstance(v, dict)}
+                  if isinstance(places, dict) else {})
         return cls(
             joint_names=tuple(names),
             t=t,
             gripper=tuple(sorted(events, key=lambda e: e.t_s)),
             segments=tuple(segments),
             min_clearance_m=float(clearance) if _finite_number(clearance) else math.inf,
+            clearance=places,
             timing_ms={
                 str(k): float(v)
                 for k, v in (data.get("timing_ms") or {}).items()

@@ -228,3 +228,20 @@ def test_plain_ik_names_joints_units_and_the_legend_and_states_a_raise():
     raised = json.loads(run("ik", "--cell", "2,3", "--json").stdout)
     assert raised["raise_m"] == pytest.approx(0.0066, abs=2e-4)
     assert raised["position"][2] == pytest.approx(0.065 + raised["raise_m"])
+
+
+def test_clearance_to_the_world_and_within_the_arm_are_reported_apart():
+    """The 22.0 mm every plan reported was forearm-to-gripper (a self pair):
+    the world figure is now the table's or a totem's, each with its pair and
+    its time along the motion."""
+    result = run("plan", "--to", "9,5", "--json")
+    assert result.returncode == 0, result.stderr
+    trajectory = json.loads(result.stdout)
+    world, own = trajectory["clearance"]["world"], trajectory["clearance"]["self"]
+    assert world["object"] == "table" or world["object"].startswith("totem(")
+    assert own["object"] not in ("table",) and not own["object"].startswith("totem(")
+    assert trajectory["min_clearance_m"] == world["distance_m"]
+    assert 0.0 <= world["t_s"] <= trajectory["t"][-1]
+    summary = run("plan", "--to", "9,5").stdout
+    assert "smallest distance to the world (table, totems)" in summary
+    assert "set-up" in summary and "in all" in summary  # the wait, shown apart

@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -188,7 +189,9 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
     goals = [args.to is not None, args.to_joints is not None, args.pick is not None]
     if sum(goals) != 1 or (args.pick is None) != (args.place is None):
         raise InvalidInput("plan", "give one of --to I,J, --to-joints Q..., or --pick with --place")
+    started = time.perf_counter()
     planner = Planner(scene)
+    constructed_s = time.perf_counter() - started
     if args.to is not None:
         result = planner.plan_to_cell(q_start, parse_cell(args.to))
     elif args.to_joints is not None:
@@ -205,10 +208,28 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
 
         plot_trajectory(robot, trajectory, args.plot)
     if args.json != "-":
-        timing = ", ".join(f"{k} {v:.0f} ms" for k, v in trajectory.timing_ms.items())
-        print(f"motion {trajectory.duration_s:.2f} s, clearance "
-              f"{trajectory.min_clearance_m * 1e3:.1f} mm; {timing}")
+        print(_plan_summary(trajectory, time.perf_counter() - started, constructed_s,
+                            planner.optimizer))
     return 0
+
+
+def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimizer: Any) -> str:
+    """What a plan is and what the user waited for, in a few lines."""
+    lines = [f"motion {trajectory.duration_s:.2f} s"]
+    for kind, label in (("world", "to the world (table, totems)"),
+                        ("self", "within the arm (and the totem it carries)")):
+        place = trajectory.clearance.get(kind)
+        if place is not None:
+            lines.append(f"smallest distance {label}: {1e3 * place['distance_m']:.1f} mm, "
+                         f"{place['link']}-{place['object']} at t = {place['t_s']:.2f} s")
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in trajectory.timing_ms.items())
+    planning_ms = sum(trajectory.timing_ms.values())
+    nlps = (f"{optimizer.loads} NLP(s) loaded from the cache" if not optimizer.builds
+            else f"{optimizer.builds} NLP(s) built, {optimizer.loads} loaded")
+    setup_ms = 1e3 * constructed_s + optimizer.setup_ms
+    lines.append(f"planning {planning_ms:.0f} ms ({stages} ms); set-up {setup_ms:.0f} ms "
+                 f"({nlps} in {optimizer.setup_ms:.0f} ms); {wall_s:.2f} s in all")
+    return "\n".join(lines)
 
 
 # --- urdf ----------------------------------------------------------------

@@ -146,6 +146,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
         "planner_timing_ms": trajectory.timing_ms,
         "motion_s": trajectory.duration_s,
         "min_clearance_m": trajectory.min_clearance_m,
+        "clearance": trajectory.clearance,
         "tracking_error_max_rad": tracking,
         "final_error_rad": float(np.max(np.abs(q_final - trajectory.q[-1]))),
         "states_received": len(samples),
@@ -240,7 +241,11 @@ def main(argv: list[str]) -> int:
           f"(ik {timing.get('ik', 0):.0f}, optimize {timing.get('optimize', 0):.0f}, "
           f"check {timing.get('check', 0):.0f}, parameterize {timing.get('parameterize', 0):.0f})")
     print(f"  motion                {summary['motion_s']:8.2f} s")
-    print(f"  min clearance         {summary['min_clearance_m'] * 1e3:8.1f} mm")
+    for kind, label in (("world", "to the world"), ("self", "within the arm")):
+        place = summary["clearance"].get(kind)
+        if place:
+            print(f"  clearance {label:<12}{place['distance_m'] * 1e3:6.1f} mm   "
+                  f"({place['link']}-{place['object']} at {place['t_s']:.2f} s)")
     print(f"  tracking error (max)  {summary['tracking_error_max_rad']:8.4f} rad")
     print(f"  final error           {summary['final_error_rad']:8.4f} rad")
     print(f"  plots and logs in     {args.out}/")

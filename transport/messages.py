@@ -255,7 +255,22 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                                    "t1": {"type": "number"}},
                 },
             },
-            "min_clearance_m": {"type": ["number", "null"]},
+            "min_clearance_m": {"type": ["number", "null"],
+                                "description": "[m] the smallest distance to the world "
+                                "(table, standing totems) along the motion"},
+            "clearance": {
+                "type": "object",
+                "description": "where the smallest distances are: world (to the table and "
+                "the standing totems) and self (between the arm's own bodies and the totem "
+                "it carries)",
+                "additionalProperties": {
+                    "type": "object",
+                    "properties": {"distance_m": {"type": "number"},
+                                   "link": {"type": "string"}, "object": {"type": "string"},
+                                   "t_s": {"type": "number",
+                                           "description": "[s] when, along the motion"}},
+                },
+            },
             "timing_ms": {"type": "object", "additionalProperties": {"type": "number"}},
         },
     },
@@ -372,6 +387,9 @@ def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
         raise MalformedRequest("payload", f"not JSON: {error}") from None
     if isinstance(message, dict) and "version" in message and message["version"] != VERSION:
         raise UnsupportedVersion(message["version"])
+    if (kind == "trajectory" and isinstance(message, dict) and "joint_names" not in message
+            and isinstance(message.get("trajectory"), dict)):
+        message = message["trajectory"]  # a whole plan reply: its trajectory is the one
     checked = message
     bulk = _BULK_ARRAYS.get(kind)
     if bulk and isinstance(message, dict) and _bulk_ok(message, bulk):

@@ -49,6 +49,7 @@ from transport.world_store import WorldStore
 
 __all__ = [
     "DriverUnavailable",
+    "ExecutionRefused",
     "PlannerService",
     "ServiceOptions",
     "ServiceStartFailed",
@@ -96,6 +97,23 @@ class DriverUnavailable(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"reason": self.reason}
+
+
+class ExecutionRefused(ArmplanError):
+    """A plan was made but the driver did not take it (``execute: true``): the
+    arm did not move. The error reply carries the plan all the same."""
+
+    code = "execution_refused"
+
+    def __init__(self, execution: dict[str, Any], planned: dict[str, Any]) -> None:
+        self.execution, self.planned = execution, planned
+        error = execution.get("error") or {}
+        self.reason = str(error.get("code", "unknown"))
+        super().__init__(f"planned, but the driver did not execute it ({self.reason}): "
+                         f"{error.get('message', 'no reason given')}")
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason, "execution": self.execution, **self.planned}
 
 
 class ServiceStartFailed(ArmplanError):
@@ -405,6 +423,8 @@ class PlannerService:
             reply["id"] = request["id"]
         if request.get("execute"):
             reply["execution"], _ = self._execute(reply["trajectory"], moves)
+            if not reply["execution"].get("accepted"):
+                raise ExecutionRefused(reply.pop("execution"), reply)
         return reply
 
     def _tasks(self, request: dict[str, Any]) -> dict[str, Any]:

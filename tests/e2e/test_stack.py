@@ -155,8 +155,14 @@ def test_killing_the_driver_makes_the_planner_report_it_gone(tmp_path):
                  "the planner to log the driver gone", stack)
         kind, body = query(client, f"{PREFIX}/plan", {"version": 1, "to_cell": [9, 9],
                                                       "execute": True})[0]
-        assert kind == "ok"
-        assert body["execution"]["error"]["code"] == "driver_unavailable"
+        # Not executed: an error reply (a client that checks reply.ok sees it),
+        # with the plan and the driver's answer in its detail.
+        assert kind == "err", body
+        error = body["error"]
+        assert error["code"] == "execution_refused"
+        assert error["detail"]["reason"] == "driver_unavailable"
+        assert error["detail"]["execution"]["error"]["code"] == "driver_unavailable"
+        assert len(error["detail"]["trajectory"]["t"]) > 10
     finally:
         client.close()
         stack.stop_all()

@@ -24,8 +24,7 @@ from planner.batch import (
     sweep,
 )
 from planner.batch_plots import plot_map, plot_pairs, plot_sweep
-from planner.plan import RAISE_SLACK_M
-from planner.workspace import ik_map
+from planner.workspace import RAISE_SLACK_M, ik_map
 from scenes import DEFAULT_SCENE
 from scenes.exceptions import ConfigError, InvalidInput
 from scenes.kinematics import fk

@@ -154,3 +154,15 @@ def test_a_plan_request_without_one_goal_names_the_goal_fields() -> None:
         for field in ("to_cell", "to_joints", "pick + place", "place alone", "tasks"):
             assert field in message
         assert message.endswith(f"got {named}")
+
+
+def test_execute_takes_a_whole_plan_reply_as_its_trajectory() -> None:
+    import json as _json
+
+    from transport.messages import parse_request
+
+    trajectory = {"version": 1, "joint_names": ["a"], "t": [0.0, 0.1], "q": [[0.0], [0.0]],
+                  "qd": [[0.0], [0.0]], "qdd": [[0.0], [0.0]]}
+    reply = {"version": 1, "trajectory": trajectory, "world_revision": 3}
+    assert parse_request("trajectory", _json.dumps(reply).encode()) == trajectory
+    assert parse_request("trajectory", _json.dumps(trajectory).encode()) == trajectory
