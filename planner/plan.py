@@ -629,7 +629,11 @@ class Planner:
         if contacts:
             contact = contacts[0][1]
             raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m, contact.s)
-        raise NoSolutionFound(f"{name}: {last_status}", min(len(goal_configs), opts.max_seeds))
+        raise NoSolutionFound(
+            f"{name}: the optimizer found no motion that keeps every body "
+            f"{1e3 * self.scene.clearance_m:.0f} mm from the table and the totems within the "
+            f"joint limits and the {opts.optimizer.knots}-step budget (solver: {last_status})",
+            min(len(goal_configs), opts.max_seeds))
 
     def _obstacles(
         self, shape: ProblemShape, q_knots: np.ndarray, xyrh: np.ndarray, margins: np.ndarray,

@@ -7,14 +7,34 @@ user sees ``lab.toml: grasp.height_m: must be > 0`` rather than a traceback.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
 from scenes.exceptions import ConfigError
 
-__all__ = ["Table", "load_toml"]
+__all__ = ["Table", "load_toml", "recording"]
+
+_RECORD: ContextVar[dict[tuple[str, str], dict[str, Any]] | None] = ContextVar(
+    "toml_record", default=None)
+
+
+@contextmanager
+def recording() -> Iterator[dict[tuple[str, str], dict[str, Any]]]:
+    """Every key the readers ask for while the block runs, by (file name,
+    dotted key with array indices as ``[]``): its kind, range and default. The file
+    reference (:mod:`scenes.reference`) is made from this, so the documented
+    keys are the ones the loaders read."""
+    record: dict[tuple[str, str], dict[str, Any]] = {}
+    token = _RECORD.set(record)
+    try:
+        yield record
+    finally:
+        _RECORD.reset(token)
 
 
 def load_toml(path: Path) -> Table:
@@ -47,6 +67,13 @@ class Table:
         """A :class:`ConfigError` for ``key`` of this table."""
         return ConfigError(self.file, self._key(key), reason)
 
+    def _note(self, key: str, kind: str, default: Any = None, **limits: Any) -> None:
+        record = _RECORD.get()
+        if record is not None:
+            dotted = re.sub(r"\[\d+\]", "[]", self._key(key))
+            record.setdefault((Path(self.file).name, dotted),
+                              {"kind": kind, "default": default, **limits})
+
     def _raw(self, key: str, default: Any) -> Any:
         self._seen.add(key)
         if key in self._data:
@@ -60,6 +87,7 @@ class Table:
         return key in self._data
 
     def string(self, key: str, default: Any = None) -> str:
+        self._note(key, "string", default)
         value = self._raw(key, _REQUIRED if default is None else default)
         if not isinstance(value, str) or not value:
             raise self.error(key, f"must be a non-empty string, got {value!r}")
@@ -68,6 +96,7 @@ class Table:
     def integer(
         self, key: str, lo: int | None = None, hi: int | None = None, default: Any = None
     ) -> int:
+        self._note(key, "integer", default, lo=lo, hi=hi)
         value = self._raw(key, _REQUIRED if default is None else default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"must be an integer, got {value!r}")
@@ -83,6 +112,7 @@ class Table:
         positive: bool = False,
         default: Any = None,
     ) -> float:
+        self._note(key, "number", default, lo=lo, hi=hi, positive=positive)
         value = self._raw(key, _REQUIRED if default is None else default)
         return self._check_number(key, value, lo, hi, positive)
 
@@ -101,6 +131,7 @@ class Table:
         return value
 
     def vector(self, key: str, length: int) -> tuple[float, ...]:
+        self._note(key, f"{length} numbers")
         value = self._raw(key, _REQUIRED)
         if not isinstance(value, list) or len(value) != length:
             raise self.error(key, f"must be a list of {length} numbers, got {value!r}")
@@ -108,6 +139,7 @@ class Table:
 
     def strings(self, key: str) -> tuple[str, ...]:
         """A non-empty list of distinct non-empty strings."""
+        self._note(key, "list of names")
         value = self._raw(key, _REQUIRED)
         if (not isinstance(value, list) or not value
                 or not all(isinstance(v, str) and v for v in value)
@@ -116,6 +148,7 @@ class Table:
         return tuple(value)
 
     def int_pair(self, key: str) -> tuple[int, int]:
+        self._note(key, "2 integers")
         value = self._raw(key, _REQUIRED)
         if (
             not isinstance(value, list)
@@ -126,12 +159,14 @@ class Table:
         return int(value[0]), int(value[1])
 
     def table(self, key: str) -> Table:
+        self._note(key, "table")
         value = self._raw(key, _REQUIRED)
         if not isinstance(value, dict):
             raise self.error(key, "must be a table")
         return Table(value, self.file, self._key(key))
 
     def tables(self, key: str, required: bool = True) -> Iterator[Table]:
+        self._note(key, "array of tables", None if required else "none")
         value = self._raw(key, _REQUIRED if required else [])
         if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
             raise self.error(key, "must be an array of tables")

@@ -245,3 +245,22 @@ def test_clearance_to_the_world_and_within_the_arm_are_reported_apart():
     summary = run("plan", "--to", "9,5").stdout
     assert "smallest distance to the world (table, totems)" in summary
     assert "set-up" in summary and "in all" in summary  # the wait, shown apart
+
+
+def test_the_pick_and_place_that_was_infeasible_plans():
+    """pick (2, 2) -> place (8, 3) failed with the solver's
+    Infeasible_Problem_Detected while its mirror (3, 8) planned."""
+    for place in ("8,3", "3,8"):
+        result = run("plan", "--pick", "2,2", "--place", place, "--json")
+        assert result.returncode == 0, result.stderr
+
+
+def test_the_scene_file_reference_is_the_loaders_and_the_readme_links_it():
+    from pathlib import Path
+
+    from scenes.reference import reference
+
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "docs" / "scene-files.md").read_text() == reference(), \
+        "run: python -m scenes.reference --out docs/scene-files.md"
+    assert "docs/scene-files.md" in (root / "README.md").read_text()
