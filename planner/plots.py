@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.patches import Patch, Rectangle
 
 from planner.workspace import CellReach, Reach
@@ -15,7 +16,7 @@ from scenes.model import Robot
 from scenes.scene import Scene
 from scenes.trajectory import Trajectory
 
-__all__ = ["draw_grid", "plot_ik_map", "plot_tracking", "plot_trajectory"]
+__all__ = ["draw_grid", "plot_ik_map", "plot_top_view", "plot_tracking", "plot_trajectory"]
 
 COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.RED: "#e57373"}
 
@@ -60,6 +61,32 @@ def draw_grid(axes: plt.Axes, scene: Scene, cells: list[CellReach]) -> None:
     axes.set_yticks(range(1, scene.cols + 1))
     axes.set_xlabel("i  (x = (i - 5) · 4 cm)")
     axes.set_ylabel("j  (y = (j - 5) · 4 cm)")
+
+
+def plot_top_view(scene: Scene, cells: list[CellReach], trajectory: Trajectory,
+                  path: str | Path) -> None:
+    """The table from above: the cells (coloured by reach), the robot's
+    cell, the totems at the start, and the tool tip's path, its gripper
+    events marked."""
+    from scenes.kinematics import frames
+
+    figure, axes = plt.subplots(figsize=(6.4, 6.4))
+    draw_grid(axes, scene, cells)
+    tips = frames(scene.robot, trajectory.q)[:, -1, :3, 3]
+    i = tips[:, 0] / scene.pitch_m + scene.robot_cell[0]
+    j = tips[:, 1] / scene.pitch_m + scene.robot_cell[1]
+    axes.plot(i, j, color="#0097a7", linewidth=1.8, label="tool tip")
+    for event in trajectory.gripper:
+        k = int(np.searchsorted(trajectory.t, event.t_s))
+        k = min(k, len(trajectory.t) - 1)
+        axes.plot(i[k], j[k], marker="v" if event.action == "close" else "^", markersize=9,
+                  color="#263238", linestyle="none")
+        axes.annotate(event.action, (i[k], j[k]), xytext=(6, 6), textcoords="offset points",
+                      fontsize=8)
+    axes.set_title(f"{scene.name}: tool path from above, {trajectory.duration_s:.2f} s "
+                   "(dots: totems at the start)")
+    axes.legend(loc="lower right", fontsize=8)
+    _save(figure, path)
 
 
 def plot_ik_map(scene: Scene, cells: list[CellReach], path: str | Path) -> None:

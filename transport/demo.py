@@ -215,6 +215,13 @@ def _plots(trajectory: Trajectory, samples, trajectory_id: int, out: Path) -> No
 
     robot = load_robot(DEFAULT_ROBOT)
     plot_trajectory(robot, trajectory, out / "trajectory.png")
+    from planner.plots import plot_top_view
+    from planner.workspace import ik_map
+    from scenes import DEFAULT_SCENE
+    from scenes.scene import load_scene
+
+    scene = load_scene(DEFAULT_SCENE)
+    plot_top_view(scene, ik_map(scene), trajectory, out / "top.png")
     run = [(s["progress_s"], s["q_rad"]) for _, s in samples
            if s.get("trajectory_id") == trajectory_id and s.get("progress_s") is not None]
     if run:

@@ -2,8 +2,9 @@
 
 A `viser <https://viser.studio>`_ server on 127.0.0.1 draws the lab table
 (the cells coloured by the IK-only workspace map: green reachable pointing
-down, yellow with the grasp raised, red out of reach, and the grid), the
-totems, and the arm, whose capsules (the collision model of the robot file)
+down, yellow with the grasp raised, red out of reach, the robot's own cell
+dark, and the cells' boundaries), the totems (a held one in the gripper, and
+a moving one from when the fingers close on it until they open), and the arm, whose capsules (the collision model of the robot file)
 follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh. The totems
 are the planner's world: asked of ``<prefix>/world`` at start (the scene
 file's until a planner answers) and redrawn on every ``<prefix>/world/changes``
@@ -68,8 +69,13 @@ COLORS: dict[str, tuple[int, int, int]] = {
     "totem_unknown": (150, 150, 150),
     "path": (0, 190, 215),
     "trace": (40, 40, 40),
+    "robot_cell": (55, 71, 79),
+    "grid": (120, 120, 120),
 }
 """RGB of everything drawn (the browser test looks for them)."""
+CARRIED_SLACK_M = 0.002
+"""A moving totem is drawn in the gripper once the fingers close to within
+this of its width [m] with the tool tip at it, until they open again."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +124,21 @@ def _wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return (w, x, y, z)
 
 
+def grid_segments(scene: Scene) -> np.ndarray:
+    """The cells' boundary lines on the table, shape (rows + cols + 2, 2, 3)
+    [m]: viser's own grid draws its lines from its centre, which for an odd
+    grid is the middle of a cell (a 9 x 9 table read as 18 x 18)."""
+    half = scene.pitch_m / 2.0
+    low = scene.cell_center((1, 1))[:2] - half
+    high = scene.cell_center((scene.rows, scene.cols))[:2] + half
+    z = scene.table_z_m + 0.0002
+    xs = low[0] + scene.pitch_m * np.arange(scene.rows + 1)
+    ys = low[1] + scene.pitch_m * np.arange(scene.cols + 1)
+    along_y = [[(x, low[1], z), (x, high[1], z)] for x in xs]
+    along_x = [[(low[0], y, z), (high[0], y, z)] for y in ys]
+    return np.array(along_y + along_x, dtype=float)
+
+
 def _segment_pose(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, tuple[float, ...], float]:
     """Midpoint, orientation (z along a->b) and length of a segment."""
     axis = b - a
@@ -154,6 +175,8 @@ class ArmView:
         self.world_revision: int | None = None
         """The revision of the planner's world drawn; None: the scene file's."""
         self._totems: list[Any] = []
+        self._drawn: tuple[WorldTotem, ...] = ()
+        self._carried: set[str] = set()  # moving totems the gripper has picked up
         server.scene.set_up_direction("+z")
         server.scene.world_axes.visible = False
         self._draw_table()
@@ -193,31 +216,30 @@ class ArmView:
                 position=(centre[0], centre[1], scene.table_z_m - 0.0004),
                 cast_shadow=False,
             )
-        corner = scene.cell_center((1, 1)) - np.array([scene.pitch_m / 2, scene.pitch_m / 2, 0.0])
-        add.add_grid(
-            "/table/grid",
-            width=scene.rows * scene.pitch_m,
-            height=scene.cols * scene.pitch_m,
-            cell_size=scene.pitch_m,
-            section_size=scene.pitch_m,
-            cell_color=(120, 120, 120),
-            section_color=(120, 120, 120),
-            position=(
-                corner[0] + scene.rows * scene.pitch_m / 2,
-                corner[1] + scene.cols * scene.pitch_m / 2,
-                scene.table_z_m + 0.0002,
-            ),
-        )
+        add.add_line_segments("/table/grid", grid_segments(scene), COLORS["grid"],
+                              thickness=1.5, thickness_units="screen")
+        robot = scene.cell_center(scene.robot_cell)
+        add.add_box("/table/robot_cell", color=COLORS["robot_cell"],
+                    dimensions=(scene.pitch_m * 0.9, scene.pitch_m * 0.9, 0.0012),
+                    position=(robot[0], robot[1], scene.table_z_m - 0.0003), cast_shadow=False)
 
     def _draw_totems(self, totems: tuple[WorldTotem, ...]) -> None:
+        """The totems: on the table where the world says, in the gripper when
+        held (or moving while the gripper is closed on it: being carried)."""
         for handle in self._totems:
             handle.remove()
+        self._drawn = totems
         color = {TotemStatus.KNOWN: COLORS["totem"], TotemStatus.MOVING: COLORS["totem_moving"],
-                 TotemStatus.UNKNOWN: COLORS["totem_unknown"]}
+                 TotemStatus.UNKNOWN: COLORS["totem_unknown"], TotemStatus.HELD: COLORS["totem"]}
+        tool = f"/arm/frame{self.scene.robot.dof + 1}"
         self._totems = []
         for totem in totems:
-            if totem.status is TotemStatus.HELD:
-                continue  # in the gripper, not on the table
+            if totem.status is TotemStatus.HELD or totem.id in self._carried:
+                # hanging from the tool tip along the tool's z (down)
+                self._totems.append(self.server.scene.add_cylinder(
+                    f"{tool}/carried/{totem.id}", radius=totem.radius_m, height=totem.height_m,
+                    color=color[TotemStatus.HELD], position=(0.0, 0.0, totem.height_m / 2.0)))
+                continue
             centre = self.scene.totem_position(totem.as_totem())
             self._totems.append(self.server.scene.add_cylinder(
                 f"/totems/{totem.id}",
@@ -350,6 +372,26 @@ class ArmView:
                 + (f" ({unsure})" if unsure else ""))
         return True
 
+    def _follow_gripper(self, state: dict[str, Any], q_rad: np.ndarray) -> None:
+        """Picked up: a moving totem the fingers close on, the tool tip at it;
+        let go when they open. The totems are redrawn when that changes."""
+        servos = state.get("servos")
+        tick = servos[-1].get("position_tick") if isinstance(servos, list) and servos and \
+            isinstance(servos[-1], dict) else None
+        if not isinstance(tick, int | float) or not math.isfinite(tick):
+            return
+        width = self.scene.robot.gripper.width_at(float(tick))
+        tip = frames(self.scene.robot, q_rad)[-1, :3, 3]
+        with self._lock:
+            carried = {t.id for t in self._drawn if t.status is TotemStatus.MOVING
+                       and width <= 2.0 * t.radius_m + CARRIED_SLACK_M
+                       and (t.id in self._carried or np.linalg.norm(
+                           tip[:2] - self.scene.totem_position(t.as_totem())[:2]) <= t.radius_m)}
+            if carried != self._carried:
+                self._carried = carried
+                with self.server.atomic():
+                    self._draw_totems(self._drawn)
+
     def on_state(self, state: dict[str, Any]) -> None:
         """A driver state message (``docs/schemas/state.json``)."""
         q = state.get("q_rad")
@@ -359,6 +401,7 @@ class ArmView:
         if not np.all(np.isfinite(q_rad)):
             return
         self.states_received += 1
+        self._follow_gripper(state, q_rad)
         if self.set_q(q_rad):
             degrees = ", ".join(f"{math.degrees(v):+.1f}" for v in q_rad)
             status = state.get("status", "?")

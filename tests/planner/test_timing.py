@@ -137,3 +137,20 @@ def test_the_robot_files_limits_are_within_the_datasheets_line(robot) -> None:
         assert joint.acceleration_rad_s2 <= bound.acceleration_rad_s2, joint.name
     shoulder = joint_bounds(robot)[1]  # derated: the one the file says it exceeds
     assert shoulder.velocity_rad_s == pytest.approx(1.54, abs=0.01)
+
+
+def test_the_top_view_draws_the_table_and_the_tool_path(tmp_path, scene) -> None:
+    """The demo's top view (out/demo/top.png): a real PNG of the lab task."""
+    from planner.plan import Planner
+    from planner.plots import plot_top_view
+    from planner.workspace import ik_map
+
+    trajectory = Planner(scene).pick_and_place(scene.robot.q_home, (2, 2), (9, 9)).trajectory
+    out = tmp_path / "top.png"
+    plot_top_view(scene, ik_map(scene), trajectory, out)
+    from PIL import Image
+
+    image = np.asarray(Image.open(out).convert("RGB"))
+    assert image.shape[0] > 400 and image.shape[1] > 400
+    path_pixels = np.all(np.abs(image.astype(int) - [0, 151, 167]) < 30, axis=-1)
+    assert path_pixels.sum() > 300  # the tool path's colour is drawn
