@@ -116,6 +116,7 @@ class _Part:
     allowed: frozenset[tuple[str, str]]
     gripper_after: str | None = None
     grip_width_m: float | None = None  # the object a close grips [m]
+    grasp: dict[str, Any] | None = None  # a descent's grasp point, as a plan reports it
     rounds: int = 0  # re-solves after a checker contact
     verified: PathCheck | None = None
     """The checker's verdict on this very path, world and allowed set, when
@@ -135,6 +136,10 @@ class PlanResult:
     timing_ms: dict[str, float]
     min_clearance_m: float
     limits: dict[str, float]
+    grasps: tuple[dict[str, Any], ...] = ()
+    """Each descent's grasp point: ``cell``, the tool tip's ``height_m``
+    above the table and ``raise_m`` above the scene's grasp height (a yellow
+    cell's, else 0)."""
 
 
 class _Clock:
@@ -426,7 +431,8 @@ class Planner:
         (moved by ``offset_m`` for a totem off the centre), from ``approach_m``
         above it (default the scene's)."""
         scene = self.scene
-        grasp = self.grasp_point(cell, offset_m)
+        grasp, raise_m = cell_target(scene, self._reach, cell)
+        grasp = grasp + np.array([*offset_m, 0.0])
         above = grasp + np.array([0.0, 0.0, scene.approach_m if approach_m is None
                                   else approach_m])
         started = time.perf_counter()
@@ -461,7 +467,10 @@ class Planner:
         allowed = self.allow_grasp if world.grasped == cell else frozenset()
         if world.attached is not None:
             allowed = ALLOW_SET_DOWN
-        descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed)
+        report = {"cell": list(cell), "height_m": float(grasp[2] - scene.table_z_m),
+                  "raise_m": raise_m}
+        descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed,
+                        grasp=report)
         return transfer, descent
 
     def _short_move(self, name: str, q_start: np.ndarray, q_end: np.ndarray,
@@ -714,6 +723,7 @@ class Planner:
             min_clearance_m=minimum,
             limits={"position": limits.position, "velocity": limits.velocity,
                     "acceleration": limits.acceleration, "jerk": limits.jerk},
+            grasps=tuple(part.grasp for part in parts if part.grasp is not None),
         )
 
 

@@ -264,3 +264,12 @@ def test_the_scene_file_reference_is_the_loaders_and_the_readme_links_it():
     assert (root / "docs" / "scene-files.md").read_text() == reference(), \
         "run: python -m scenes.reference --out docs/scene-files.md"
     assert "docs/scene-files.md" in (root / "README.md").read_text()
+
+
+def test_a_raised_grasp_is_stated_by_the_plan():
+    planned = run("plan", "--to", "2,3", "--json")
+    assert planned.returncode == 0, planned.stderr
+    (grasp,) = json.loads(planned.stdout)["grasps"]
+    assert grasp["cell"] == [2, 3] and grasp["raise_m"] == pytest.approx(0.0066, abs=2e-4)
+    assert grasp["height_m"] == pytest.approx(0.065 + grasp["raise_m"])
+    assert "raised 6.6 mm" in run("plan", "--to", "2,3").stdout

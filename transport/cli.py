@@ -201,6 +201,7 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
     trajectory = result.trajectory
     payload = trajectory.to_json()
     payload["limits_used"] = result.limits
+    payload["grasps"] = list(result.grasps)
     if args.json:
         _write_json(args.json, payload)
     if args.plot:
@@ -209,13 +210,20 @@ def _cmd_plan(args: argparse.Namespace, scene: Scene) -> int:
         plot_trajectory(robot, trajectory, args.plot)
     if args.json != "-":
         print(_plan_summary(trajectory, time.perf_counter() - started, constructed_s,
-                            planner.optimizer))
+                            planner.optimizer, result.grasps))
     return 0
 
 
-def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimizer: Any) -> str:
+def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimizer: Any,
+                  grasps: Sequence[dict[str, Any]] = ()) -> str:
     """What a plan is and what the user waited for, in a few lines."""
     lines = [f"motion {trajectory.duration_s:.2f} s"]
+    for grasp in grasps:
+        i, j = grasp["cell"]
+        raised = (f", raised {1e3 * grasp['raise_m']:.1f} mm: straight down at the grasp "
+                  "height leaves the joint limits" if grasp["raise_m"] > 0 else "")
+        lines.append(f"grasp in ({i},{j}) with the tool tip {1e3 * grasp['height_m']:.1f} mm "
+                     f"above the table{raised}")
     for kind, label in (("world", "to the world (table, totems)"),
                         ("self", "within the arm (and the totem it carries)")):
         place = trajectory.clearance.get(kind)

@@ -284,6 +284,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "trajectory": {"$ref": "trajectory.json"},
             "world_revision": {"type": "integer",
                                "description": "the world revision it was planned against"},
+            "grasps": {
+                "type": "array",
+                "description": "each descent's grasp point: cell, the tool tip's height_m "
+                "above the table, and raise_m above the scene's grasp height (a yellow "
+                "cell's raise, else 0)",
+                "items": {"type": "object",
+                          "properties": {"cell": _CELL, "height_m": {"type": "number"},
+                                         "raise_m": {"type": "number"}}},
+            },
             "execution": {
                 "type": "object",
                 "description": "Present when execute was requested: the driver's answer.",

@@ -418,6 +418,7 @@ class PlannerService:
             totem, place, result = self._pick_and_place(planner, world, q_start, request)
             moves = (totem, place)
         reply: dict[str, Any] = {"trajectory": result.trajectory.to_json(),
+                                 "grasps": list(result.grasps),
                                  "world_revision": world.revision}
         if "id" in request:
             reply["id"] = request["id"]

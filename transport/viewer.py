@@ -4,9 +4,10 @@ A `viser <https://viser.studio>`_ server on 127.0.0.1 draws the lab table
 (the cells coloured by the IK-only workspace map: green reachable pointing
 down, yellow with the grasp raised, red out of reach, the robot's own cell
 dark, and the cells' boundaries), the totems (a held one in the gripper, and
-a moving one from when the fingers close on it until they open), and the arm, whose capsules (the collision model of the robot file)
-follow the driver's ``<prefix>/state`` (``q_rad``) over Zenoh. The totems
-are the planner's world: asked of ``<prefix>/world`` at start (the scene
+a moving one from when the fingers close on it until they open), and the
+arm, whose capsules (the collision model of the robot file) follow the
+driver's ``<prefix>/state`` (``q_rad``) over Zenoh. The totems are the
+planner's world: asked of ``<prefix>/world`` at start (the scene
 file's until a planner answers) and redrawn on every ``<prefix>/world/changes``
 (a moving totem drawn pale, an unknown one grey).
 A trajectory file (``armplan plan --json``) is drawn as its tool path, the
