@@ -88,6 +88,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     planner_ep = f"tcp/127.0.0.1:{_free_port()}"
     driver_ep = f"tcp/127.0.0.1:{_free_port()}"
     keys = Keys.for_robot("mx28_arm")
+    launched = time.monotonic()
     processes = [
         # The SDK's default 16 ms reply timeout: the emulator shares the cores.
         _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
@@ -107,6 +108,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     subscriber = session.declare_subscriber(keys.state, on_state)
     try:
         _wait_alive(session, keys, processes, timeout_s=60.0)
+        ready_s = time.monotonic() - launched
         request = {"version": 1, "from": "home", "pick": list(PICK), "place": list(PLACE),
                    "execute": True, "id": "demo"}
         for attempt in range(3):
@@ -142,6 +144,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     q_final = np.array(final["q_rad"])
     summary = {
         "task": {"pick": list(PICK), "place": list(PLACE)},
+        "ready_s": ready_s,
         "plan_s": plan_s,
         "planner_timing_ms": trajectory.timing_ms,
         "motion_s": trajectory.duration_s,
@@ -244,6 +247,8 @@ def main(argv: list[str]) -> int:
         return 1
     timing = summary["planner_timing_ms"]
     print("armplan demo: pick (2,2) -> place (9,9) -> home, on the emulated bus")
+    print(f"  start-up              {summary['ready_s']:8.2f} s    (driver and planner ready: "
+          "NLPs loaded, one plan made)")
     print(f"  plan (over Zenoh)     {summary['plan_s'] * 1e3:8.0f} ms   "
           f"(ik {timing.get('ik', 0):.0f}, optimize {timing.get('optimize', 0):.0f}, "
           f"check {timing.get('check', 0):.0f}, parameterize {timing.get('parameterize', 0):.0f})")
