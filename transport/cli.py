@@ -280,6 +280,23 @@ def _session_settings(args: argparse.Namespace, listen: list[str], connect: list
     )
 
 
+def _cmd_credentials(args: argparse.Namespace, scene: Scene) -> int:
+    from transport.credentials import write_credentials
+
+    written = write_credentials(args.out)
+    print(f"armplan credentials: wrote {', '.join(sorted(written))} in {args.out} "
+          "(each readable by you only). Copy them where the services read them:")
+    print("  planner.json5, credentials.txt -> /etc/armplan/zenoh/ on the planner's machine "
+          "(armplan serve --zenoh-config)")
+    print("  driver.json5, credentials.txt  -> /etc/armplan/zenoh/ on the lab PC "
+          "(armplan driver --zenoh-config)")
+    print("  client.json5 (observer: reads)  -> whoever watches (armplan view --zenoh-config)")
+    print("  operator.json5 (resets faults)  -> the person at the arm "
+          "(armplan driver reset --zenoh-config)")
+    print("  planner-remote-tls.json5        -> the planner on another machine (docs/ops.md, TLS)")
+    return 0
+
+
 def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import faulthandler
     import signal
@@ -290,6 +307,10 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     from transport.planner_service import PlannerService, ServiceOptions
     from transport.world_store import WorldStore, default_world_file
 
+    if args.zenoh_config:
+        from transport.credentials import check_no_placeholder
+
+        check_no_placeholder(args.zenoh_config)
     # A crash in native code (CasADi, IPOPT, FCL) leaves its Python stack in the log.
     faulthandler.enable()
     if not args.verbose:  # a service logs its events (driver gone, failures)
@@ -400,6 +421,10 @@ def _parser() -> StrictParser:
     p = command("urdf", "print the arm's URDF (or SRDF) to stdout")
     p.add_argument("--srdf", action="store_true", help="the SRDF instead")
     p.set_defaults(run=_cmd_urdf)
+
+    p = command("credentials", "random Zenoh passwords and the access-controlled configs")
+    p.add_argument("out", metavar="DIR", help="where to write them (created, mode 0700)")
+    p.set_defaults(run=_cmd_credentials)
 
     p = command("schemas", "export the message JSON Schemas")
     p.add_argument("--out", default="docs/schemas", help="directory")

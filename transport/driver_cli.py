@@ -254,6 +254,10 @@ def main_driver(argv: list[str]) -> int:
     emulator: EmulatorProcess | None = None
     executor: Executor | None = None
     try:
+        if args.zenoh_config:
+            from transport.credentials import check_no_placeholder
+
+            check_no_placeholder(args.zenoh_config)
         robot = load_robot(args.robot)
         trajectory = load_trajectory(args.run, "--run") if args.run else None
         with _until_signal() as done:

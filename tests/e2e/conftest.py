@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -138,9 +137,11 @@ def stack(tmp_path_factory) -> Iterator[Stack]:
 
 
 def copy_deploy_configs(workdir: Path) -> dict[str, Path]:
-    source = REPO / "deploy" / "zenoh"
-    for name in ("driver.json5", "planner.json5", "client.json5", "credentials.txt"):
-        shutil.copy(source / name, workdir / name)
+    """The access-controlled setup as docs/ops.md makes it: `armplan
+    credentials DIR` (random passwords in deploy/zenoh's configs)."""
+    result = subprocess.run([sys.executable, "-m", "transport.cli", "credentials", str(workdir)],
+                            capture_output=True, text=True, timeout=60, check=False, cwd=REPO)
+    assert result.returncode == 0, result.stderr
     return {"driver": workdir / "driver.json5", "planner": workdir / "planner.json5"}
 
 

@@ -393,7 +393,7 @@ def _check_world(browser: Browser, stack: Stack, client: Any, before: dict) -> N
     good = {"version": 1, "revision": 7, "totems": [
         {"id": "a", "cell": [9, 5], "status": "known"},
         {"id": "b", "cell": [9, 3], "status": "unknown"},
-        {"id": "c", "cell": [2, 2], "status": "held"}]}  # in the gripper: not drawn
+        {"id": "c", "cell": [2, 2], "status": "held"}]}  # drawn in the gripper, not in (2, 2)
     last_put = [0.0]
 
     def world_shown() -> dict[str, np.ndarray] | None:
