@@ -164,8 +164,11 @@ def _trajectory_payload(rng: random.Random) -> bytes:
 
 
 class _Result:
+    """What the service reads of a PlanResult."""
+
     def __init__(self, trajectory: Any) -> None:
         self.trajectory = trajectory
+        self.grasps: tuple[dict[str, Any], ...] = ()
 
 
 class RecordingPlanner:
