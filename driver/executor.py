@@ -65,7 +65,6 @@ __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 log = logging.getLogger(__name__)
 
 
-
 @dataclass(frozen=True)
 class ExecutorOptions:
     """Settings of the executor.
@@ -298,15 +297,10 @@ class Executor:
             The state after the attempt: ``idle``, or ``fault`` with what
             still stands in the way (the servo's error bits, say).
         """
-        with self._lock:
+        with self._changed:
             self._reset_asked += 1
             asked = self._reset_asked
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                if self._reset_done >= asked:
-                    break
-            time.sleep(0.005)
+            self._changed.wait_for(lambda: self._reset_done >= asked, timeout_s)
         return self.state()
 
     def command_log(self) -> list[CommandSample]:
@@ -342,14 +336,16 @@ class Executor:
                         self._next_retry_s = time.monotonic() + self.options.retry_period_s
                     self._publish()
                     if reset:
-                        with self._lock:
+                        with self._changed:
                             self._reset_done = asked
+                            self._changed.notify_all()
                     self._wake.wait(min(self.options.retry_period_s, 0.05))
                     next_s = time.monotonic()
                     continue
                 if reset:  # nothing to reset
-                    with self._lock:
+                    with self._changed:
                         self._reset_done = asked
+                        self._changed.notify_all()
                 try:
                     self._cycle_once(bus)
                 except Exception as error:  # a fault, not a dead thread
