@@ -99,16 +99,18 @@ class NaturalCubic:
         s = np.asarray(s, dtype=float)
         i = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
         t = (s - self.x[i])[..., None]
-        c0, c1, c2, c3 = self.c[:, i]
+
+        def c(k: int) -> np.ndarray:  # coefficient k at each s (np.take: the fast gather)
+            return np.take(self.c[k], i, axis=0)
+
         if order == 0:
-            return c0 + t * (c1 + t * (c2 + t * c3))
+            return c(0) + t * (c(1) + t * (c(2) + t * c(3)))
         if order == 1:
-            return c1 + t * (2.0 * c2 + t * 3.0 * c3)
+            return c(1) + t * (2.0 * c(2) + t * 3.0 * c(3))
         if order == 2:
-            return 2.0 * c2 + 6.0 * t * c3
-        if order == 3:
-            return np.broadcast_to(6.0 * c3, t.shape[:-1] + c3.shape[-1:]).copy()
-        return np.zeros(t.shape[:-1] + c3.shape[-1:])
+            return 2.0 * c(2) + 6.0 * t * c(3)
+        shape = t.shape[:-1] + self.c.shape[-1:]
+        return np.broadcast_to(6.0 * c(3), shape).copy() if order == 3 else np.zeros(shape)
 
 
 class GeometricPath:
