@@ -23,23 +23,17 @@ from driver.executor import Executor, ExecutorOptions
 from driver.moves import point_to_point
 from driver.state import CommandSample, Status
 from driver.validation import CheckedTrajectory, validate_trajectory
-from scenes.exceptions import ArmplanError
+from scenes.exceptions import ReasonError
 from scenes.model import Robot
 
 __all__ = ["LagMeasurement", "fit_lag", "measure_lag", "rewrite_lag_text"]
 
 
-class LagMeasurementFailed(ArmplanError):
+class LagMeasurementFailed(ReasonError):
     """The measuring move did not run to its end."""
 
     code = "lag_measurement_failed"
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-        super().__init__(f"the lag measurement failed: {reason}")
-
-    def detail(self) -> dict[str, str]:
-        return {"reason": self.reason}
+    template = "the lag measurement failed: {reason}"
 
 
 @dataclass(frozen=True)

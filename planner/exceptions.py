@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from scenes.exceptions import ArmplanError
+from scenes.exceptions import ArmplanError, ReasonError
 
 __all__ = [
     "ApproachNotInPlane",
@@ -223,14 +223,8 @@ class FingersDoNotFit(ArmplanError):
                 "clearance_m": self.clearance_m, "required_m": self.required_m}
 
 
-class TimingFailed(ArmplanError):
+class TimingFailed(ReasonError):
     """Time parameterization failed or produced a trajectory over a limit."""
 
     code = "timing_failed"
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-        super().__init__(f"time parameterization failed: {reason}")
-
-    def detail(self) -> dict[str, Any]:
-        return {"reason": self.reason}
+    template = "time parameterization failed: {reason}"

@@ -28,7 +28,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from scenes.exceptions import ArmplanError
+from scenes.exceptions import ReasonError
 from scenes.scene import Scene
 
 __all__ = ["PlannerCrashed", "PlannerPool", "process_pool"]
@@ -39,17 +39,11 @@ METHODS = frozenset({"plan_to_cell", "plan_to_joints", "pick_and_place", "place"
 """The planner's methods a pool forwards."""
 
 
-class PlannerCrashed(ArmplanError):
+class PlannerCrashed(ReasonError):
     """A planner worker process died during the call (it is replaced)."""
 
     code = "planner_crashed"
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-        super().__init__(f"the planner worker process died: {reason}")
-
-    def detail(self) -> dict[str, Any]:
-        return {"reason": self.reason}
+    template = "the planner worker process died: {reason}"
 
 
 def process_pool(workers: int, initializer: Callable[..., None],

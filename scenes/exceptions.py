@@ -15,6 +15,7 @@ __all__ = [
     "ConfigError",
     "InvalidInput",
     "InvalidWorld",
+    "ReasonError",
     "TotemNotAvailable",
     "UnknownTotem",
     "WorldConflict",
@@ -47,6 +48,20 @@ class ArmplanError(Exception):
         # __init__ again (whose arguments differ by class): an error raised
         # in a worker process arrives whole.
         return (_restore, (type(self), self.args, self.__dict__.copy()))
+
+
+class ReasonError(ArmplanError):
+    """An error whose one datum is why (``reason``), its message
+    ``template`` with the reason filled in."""
+
+    template = "{reason}"
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(self.template.format(reason=reason))
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason}
 
 
 def _restore(cls: type[ArmplanError], args: tuple[Any, ...],

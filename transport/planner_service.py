@@ -33,7 +33,7 @@ import numpy as np
 import zenoh
 
 from collision.world import WorldState
-from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.exceptions import ArmplanError, InvalidInput, ReasonError
 from scenes.model import validate_configuration
 from scenes.scene import Scene
 from scenes.world import World, WorldTotem
@@ -87,17 +87,11 @@ class StaleState(ArmplanError):
         return {"age_s": self.age_s}
 
 
-class DriverUnavailable(ArmplanError):
+class DriverUnavailable(ReasonError):
     """The driver did not answer an execute request."""
 
     code = "driver_unavailable"
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-        super().__init__(f"driver unavailable: {reason}")
-
-    def detail(self) -> dict[str, Any]:
-        return {"reason": self.reason}
+    template = "driver unavailable: {reason}"
 
 
 class ExecutionRefused(ArmplanError):
