@@ -333,8 +333,8 @@ class Bus:
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
         Return Level 2, angle limits = tick range (if enabled), goal = the
         present position clamped to the range (so nothing jumps), a slow
-        moving speed; the gripper's Torque Limit from the robot file; then
-        Torque Enable. EEPROM is written only where it
+        moving speed; Torque Limit (the joints' Max Torque, the gripper's
+        fraction from the robot file); then Torque Enable. EEPROM is written only where it
         differs.
 
         Returns:
