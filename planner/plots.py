@@ -76,13 +76,18 @@ def plot_top_view(scene: Scene, cells: list[CellReach], trajectory: Trajectory,
     i = tips[:, 0] / scene.pitch_m + scene.robot_cell[0]
     j = tips[:, 1] / scene.pitch_m + scene.robot_cell[1]
     axes.plot(i, j, color="#0097a7", linewidth=1.8, label="tool tip")
+    labels: dict[tuple[float, float], list[str]] = {}
     for event in trajectory.gripper:
-        k = int(np.searchsorted(trajectory.t, event.t_s))
-        k = min(k, len(trajectory.t) - 1)
+        k = min(int(np.searchsorted(trajectory.t, event.t_s)), len(trajectory.t) - 1)
         axes.plot(i[k], j[k], marker="v" if event.action == "close" else "^", markersize=9,
                   color="#263238", linestyle="none")
-        axes.annotate(event.action, (i[k], j[k]), xytext=(6, 6), textcoords="offset points",
-                      fontsize=8)
+        labels.setdefault((round(float(i[k]), 2), round(float(j[k]), 2)), []).append(event.action)
+    for (x, y), actions in labels.items():  # events at one place share one label
+        axes.annotate(", ".join(actions), (x, y), xytext=(6, 6), textcoords="offset points",
+                      fontsize=8, backgroundcolor="white")
+    # the whole path in view: home stands beyond the table's edge
+    axes.set_xlim(min(0.5, float(i.min()) - 0.5), max(scene.rows + 0.5, float(i.max()) + 0.5))
+    axes.set_ylim(min(0.5, float(j.min()) - 0.5), max(scene.cols + 0.5, float(j.max()) + 0.5))
     axes.set_title(f"{scene.name}: tool path from above, {trajectory.duration_s:.2f} s "
                    "(dots: totems at the start)")
     axes.legend(loc="lower right", fontsize=8)

@@ -253,7 +253,7 @@ def main(argv: list[str]) -> int:
           f"(ik {timing.get('ik', 0):.0f}, optimize {timing.get('optimize', 0):.0f}, "
           f"check {timing.get('check', 0):.0f}, parameterize {timing.get('parameterize', 0):.0f})")
     print(f"  motion                {summary['motion_s']:8.2f} s")
-    for kind, label in (("world", "to the world"), ("self", "within the arm")):
+    for kind, label in (("world", "to the world"), ("self", "in the arm")):
         place = summary["clearance"].get(kind)
         if place:
             print(f"  clearance {label:<12}{place['distance_m'] * 1e3:6.1f} mm   "
