@@ -253,9 +253,10 @@ class Planner:
         start -> above pick -> open -> down -> close -> up -> above place ->
         down -> open -> up -> q_end (default home). The gripper opens above
         the pick, whatever it was left at: a closed one would come down onto
-        the totem, and the descent allows the fingers to touch it. The carried totem travels with
-        the gripper and then stands in its new cell. ``totems`` is the table
-        as it stands now (default: the scene file's).
+        the totem, and the descent allows the fingers to touch it. The
+        carried totem travels with the gripper and then stands in its new
+        cell. ``totems`` is the table as it stands now (default: the scene
+        file's).
         """
         scene = self.scene
         totems = scene.totems if totems is None else tuple(totems)
