@@ -307,7 +307,7 @@ def test_overload_stops_and_turns_that_servo_off(
     assert json.dumps(executor.state().to_json())  # the report is plain JSON
     assert executor.state().fault.to_json()["needs_reset"] is True  # type: ignore[union-attr]
     emulator.clear_faults()
-    time.sleep(1.0)  # ten retry periods: a fault that needs a person stays
+    time.sleep(1.0)  # four retry periods (0.25 s): a fault that needs a person stays
     state = executor.state()
     assert state.status is Status.FAULT and state.fault is not None
     assert emulator.registers(2)["torque_enable"] == 0
