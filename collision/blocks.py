@@ -468,14 +468,13 @@ def resolve(blocks: list[Block], margin: float | None) -> tuple[Hit | None, Hit 
     return _first(entries, margin), minimum
 
 
-def resolve_groups(blocks: list[Block], margin: float | None, group_of_pair: np.ndarray
-                   ) -> tuple[Hit | None, list[Hit | None]]:
+def resolve_groups(blocks: list[Block], margin: float | None, group_of_pair: np.ndarray,
+                   count: int) -> tuple[Hit | None, list[Hit | None]]:
     """The first entry closer than ``margin``, and the smallest entry of each
-    group of pairs (``group_of_pair``: a group number per pair index; None
-    for a group with no entry), each exact as in :func:`resolve`."""
+    of ``count`` groups of pairs (``group_of_pair``: a group number per pair
+    index; None for a group with no entry), each exact as in :func:`resolve`."""
     entries = _Entries(blocks)
     groups = group_of_pair[entries.pairs] if len(entries.rows) else np.zeros(0, int)
-    count = int(group_of_pair.max()) + 1 if len(group_of_pair) else 0
     smallest = [_smallest(entries, np.nonzero(groups == g)[0]) for g in range(count)]
     return (_first(entries, margin) if len(entries.rows) else None), smallest
 

@@ -285,7 +285,7 @@ class CollisionChecker:
         group = np.array([0 if is_world(obj) else 1 for _, obj in plan.names], dtype=int)
         first, (nearest_world, nearest_self) = resolve_groups(
             build_blocks(self._pose(q_dense, world), plan, self.table, margin), margin,
-            np.append(group, [0, 1]),  # both groups exist, with or without pairs
+            group, 2,
         )
         found = [h for h in (nearest_world, nearest_self) if h is not None]
         minimum = min(found, key=lambda h: h.distance_m) if found else None

@@ -46,6 +46,7 @@ from planner.optimize import (
     ProblemShape,
     TrajectoryOptimizer,
     nearest_totems,
+    sphere_positions,
     totem_distances,
 )
 from planner.spheres import arm_spheres, attached_spheres
@@ -60,7 +61,7 @@ from planner.timing import (
 )
 from planner.workspace import CellReach, Reach, cell_target, ik_map
 from scenes.exceptions import ArmplanError, InvalidInput
-from scenes.kinematics import fk, frames, tool_down_rotation
+from scenes.kinematics import fk, tool_down_rotation
 from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
 from scenes.trajectory import Segment, Trajectory
@@ -186,8 +187,12 @@ class Planner:
             CellOutOfGrid, InvalidInput (the robot's cell), OutOfReach,
             BeyondJointLimits: The cell is red (the message says why).
         """
-        grasp, _ = cell_target(self.scene, self._reach, cell)
-        return grasp + np.array([*offset_m, 0.0])
+        return self._grasp(cell, offset_m)[0]
+
+    def _grasp(self, cell: Cell, offset_m: tuple[float, float]) -> tuple[np.ndarray, float]:
+        """The grasp point [m] and its raise above the grasp height [m]."""
+        grasp, raise_m = cell_target(self.scene, self._reach, cell)
+        return grasp + np.array([*offset_m, 0.0]), raise_m
 
     def warm_up(self) -> None:
         """Build (or load) the NLPs a pick-and-place in this scene needs, once:
@@ -374,11 +379,10 @@ class Planner:
         if world.attached is not None:
             spheres += attached_spheres(self.robot, world.attached.radius_m,
                                         world.attached.height_m)
-        chain = frames(self.robot, q)
+        heights = sphere_positions(self.robot, q[None], spheres)[0, :, 2]
         low = {s.body: math.inf for s in spheres}
-        for s in spheres:
-            z = float(chain[s.frame][2, :3] @ np.array(s.centre_m) + chain[s.frame][2, 3])
-            low[s.body] = min(low[s.body], z - s.radius_m - self.scene.table_z_m)
+        for s, z in zip(spheres, heights, strict=True):
+            low[s.body] = min(low[s.body], float(z) - s.radius_m - self.scene.table_z_m)
         body = min(low, key=low.get)  # type: ignore[arg-type]
         if low[body] < self.scene.clearance_m:
             raise error(body, TABLE_PLANE, low[body])
@@ -432,8 +436,7 @@ class Planner:
         (moved by ``offset_m`` for a totem off the centre), from ``approach_m``
         above it (default the scene's)."""
         scene = self.scene
-        grasp, raise_m = cell_target(scene, self._reach, cell)
-        grasp = grasp + np.array([*offset_m, 0.0])
+        grasp, raise_m = self._grasp(cell, offset_m)
         above = grasp + np.array([0.0, 0.0, scene.approach_m if approach_m is None
                                   else approach_m])
         started = time.perf_counter()

@@ -381,6 +381,8 @@ class ArmView:
             isinstance(servos[-1], dict) else None
         if not isinstance(tick, int | float) or not math.isfinite(tick):
             return
+        if not self._carried and not any(t.status is TotemStatus.MOVING for t in self._drawn):
+            return  # nothing that could be picked up: no kinematics at 50 Hz
         width = self.scene.robot.gripper.width_at(float(tick))
         tip = frames(self.scene.robot, q_rad)[-1, :3, 3]
         with self._lock:
