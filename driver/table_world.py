@@ -42,6 +42,10 @@ class TableTotem:
     radius_m: float
     height_m: float
 
+    def to_list(self) -> list[float]:
+        """``[x, y, radius, height]``, its JSON form."""
+        return [self.x_m, self.y_m, self.radius_m, self.height_m]
+
 
 @dataclass(frozen=True)
 class TableWorld:
@@ -61,7 +65,7 @@ class TableWorld:
 
     def to_json(self) -> dict[str, Any]:
         return {"robot_file": self.robot_file, "table_z_m": self.table_z_m,
-                "totems": [[t.x_m, t.y_m, t.radius_m, t.height_m] for t in self.totems]}
+                "totems": [t.to_list() for t in self.totems]}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> TableWorld:
@@ -79,11 +83,6 @@ class WorldModel:
         self.standing: list[TableTotem] = list(world.totems)
         self.held: TableTotem | None = None
 
-    def _tick_of_width(self, width_m: float) -> float:
-        g = self.robot.gripper
-        fraction = (width_m - g.closed_width_m) / (g.open_width_m - g.closed_width_m)
-        return g.closed_tick + fraction * (g.open_tick - g.closed_tick)
-
     def update(self, servo_of: Any) -> None:
         """Place the totems for the servos' present positions (``servo_of``:
         servo ID -> its :class:`~driver.servo_model.ServoModel`)."""
@@ -99,7 +98,7 @@ class WorldModel:
                 self.standing.append(replace(self.held, x_m=float(tip[0]), y_m=float(tip[1])))
                 self.held, servo.stop_below = None, None
             else:
-                servo.stop_below = self._tick_of_width(2.0 * self.held.radius_m)
+                servo.stop_below = gripper.tick_at(2.0 * self.held.radius_m)
             return
         servo.stop_below = None
         for totem in self.standing:
@@ -107,15 +106,12 @@ class WorldModel:
                        and self.table_z_m <= tip[2]
                        <= self.table_z_m + totem.height_m + ABOVE_TOP_M)
             if down and between and width >= 2.0 * totem.radius_m:
-                servo.stop_below = self._tick_of_width(2.0 * totem.radius_m)
+                servo.stop_below = gripper.tick_at(2.0 * totem.radius_m)
                 if servo.position_tick <= servo.stop_below + 0.5:  # closed on it
                     self.standing.remove(totem)
                     self.held = totem
                 return
 
     def to_json(self) -> dict[str, Any]:
-        def totem(t: TableTotem) -> list[float]:
-            return [t.x_m, t.y_m, t.radius_m, t.height_m]
-
-        return {"standing": [totem(t) for t in self.standing],
-                "held": None if self.held is None else totem(self.held)}
+        return {"standing": [t.to_list() for t in self.standing],
+                "held": None if self.held is None else self.held.to_list()}

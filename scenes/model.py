@@ -94,11 +94,16 @@ class Gripper:
     min_grip_load: float = 0.05
     """Present Load (fraction of the maximum) that says the fingers press."""
 
+    def tick_at(self, width_m: float) -> float:
+        """The gripper tick (continuous) where the fingers' gap is ``width_m``
+        [m]; the inverse of :meth:`width_at`."""
+        fraction = (width_m - self.closed_width_m) / (self.open_width_m - self.closed_width_m)
+        return self.closed_tick + fraction * (self.open_tick - self.closed_tick)
+
     def tick_for_width(self, width_m: float) -> int:
-        """The gripper tick for a gap between the fingers [m], in range."""
-        span = self.open_width_m - self.closed_width_m
-        fraction = min(1.0, max(0.0, (width_m - self.closed_width_m) / span))
-        return round(self.closed_tick + fraction * (self.open_tick - self.closed_tick))
+        """The gripper tick to command for a gap [m], within open and closed."""
+        low, high = sorted((self.closed_tick, self.open_tick))
+        return round(min(high, max(low, self.tick_at(width_m))))
 
     def width_at(self, tick: float) -> float:
         """The gap between the fingers at a gripper tick [m]."""
