@@ -124,6 +124,7 @@ def ik_answer(scene: Scene, reach: dict[Cell, CellReach], cell: Cell | None = No
     """Every IK branch for a cell's grasp point (raised for a yellow cell, and
     so stated) or for a tool position, pointing down (at ``yaw``, else the
     yaw free): what ``armplan ik`` prints and the ``ik`` queryable answers.
+    ``reach``, the IK map by cell, is read only for a cell.
 
     Raises:
         InvalidInput: Both or neither of cell and position; a yaw with a cell.

@@ -16,7 +16,7 @@ import numpy as np
 
 from scenes.exceptions import InvalidInput
 
-__all__ = ["TRAJECTORY_VERSION", "GripperEvent", "Segment", "Trajectory"]
+__all__ = ["TRAJECTORY_VERSION", "GripperEvent", "Segment", "Trajectory", "trajectory_object"]
 
 TRAJECTORY_VERSION = 1
 GRIPPER_ACTIONS = ("open", "close")
@@ -174,11 +174,18 @@ class Trajectory:
         )
 
 
+def trajectory_object(data: Any) -> Any:
+    """A trajectory's JSON object as it is, or the one a plan reply holds
+    under ``trajectory`` (anything else as it is, for the caller to reject)."""
+    if (isinstance(data, dict) and "joint_names" not in data
+            and isinstance(data.get("trajectory"), dict)):
+        return data["trajectory"]
+    return data
+
+
 def trajectory_of(data: Any) -> Trajectory:
     """A trajectory object, or a plan reply holding one under ``trajectory``."""
-    if isinstance(data, dict) and isinstance(data.get("trajectory"), dict):
-        data = data["trajectory"]
-    return Trajectory.from_json(data)
+    return Trajectory.from_json(trajectory_object(data))
 
 
 def load_trajectory(path: str | Path, option: str = "trajectory") -> Trajectory:

@@ -104,7 +104,7 @@ def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
     if args.cell is None and len(args.xyz) != 3:
         raise InvalidInput("position", "give X Y Z [m] or --cell I,J")
     answer = ik_answer(
-        scene, {c.cell: c for c in ik_map(scene)},
+        scene, {c.cell: c for c in ik_map(scene)} if args.cell is not None else {},  # 46 ms
         cell=None if args.cell is None else parse_cell(args.cell),
         position=None if args.cell is not None else _floats(args.xyz, "position"),
         yaw=None if args.yaw is None else float(_floats([args.yaw], "yaw")[0]))

@@ -17,6 +17,7 @@ from typing import Any
 import jsonschema
 
 from scenes.exceptions import ArmplanError, InvalidInput
+from scenes.trajectory import trajectory_object
 
 __all__ = [
     "MAX_REQUEST_BYTES",
@@ -396,9 +397,8 @@ def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
         raise MalformedRequest("payload", f"not JSON: {error}") from None
     if isinstance(message, dict) and "version" in message and message["version"] != VERSION:
         raise UnsupportedVersion(message["version"])
-    if (kind == "trajectory" and isinstance(message, dict) and "joint_names" not in message
-            and isinstance(message.get("trajectory"), dict)):
-        message = message["trajectory"]  # a whole plan reply: its trajectory is the one
+    if kind == "trajectory":
+        message = trajectory_object(message)  # a whole plan reply: its trajectory
     checked = message
     bulk = _BULK_ARRAYS.get(kind)
     if bulk and isinstance(message, dict) and _bulk_ok(message, bulk):

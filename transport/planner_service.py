@@ -535,10 +535,10 @@ class PlannerService:
     def _ik(self, request: dict[str, Any]) -> dict[str, Any]:
         from planner.workspace import ik_answer, ik_map
 
-        if self._reach is None:
+        if self._reach is None and "cell" in request:  # the map only serves cells
             self._reach = {c.cell: c for c in ik_map(self.scene)}
         return ik_answer(
-            self.scene, self._reach,
+            self.scene, self._reach or {},
             cell=tuple(request["cell"]) if "cell" in request else None,
             position=_finite_array(request["position"], "position") if "position" in request
             else None,
