@@ -109,15 +109,19 @@ class OptimizerOptions:
     """Totems each sphere is constrained against at each knot: its nearest."""
     weight_smooth: float = 10.0
     weight_length: float = 1.0
-    max_iter: int = 200
-    tol: float = 1e-6
+    max_iter: int = 60
+    """A solve that has not converged by then fails (and the caller falls
+    back): successful solves take 3 to 12 iterations, and a failing one at
+    200 iterations cost 1.1 s of a pick-and-place."""
+    tol: float = 1e-3
+    """IPOPT's optimality tolerance (its scaled NLP error). The path has to
+    be feasible (``constr_viol_tol`` 1e-7 stays) and smooth, not optimal to
+    six digits: 1e-3 solves the lab's 48 transfer problems in 4 iterations
+    against 6 at 1e-6, to the same median cost (docs/planner.md)."""
     goal_tol_m: float = 1e-5
     """Slack of the pose goal [m]: far below the 0.5 mm acceptance."""
     ipopt: tuple[tuple[str, float | str], ...] = ()
-    """Further IPOPT settings, ``(name, value)`` pairs. None by default:
-    ``mu_init = 1e-2`` with a warm start from the seed, the monotone mu
-    strategy, the probing or loqo oracles, IPOPT's NLP scaling off and larger
-    bound pushes all measured no faster (docs/planner.md)."""
+    """Further IPOPT settings, ``(name, value)`` pairs, over the built-in ones."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,9 @@ class Solution:
     min_model_distance_m: float  # smallest constraint slack of the sphere model
     solve_ms: float
     iterations: int = 0
+    multipliers: tuple[np.ndarray, np.ndarray] | None = None
+    """The bounds' and the rows' multipliers (lam_x, lam_g): a re-solve of
+    the same shape starts from them (:meth:`TrajectoryOptimizer.solve`)."""
 
 
 @dataclass
@@ -296,6 +303,7 @@ class TrajectoryOptimizer:
         self.fold_clearance_m = fold_clearance_m
         self.cache = cache or NlpCache(None)
         self._problems: dict[ProblemShape, _Problem] = {}
+        self._spheres: dict[ProblemShape, list[Sphere]] = {}
         # One thread at a time in this optimizer's solvers (see planner.symbolic).
         self._solve_lock = threading.Lock()
         self.builds = 0
@@ -311,12 +319,15 @@ class TrajectoryOptimizer:
 
     def spheres(self, shape: ProblemShape) -> list[Sphere]:
         """The sphere model of the arm (and of the carried totem)."""
-        spheres = arm_spheres(self.robot)
-        if shape.carrying:
-            spheres += attached_spheres(
-                self.robot, shape.carried_radius_m, shape.carried_height_m
-            )
-        return spheres
+        spheres = self._spheres.get(shape)
+        if spheres is None:
+            spheres = arm_spheres(self.robot)
+            if shape.carrying:
+                spheres += attached_spheres(
+                    self.robot, shape.carried_radius_m, shape.carried_height_m
+                )
+            self._spheres[shape] = spheres
+        return list(spheres)
 
     def _problem(self, shape: ProblemShape) -> _Problem:
         problem = self._problems.get(shape)
@@ -427,7 +438,7 @@ class TrajectoryOptimizer:
                 add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k - 1]), 0.0, ca.inf)
                 if k < knots:
                     add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k]), 0.0, ca.inf)
-        distance_start = sum(e.numel() for e in g)
+        distance_start, curved_rows = sum(e.numel() for e in g), len(g)
         for k in range(1, knots + 1):
             centres = sphere_centres(robot, q[k], spheres)
             for n, (sphere, centre) in enumerate(zip(spheres, centres, strict=True)):
@@ -449,6 +460,16 @@ class TrajectoryOptimizer:
         distance_stop = sum(e.numel() for e in g)
 
         nlp = {"x": x, "p": p, "f": cost, "g": ca.vertcat(*g)}
+        # The Lagrangian's Hessian: the cost's and the goal's curvature, not the
+        # distance rows' (their gradients stay exact). A quasi-Newton model of
+        # the kind SQP methods use; on the lab's 48 transfer problems it
+        # solves in as many iterations to the same cost, 18 % faster, and
+        # its graph is a fraction of the exact one's (docs/planner.md).
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(lbg))
+        lagrangian = lam_f * cost + ca.dot(lam_g[:distance_start], ca.vertcat(*g[:curved_rows]))
+        hessian = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g],
+                              [ca.triu(ca.hessian(lagrangian, x)[0])],
+                              ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         solver = ca.nlpsol(
             "transfer",
             "ipopt",
@@ -459,9 +480,15 @@ class TrajectoryOptimizer:
                 "print_time": False,
                 "ipopt.max_iter": opts.max_iter,
                 "ipopt.tol": opts.tol,
-                "ipopt.acceptable_tol": 1e-4,
+                "ipopt.acceptable_tol": 10.0 * opts.tol,
                 "ipopt.constr_viol_tol": 1e-7,
                 "ipopt.mu_strategy": "adaptive",
+                # Start near the seed (a straight joint line, or the last
+                # round's solution) rather than push it into the interior:
+                # 6 iterations instead of 10 on the lab's transfer problems,
+                # 21 instead of 32 ms median, none lost.
+                "ipopt.mu_init": 1e-2,
+                "ipopt.warm_start_init_point": "yes",
                 # MUMPS's own scaling and permuting-scaling of the KKT matrix
                 # cost more than they save here: 12 % faster plans, none failed
                 # (44 lab cells 51 -> 45 ms median, 16 pick-and-place tasks on
@@ -469,6 +496,7 @@ class TrajectoryOptimizer:
                 "ipopt.mumps_scaling": 0,
                 "ipopt.mumps_permuting_scaling": 0,
                 **{f"ipopt.{key}": value for key, value in opts.ipopt},
+                "hess_lag": hessian,
             },
         )
         lbx = np.concatenate([np.tile(robot.lower, knots + 1),
@@ -503,6 +531,7 @@ class TrajectoryOptimizer:
         goal: np.ndarray,
         seed: np.ndarray,
         obstacles: Obstacles,
+        warm: Solution | None = None,
     ) -> Solution:
         """Solve the transfer NLP from one seed.
 
@@ -513,6 +542,8 @@ class TrajectoryOptimizer:
                 position [m] and the pitch sum q2 + q3 + q4 (0 or 2 pi), (4,).
             seed: Initial knots, shape (K + 1, dof) [rad].
             obstacles: The knots' totem slots and the margins.
+            warm: An earlier solution of this shape whose multipliers start
+                this solve (a re-solve with raised margins); None: zero.
 
         Returns:
             The solution, feasible or not (``success``).
@@ -540,16 +571,20 @@ class TrajectoryOptimizer:
         step = max(self.options.max_step_rad,
                    1.1 * float(np.max(np.abs(seed[-1] - q_start))) / knots)
         lbg[problem.step_index], ubg[problem.step_index] = -step, step
+        duals = {}
+        if warm is not None and warm.multipliers is not None:
+            duals = {"lam_x0": warm.multipliers[0], "lam_g0": warm.multipliers[1]}
         with self._solve_lock:
             started = time.perf_counter()
             self.solves += 1
             result = problem.solver(
                 x0=np.clip(self._initial(problem, seed), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
-                lbg=lbg, ubg=ubg,
+                lbg=lbg, ubg=ubg, **duals,
             )
             solve_ms = 1e3 * (time.perf_counter() - started)
             stats = problem.solver.stats()
         g = np.array(result["g"]).ravel()
+        g_multipliers = np.array(result["lam_g"]).ravel()
         violation = max(float(np.max(lbg - g, initial=0.0)), float(np.max(g - ubg, initial=0.0)))
         distances = g[problem.distance_index]
         return Solution(
@@ -560,4 +595,5 @@ class TrajectoryOptimizer:
             min_model_distance_m=float(distances.min()) if distances.size else np.inf,
             solve_ms=solve_ms,
             iterations=int(stats.get("iter_count", 0)),
+            multipliers=(np.array(result["lam_x"]).ravel(), g_multipliers),
         )

@@ -595,10 +595,12 @@ class Planner:
                 goal_vector = np.array([*position_goal, pitch])
             seed = np.linspace(q_start, q_end, knots + 1)
             margins = np.full((len(bodies), 1 + len(names)), start_margin)  # table, totems
+            warm = None  # a re-solve starts from the last round's solution and multipliers
             for round_index in range(opts.max_rounds + 1):
                 obstacles = self._obstacles(shape, seed, xyrh, margins, paired)
                 started = time.perf_counter()
-                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles)
+                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles,
+                                                warm)
                 if not solution.success:
                     # The sweep bound can close a tight goal (a neighbour 1 cm
                     # away): margins at the knots only, the checker guarding
@@ -633,7 +635,7 @@ class Planner:
                                           + deficit + opts.margin_step_m)
                     log.info("%s: checker contact %s-%s (%.1f mm), re-solving", name,
                              contact.link, contact.obj, contact.distance_m * 1e3)
-                seed = solution.q
+                seed, warm = solution.q, solution
         feasible = [c for c in candidates if math.isfinite(c[0])]
         if feasible:
             best = min(feasible, key=lambda c: c[0])

@@ -1,12 +1,14 @@
-"""Forward kinematics from the DH table, one code path for numpy and CasADi.
+"""Forward kinematics from the DH table, for numpy and for CasADi.
 
 A transform is held as a 3x4 nested list of entries (the last row is always
 0 0 0 1). Entries are Python floats where the DH table makes them constant,
-and numpy arrays (batched over configurations) or CasADi expressions where
-they depend on q. The same :func:`frame_chain` therefore gives the batched
-numeric FK and the symbolic FK the optimizer differentiates
-(:mod:`planner.symbolic`); Pinocchio is
-built from the same constant DH factors in :mod:`planner.pinocchio_model`.
+and CasADi expressions where they depend on q: :func:`frame_chain` gives the
+symbolic FK the optimizer differentiates (:mod:`planner.symbolic`), keeping
+constant zeros and ones out of its expressions. The batched numeric FK
+(:func:`frames`, :func:`fk`) multiplies the same factors as 4x4 arrays, one
+``matmul`` per joint (entry by entry in Python it cost 0.5 ms a call, 3 ms
+of a 25 ms plan); a test holds the two equal. Pinocchio is built from the
+same constant DH factors in :mod:`planner.pinocchio_model`.
 """
 
 from __future__ import annotations
@@ -124,13 +126,9 @@ def frame_chain(
     return out
 
 
-def _to_numpy(transform: Transform, shape: tuple[int, ...]) -> np.ndarray:
-    out = np.zeros((*shape, 4, 4))
-    for row in range(3):
-        for col in range(4):
-            out[..., row, col] = transform[row][col]
-    out[..., 3, 3] = 1.0
-    return out
+def _array(transform: Transform) -> np.ndarray:
+    """A constant transform as a 4x4 array."""
+    return np.vstack([np.array(transform, dtype=float), [0.0, 0.0, 0.0, 1.0]])
 
 
 def _q_array(robot: Robot, q: np.ndarray) -> np.ndarray:
@@ -141,7 +139,7 @@ def _q_array(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 
 def frames(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """All frames of the chain, batched.
+    """All frames of the chain, batched: :func:`frame_chain` in numpy.
 
     Args:
         q: Configurations, shape (..., dof) [rad].
@@ -150,10 +148,19 @@ def frames(robot: Robot, q: np.ndarray) -> np.ndarray:
         Shape (..., dof + 2, 4, 4): base plate, joint frames 1..dof, tool.
     """
     q = _q_array(robot, q)
-    chain = frame_chain(
-        robot, list(np.moveaxis(np.cos(q), -1, 0)), list(np.moveaxis(np.sin(q), -1, 0))
-    )
-    return np.stack([_to_numpy(t, q.shape[:-1]) for t in chain], axis=-3)
+    out = np.zeros((*q.shape[:-1], robot.dof + 2, 4, 4))
+    out[..., 0, :, :] = np.eye(4)
+    rot_z = np.zeros((*q.shape[:-1], 4, 4))
+    rot_z[..., 2, 2] = rot_z[..., 3, 3] = 1.0
+    current = _array(_trans_z(robot.base_z_m))
+    for index, joint in enumerate(robot.joints):
+        c, s = np.cos(q[..., index]), np.sin(q[..., index])
+        rot_z[..., 0, 0], rot_z[..., 0, 1] = c, -s
+        rot_z[..., 1, 0], rot_z[..., 1, 1] = s, c
+        placed = current @ _array(dh_constant(joint.a_m, joint.alpha_rad, joint.d_m))
+        current = out[..., index + 1, :, :] = placed @ rot_z
+    out[..., -1, :, :] = current @ _array(_trans_z(robot.tool_z_m))
+    return out
 
 
 def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
@@ -165,11 +172,7 @@ def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
     Returns:
         Homogeneous transforms, shape (..., 4, 4).
     """
-    q = _q_array(robot, q)
-    chain = frame_chain(
-        robot, list(np.moveaxis(np.cos(q), -1, 0)), list(np.moveaxis(np.sin(q), -1, 0))
-    )
-    return _to_numpy(chain[-1], q.shape[:-1])
+    return frames(robot, q)[..., -1, :, :]
 
 
 def tool_down_rotation(yaw_rad: np.ndarray | float) -> np.ndarray:
