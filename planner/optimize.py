@@ -120,6 +120,10 @@ class OptimizerOptions:
     against 6 at 1e-6, to the same median cost (docs/planner.md)."""
     goal_tol_m: float = 1e-5
     """Slack of the pose goal [m]: far below the 0.5 mm acceptance."""
+    certify_seed: bool = True
+    """Answer with the seed itself when its KKT conditions prove it the
+    NLP's optimum (:meth:`TrajectoryOptimizer._seed_optimum`); False: IPOPT
+    always runs."""
     ipopt: tuple[tuple[str, float | str], ...] = ()
     """Further IPOPT settings, ``(name, value)`` pairs, over the built-in ones."""
 
@@ -192,6 +196,7 @@ class _Problem:
     bodies: list[str]
     distance_index: slice
     step_index: slice
+    slack_index: slice  # the rows t >= |dq| and u >= S: active by construction
     arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
 
 
@@ -312,6 +317,8 @@ class TrajectoryOptimizer:
         self.setup_ms = 0.0
         """Time spent building or loading NLPs [ms] (not in any plan's timing)."""
         self.solves = 0
+        self.certified = 0
+        """Solves answered by the seed itself (:meth:`_seed_optimum`)."""
 
     def bodies(self, shape: ProblemShape) -> list[str]:
         """Names of the bodies whose margins are parameters, in order."""
@@ -365,17 +372,18 @@ class TrajectoryOptimizer:
         serialized, a = entry
         return _Problem(ca.Function.deserialize(serialized), a["lbx"], a["ubx"], a["lbg"],
                         a["ubg"], [str(b) for b in a["bodies"]], slice(*map(int, a["distance"])),
-                        slice(*map(int, a["step"])), a["arms"])
+                        slice(*map(int, a["step"])), slice(*map(int, a["slack"])), a["arms"])
 
     def _store(self, key: str, problem: _Problem) -> None:
         if self.cache.directory is None:
             return
-        index = problem.distance_index, problem.step_index
+        index = problem.distance_index, problem.step_index, problem.slack_index
         self.cache.store(key, problem.solver.serialize(), {
             "lbx": problem.lbx, "ubx": problem.ubx, "lbg": problem.lbg, "ubg": problem.ubg,
             "bodies": np.array(problem.bodies), "arms": problem.arms,
             "distance": np.array([index[0].start, index[0].stop]),
-            "step": np.array([index[1].start, index[1].stop])})
+            "step": np.array([index[1].start, index[1].stop]),
+            "slack": np.array([index[2].start, index[2].stop])})
 
     def _build(self, shape: ProblemShape) -> _Problem:
         robot, opts = self.robot, self.options
@@ -430,6 +438,7 @@ class TrajectoryOptimizer:
 
         near_table = _can_reach_table(robot, spheres, self.table_z_m)
         arms = _body_lever_arms(robot, spheres, bodies)  # (bodies, dof)
+        slack_start = sum(e.numel() for e in g)
         for k in range(knots):
             add(t[k] - (q[k + 1] - q[k]), 0.0, ca.inf)
             add(t[k] + (q[k + 1] - q[k]), 0.0, ca.inf)
@@ -505,7 +514,8 @@ class TrajectoryOptimizer:
                               np.full(nt + knots * len(bodies), np.inf)])
         return _Problem(
             solver, lbx, ubx, np.array(lbg), np.array(ubg), bodies,
-            slice(distance_start, distance_stop), slice(0, knots * dof), arms,
+            slice(distance_start, distance_stop), slice(0, knots * dof),
+            slice(slack_start, distance_start), arms,
         )
 
     def _initial(self, problem: _Problem, seed: np.ndarray) -> np.ndarray:
@@ -571,16 +581,19 @@ class TrajectoryOptimizer:
         step = max(self.options.max_step_rad,
                    1.1 * float(np.max(np.abs(seed[-1] - q_start))) / knots)
         lbg[problem.step_index], ubg[problem.step_index] = -step, step
+        x0 = np.clip(self._initial(problem, seed), lbx, ubx)
+        if warm is None and self.options.certify_seed:
+            started = time.perf_counter()
+            certified = self._seed_optimum(problem, x0, p, lbx, ubx, lbg, ubg)
+            if certified is not None:
+                return replace(certified, solve_ms=1e3 * (time.perf_counter() - started))
         duals = {}
         if warm is not None and warm.multipliers is not None:
             duals = {"lam_x0": warm.multipliers[0], "lam_g0": warm.multipliers[1]}
         with self._solve_lock:
             started = time.perf_counter()
             self.solves += 1
-            result = problem.solver(
-                x0=np.clip(self._initial(problem, seed), lbx, ubx), p=p, lbx=lbx, ubx=ubx,
-                lbg=lbg, ubg=ubg, **duals,
-            )
+            result = problem.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **duals)
             solve_ms = 1e3 * (time.perf_counter() - started)
             stats = problem.solver.stats()
         g = np.array(result["g"]).ravel()
@@ -596,4 +609,57 @@ class TrajectoryOptimizer:
             solve_ms=solve_ms,
             iterations=int(stats.get("iter_count", 0)),
             multipliers=(np.array(result["lam_x"]).ravel(), g_multipliers),
+        )
+
+    def _seed_optimum(self, problem: _Problem, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
+                      ubx: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> Solution | None:
+        """The seed itself when it solves the NLP, proven by its KKT conditions;
+        else None (and IPOPT runs).
+
+        A free move's seed (the straight joint line, equally spaced) is
+        usually the NLP's optimum already: for a joint goal it is the cost's
+        unconstrained minimum, and for a pose goal the IK's end is where the
+        cost is stationary on the goal's manifold. IPOPT would still spend
+        4 iterations (12 ms) to move off it into the interior and back. The
+        certificate: every row and bound within its limits (to IPOPT's
+        ``constr_viol_tol``); every row and knot bound strictly inside except
+        the goal's rows (equalities, the pose's band held at its centre)
+        and the slack rows (active by construction, with zero multipliers:
+        the cost does not depend on the slacks); and, over the knots the
+        solver moves, the cost's gradient in the span of the goal rows'
+        gradients to IPOPT's tolerance (the least-squares multipliers leave
+        a residual of at most ``tol``). That is IPOPT's own optimality test
+        with every inequality multiplier zero.
+        """
+        knots, dof = self.options.knots, self.robot.dof
+        g, jacobian = problem.solver.get_function("nlp_jac_g")(x0, p)
+        g = np.array(g).ravel()
+        if np.any(g < lbg - 1e-7) or np.any(g > ubg + 1e-7):
+            return None  # the seed is not feasible
+        rows = np.arange(len(g))
+        goal = ubg - lbg <= 2.0 * self.options.goal_tol_m + 1e-12
+        slack = (rows >= problem.slack_index.start) & (rows < problem.slack_index.stop)
+        bounded = ~(goal | slack)
+        if np.any(g[bounded] - lbg[bounded] <= 1e-9) or np.any(ubg[bounded] - g[bounded] <= 1e-9):
+            return None  # a row at its limit: its multiplier may not be zero
+        moved = slice(dof, (knots + 1) * dof)  # knots 1..K (knot 0 is fixed)
+        free = lbx[moved] < ubx[moved]
+        inside = (x0[moved] - lbx[moved] > 1e-9) & (ubx[moved] - x0[moved] > 1e-9)
+        if np.any(free & ~inside):
+            return None  # a knot at a joint limit
+        cost, gradient = problem.solver.get_function("nlp_grad_f")(x0, p)
+        gradient = np.array(gradient).ravel()[moved]
+        goal_rows = np.array(jacobian[np.flatnonzero(goal).tolist(), :])[:, moved]
+        if goal_rows.size:
+            multipliers = np.linalg.lstsq(goal_rows.T, gradient, rcond=None)[0]
+            gradient = gradient - goal_rows.T @ multipliers
+        if np.max(np.abs(gradient), initial=0.0) > self.options.tol:
+            return None
+        self.certified += 1
+        distances = g[problem.distance_index]
+        return Solution(
+            q=x0[: (knots + 1) * dof].reshape(knots + 1, dof), success=True,
+            status="Seed_Is_Optimal", cost=float(cost),
+            min_model_distance_m=float(distances.min()) if distances.size else np.inf,
+            solve_ms=0.0, iterations=0,
         )

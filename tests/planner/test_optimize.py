@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from planner.ik import solve_ik
-from planner.optimize import GoalKind, Obstacles, ProblemShape, TrajectoryOptimizer
+from planner.optimize import (
+    GoalKind,
+    Obstacles,
+    OptimizerOptions,
+    ProblemShape,
+    TrajectoryOptimizer,
+)
 from scenes.kinematics import fk
 
 
@@ -102,3 +108,66 @@ def test_spheres_without_a_table_row_never_come_near_the_table(scene):
     radius = np.array([s.radius_m for s in spheres])
     gap = lowest - radius - scene.table_z_m
     assert np.all(gap[moving & ~near] >= TABLE_PRUNE_M)
+
+
+def _down_problem(scene, optimizer, cell):
+    robot = scene.robot
+    above = scene.grasp_position(cell) + [0.0, 0.0, scene.approach_m]
+    branch = solve_ik(robot, above)[0]
+    pitch = 2 * math.pi * round(float(branch.q[1:4].sum()) / (2 * math.pi))
+    seed = np.linspace(robot.q_home, branch.q, optimizer.options.knots + 1)
+    return np.r_[above, pitch], seed
+
+
+@pytest.fixture(scope="module")
+def ipopt_only(scene):
+    return TrajectoryOptimizer(scene.robot, scene.table_z_m,
+                               OptimizerOptions(certify_seed=False))
+
+
+@pytest.mark.parametrize("cell", [(9, 9), (1, 5), (5, 9)])
+def test_a_certified_seed_is_the_optimum_ipopt_finds(scene, optimizer, ipopt_only, cell):
+    # A free move: the straight joint line to the IK branch. The certificate
+    # answers without iterating, and IPOPT from the same seed ends there too.
+    shape = ProblemShape(False, GoalKind.DOWN)
+    goal, seed = _down_problem(scene, optimizer, cell)
+    obstacles = _obstacles(optimizer, shape, _totems(scene), scene.clearance_m)
+    certified = optimizer.solve(shape, scene.robot.q_home, goal, seed, obstacles)
+    assert certified.status == "Seed_Is_Optimal" and certified.iterations == 0
+    assert certified.success and certified.min_model_distance_m > 0.0
+    solved = ipopt_only.solve(shape, scene.robot.q_home, goal, seed, obstacles)
+    assert solved.success and solved.iterations > 0
+    assert np.abs(solved.q - certified.q).max() < 1e-3
+    assert certified.cost == pytest.approx(solved.cost, rel=1e-3)
+
+
+def test_the_certificate_refuses_a_seed_that_is_not_optimal(scene, optimizer):
+    # The same end points, the knots bunched towards the start: feasible,
+    # but the cost is not stationary, so IPOPT runs and lowers it.
+    robot = scene.robot
+    shape = ProblemShape(False, GoalKind.JOINTS)
+    q_goal = solve_ik(robot, scene.grasp_position((9, 9)) + [0.0, 0.0, scene.approach_m])[0].q
+    s = np.linspace(0.0, 1.0, optimizer.options.knots + 1) ** 1.5
+    seed = robot.q_home + s[:, None] * (q_goal - robot.q_home)
+    obstacles = _obstacles(optimizer, shape, _totems(scene), scene.clearance_m)
+    solution = optimizer.solve(shape, robot.q_home, q_goal, seed, obstacles)
+    assert solution.status != "Seed_Is_Optimal" and solution.iterations > 0
+    assert solution.success
+    straight = optimizer.solve(shape, robot.q_home, q_goal,
+                               np.linspace(robot.q_home, q_goal, len(seed)), obstacles)
+    assert straight.status == "Seed_Is_Optimal"
+    assert solution.cost == pytest.approx(straight.cost, rel=1e-3)
+
+
+def test_the_certificate_refuses_a_seed_through_a_totem(scene, optimizer):
+    # A column stands on the straight line's path: the seed is infeasible.
+    robot = scene.robot
+    shape = ProblemShape(False, GoalKind.DOWN)
+    goal, seed = _down_problem(scene, optimizer, (9, 9))
+    middle = fk(robot, seed[len(seed) // 2])[:3, 3]
+    totem = np.array([[middle[0], middle[1], scene.totem_radius_m, 0.5]])
+    certified_before = optimizer.certified
+    solution = optimizer.solve(shape, robot.q_home, goal, seed,
+                               _obstacles(optimizer, shape, totem, scene.clearance_m))
+    assert optimizer.certified == certified_before
+    assert solution.status != "Seed_Is_Optimal"
