@@ -5,6 +5,8 @@ Starts ``armplan serve`` as its own process, waits for it, then runs N
 concurrent plain Zenoh clients each sending M plan queries (home -> a cell
 from a fixed list), and reports p50 / p99 latency, busy replies, and
 lost or duplicated replies. ``--kind ik`` measures the IK queryable.
+``--in-process`` then plans the same cells in this process with a warm
+``Planner`` and reports its p50 beside the service's (the same run).
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ def main() -> None:
     parser.add_argument("--kind", choices=["plan", "ik"], default="plan")
     parser.add_argument("--port", type=int, default=17747)
     parser.add_argument("--workers", type=int, default=2, help="the service's worker processes")
+    parser.add_argument("--in-process", action="store_true",
+                        help="also plan the same cells in-process, for the service's overhead")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     endpoint = f"tcp/127.0.0.1:{args.port}"
@@ -114,8 +118,29 @@ def main() -> None:
           f"p50 {report['p50_ms']:.0f} ms, p99 {report['p99_ms']:.0f} ms, "
           f"{report['throughput_per_s']:.1f}/s; ok {outcome['ok']}, busy {outcome['busy']}, "
           f"errors {outcome['error']}, lost {outcome['lost']}, duplicated {outcome['duplicated']}")
+    if args.in_process and args.kind == "plan":
+        report["in_process_p50_ms"] = _in_process_p50_ms(args.clients * args.queries)
+        print(f"in-process, the same cells: p50 {report['in_process_p50_ms']:.1f} ms; over "
+              f"Zenoh +{report['p50_ms'] - report['in_process_p50_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+
+
+def _in_process_p50_ms(count: int) -> float:
+    """p50 of ``Planner.plan_to_cell`` from home over CELLS, in this process [ms]."""
+    from planner.plan import Planner
+    from scenes import DEFAULT_SCENE
+    from scenes.scene import load_scene
+
+    scene = load_scene(DEFAULT_SCENE)
+    planner = Planner(scene)
+    planner.warm_up()
+    ms = []
+    for n in range(count):
+        started = time.perf_counter()
+        planner.plan_to_cell(scene.robot.q_home, tuple(CELLS[n % len(CELLS)]))
+        ms.append(1e3 * (time.perf_counter() - started))
+    return float(np.percentile(ms, 50))
 
 
 if __name__ == "__main__":

@@ -187,6 +187,8 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
         out["plan.report.collision_rate"] = plan["report"]["collision_rate"]
         out["plan.duration_ratio.ours/report"] = plan["ratio_duration_ours_over_report"]["median"]
         out["plan.cells_reachable"] = plan["cells"]
+        if plan.get("pick_place", {}).get("places"):
+            out["plan.ours.pick_place_ms_median"] = plan["pick_place"]["plan_ms"]["median"]
     rrt = _get(sections, "rrt", "result")
     if rrt:
         out["plan.rrt.success"] = rrt["success_rate"]

@@ -9,11 +9,13 @@ user's mistake.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -134,26 +136,36 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
                 "map", "--ik-only takes no --pairs, --scenes, --workers or --scheduler"
             )
         return _map_ik_only(args, scene)
-    from planner import batch, batch_plots
+    from planner import batch
 
+    # matplotlib's import (0.5 s) overlaps the plans, which run in other processes.
+    plots = _importing("planner.batch_plots") if args.png else None
     options: dict[str, Any] = {"workers": args.workers, "scheduler": args.scheduler}
     if args.scenes:
         payload = batch.sweep(args.scenes, pairs=args.pairs, **options)
         if args.png:
-            batch_plots.plot_sweep(payload, [load_scene(s) for s in args.scenes], args.png)
+            plots.result().plot_sweep(payload, [load_scene(s) for s in args.scenes], args.png)
     elif args.pairs:
         payload = batch.plan_pairs(scene, **options)
         if args.png:
-            batch_plots.plot_pairs(payload, args.png)
+            plots.result().plot_pairs(payload, args.png)
     else:
         payload = batch.plan_map(scene, **options)
         if args.png:
-            batch_plots.plot_map(payload, scene, args.png)
+            plots.result().plot_map(payload, scene, args.png)
     if args.json:
         _write_json(args.json, payload)
     if args.json != "-":
         print(batch.summary_line(payload))
     return 0
+
+
+def _importing(module: str) -> Future[Any]:
+    """``module``, imported in a background thread."""
+    executor = ThreadPoolExecutor(1, thread_name_prefix="import")
+    future = executor.submit(importlib.import_module, module)
+    executor.shutdown(wait=False)
+    return future
 
 
 def _map_ik_only(args: argparse.Namespace, scene: Scene) -> int:

@@ -15,6 +15,9 @@ own samples.
   acceleration and jerk limits (``driver.moves.quintic_duration``).
 - pyroboplan: RRT-Connect to the report's IK goal, shortcutting, its
   trapezoidal-velocity timing at the same limits.
+
+And armplan's pick-and-place: the lab totem from (2, 2) to every free
+reachable cell, home to home, timed per task.
 """
 
 from __future__ import annotations
@@ -41,6 +44,26 @@ QUINTIC_STEPS = 51
 
 def _world(scene: Scene, cell: tuple[int, int]) -> WorldState:
     return WorldState(scene.totems, cell if scene.totem_at(cell) is not None else None, None)
+
+
+PICK = (2, 2)
+"""The lab totem's cell: picked and placed in every free reachable cell."""
+
+
+def _pick_and_place_ms(planner: Planner, scene: Scene, cells: list[tuple[int, int]]) -> list[float]:
+    """Wall time of ``Planner.pick_and_place`` from home, the lab totem from
+    PICK to each free reachable cell and home again [ms] (every task is
+    planned against the same lab table; none is executed). The carrying
+    NLPs are loaded first, outside the timing, as the home-to-cell one is."""
+    planner.warm_up()
+    out = []
+    for place in cells:
+        if place == PICK or scene.totem_at(place) is not None:
+            continue
+        started = time.perf_counter()
+        planner.pick_and_place(scene.robot.q_home, PICK, place)
+        out.append(1e3 * (time.perf_counter() - started))
+    return out
 
 
 def run_plan(paths_file: str) -> dict:
@@ -126,6 +149,7 @@ def run_plan(paths_file: str) -> dict:
         if result is not None:
             ratio_duration.append(result.trajectory.duration_s / duration)
     np.savez(paths_file, **saved)
+    pick_place_ms = _pick_and_place_ms(planner, scene, cells)
     n = len(cells)
     return {
         "cells": n,
@@ -157,6 +181,8 @@ def run_plan(paths_file: str) -> dict:
             "approach_tilt_rad": summary(report["approach_tilt_rad"]),
             "peak_jerk_over_limit": summary(report["peak_jerk"]),
         },
+        "pick_place": {"pick": list(PICK), "places": len(pick_place_ms),
+                       "plan_ms": summary(pick_place_ms)},
         "ratio_duration_ours_over_report": summary(ratio_duration),
         "ratio_plan_time_ours_over_report": (
             statistics.median(ours["plan_ms"]) * 1e3 / statistics.median(report["plan_us"])

@@ -33,6 +33,17 @@ def _pct(value: Any) -> str:
     return "–" if value is None else f"{100.0 * float(value):.1f} %"
 
 
+def _pick_place_sentence(plan: dict[str, Any]) -> str:
+    pick_place = plan.get("pick_place")
+    if not pick_place or not pick_place["places"]:
+        return ""
+    ms = pick_place["plan_ms"]
+    return (f"Pick-and-place on the lab table (home → pick the totem in "
+            f"{tuple(pick_place['pick'])} → place it in each of the {pick_place['places']} free "
+            f"reachable cells → home, one plan each): median {_f(ms['median'], 3)} ms, p95 "
+            f"{_f(ms['p95'], 3)} ms. ")
+
+
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -219,6 +230,7 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         f"parameterize {_f(stage['parameterize']['median'])}; the first plan, which builds "
         f"the NLP, took {_f(plan['warmup_ms'], 3)} ms and is not counted. The lab report's "
         "planning time is the IK and the 51-step blend only (no collision model). "
+        + _pick_place_sentence(plan) +
         "Smallest clearance along the motions: armplan "
         f"{_f(ours['min_clearance_m'], 3, 1e3)} mm, quintic "
         f"{_f(report['min_clearance_m'], 3, 1e3)} mm.",
