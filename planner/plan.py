@@ -57,7 +57,9 @@ from planner.timing import (
     assemble,
     check_limits,
     hold,
+    smoothed_toppra,
     toppra_path,
+    with_parts,
 )
 from planner.workspace import CellReach, Reach, cell_target, ik_map
 from scenes.exceptions import ArmplanError, InvalidInput
@@ -77,6 +79,13 @@ TABLE_PLANE = "table plane"
 
 ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
 """The carried totem stands on the table at the bottom of a place."""
+BLEND_FRACTION = 0.0
+"""Where a flowing transfer's blend joins the descent: this fraction of the
+way from its top down to the straight part."""
+BLEND_KNOTS = 5
+"""How many of the transfer's last knots the blend replaces."""
+BLEND_POINTS = 10
+"""Waypoints of that blend (the path's spline passes through them)."""
 CARRY_CLEAR_M = 0.01
 """How far above the tallest standing totem, beyond the clearance, the
 carried totem's bottom travels between a lift and a place's descent [m]."""
@@ -107,6 +116,12 @@ class PlannerOptions:
     model_margin_m: float | None = None
     """The sphere model's starting margin [m]; None: the scene's clearance.
     (A smaller one makes the checker's re-solve loop do the work: tests use it.)"""
+    flow: bool = True
+    """Stop only where the gripper acts: between two gripper actions the
+    parts (transfer, descent; lift, transfer, descent; retreat, return) are
+    one path, timed as one piece, straight and vertical over the scene's
+    ``straight_m`` at a descent's end and a lift's start (else that flow's
+    parts stop above as with False: every part starts and ends at rest)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +134,9 @@ class _Part:
     grip_width_m: float | None = None  # the object a close grips [m]
     grasp: dict[str, Any] | None = None  # a descent's grasp point, as a plan reports it
     rounds: int = 0  # re-solves after a checker contact
+    straight: str | None = None
+    """"end": a descent, whose end must stay on its vertical; "start": a
+    lift or retreat, whose start must (see ``PlannerOptions.flow``)."""
     verified: PathCheck | None = None
     """The checker's verdict on this very path, world and allowed set, when
     the part was checked already (a transfer): not checked again."""
@@ -255,9 +273,9 @@ class Planner:
     ) -> PlanResult:
         """Pick the totem in ``pick``, place it in ``place``, return to ``q_end``.
 
-        start -> above pick -> open -> down -> close -> up -> above place ->
-        down -> open -> up -> q_end (default home). The gripper opens above
-        the pick, whatever it was left at: a closed one would come down onto
+        open -> start -> above pick -> down -> close -> up -> above place ->
+        down -> open -> up -> q_end (default home). The gripper opens at the
+        start, whatever it was left at: a closed one would come down onto
         the totem, and the descent allows the fingers to touch it. The
         carried totem travels with the gripper and then stands in its new
         cell. ``totems`` is the table as it stands now (default: the scene
@@ -281,12 +299,15 @@ class Planner:
                                              offset_m=totem.offset_m)
         except ArmplanError as error:
             raise error.within(f"pick {pick}") from None
-        to_pick = replace(to_pick, gripper_after="open")
+        # The gripper opens at the start, at rest (the driver acts on it only
+        # at rest), so the approach flows into the descent.
+        opening = _Part("open", GeometricPath(q_start[None, :]), before, frozenset(),
+                        gripper_after="open")
         up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
-                        carrying, ALLOW_SET_DOWN)
+                        carrying, ALLOW_SET_DOWN, straight="start")
         down_pick = replace(down_pick, gripper_after="close", grip_width_m=2.0 * totem.radius_m)
         parts = self._put_down(up_pick.path.waypoints[-1], totem, place, others, q_end, clock)
-        return self._finish([to_pick, down_pick, up_pick, *parts], clock)
+        return self._finish([opening, to_pick, down_pick, up_pick, *parts], clock)
 
     def place(
         self,
@@ -334,7 +355,8 @@ class Planner:
         except ArmplanError as error:
             raise error.within(f"place {place}") from None
         down_place = replace(down_place, gripper_after="open")
-        up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp)
+        up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp,
+                         straight="start")
         home = self._transfer(
             "return", up_place.path.waypoints[-1], [self._joint_goal(q_end, after)], None,
             after, clock,
@@ -474,7 +496,7 @@ class Planner:
         report = {"cell": list(cell), "height_m": float(grasp[2] - scene.table_z_m),
                   "raise_m": raise_m}
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed,
-                        grasp=report)
+                        grasp=report, straight="end")
         return transfer, descent
 
     def _short_move(self, name: str, q_start: np.ndarray, q_end: np.ndarray,
@@ -681,38 +703,152 @@ class Planner:
         slot_margin = np.where(used, margins[body[None, :, None], columns], 0.0)
         return Obstacles(slots_xyrh, slot_margin, table_margin)
 
+    def _flowing(self, flow: list[_Part]) -> tuple[GeometricPath, list[tuple[float, float]]] | None:
+        """The flow's parts as one path, and each part's range of its path
+        parameter; None when fewer than two parts move, or when the joined
+        spline strays more than the scene's ``straight_tolerance_m`` from a
+        descent's vertical over its last ``straight_m`` (or a lift's over
+        its first): then each part starts and ends at rest."""
+        if sum(not part.path.is_point for part in flow) < 2:
+            return None
+        waypoints = [flow[0].path.waypoints]
+        for before, part in zip(flow, flow[1:]):
+            points = part.path.waypoints
+            if np.allclose(points[0], waypoints[-1][-1], atol=1e-9):
+                points = points[1:]
+            if part.straight == "end" and not before.path.is_point:
+                waypoints[-1], points = self._blend(waypoints[-1], before.path, points, part)
+            elif before.straight == "start" and not part.path.is_point:
+                tail, head = self._blend(points[::-1], _reverse(part.path),
+                                         waypoints[-1][::-1], before)
+                waypoints[-1], points = head[::-1], tail[::-1]
+            waypoints.append(points)
+        joined = np.concatenate(waypoints)
+        length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(joined, axis=0),
+                                                                 axis=1))])
+        ends = np.cumsum([len(w) for w in waypoints]) - 1
+        cut = length[ends] / length[-1]
+        bounds = [(0.0 if i == 0 else float(cut[i - 1]), float(cut[i]))
+                  for i in range(len(flow))]
+        path = GeometricPath(joined)
+        for part, (s0, s1) in zip(flow, bounds, strict=True):
+            if part.straight is not None and not self._stays_vertical(path, part, s0, s1):
+                log.info("%s: the joined path leaves the vertical; stopping above", part.name)
+                return None
+        return path, bounds
+
+    def _blend(self, transfer: np.ndarray, transfer_path: GeometricPath, line: np.ndarray,
+               descent: _Part) -> tuple[np.ndarray, np.ndarray]:
+        """The transfer's end and the descent's top replaced by a cubic
+        Hermite blend, tangent to both, from the transfer's last knot but one
+        to the line's point BLEND_FRACTION of the way down to the straight
+        part: the turn into the vertical has no corner to stop at. Returns
+        the transfer's waypoints and the line's, with the blend between."""
+        back = BLEND_KNOTS
+        if len(transfer) < back + 2 or len(line) < 3:
+            return transfer, line
+        heights = fk(self.robot, line)[:, 2, 3] - fk(self.robot, descent.path.waypoints[-1])[2, 3]
+        top = heights[0]
+        target = self.scene.straight_m + BLEND_FRACTION * (top - self.scene.straight_m)
+        m = int(np.argmax(heights <= target + 1e-12))
+        if m == 0 or heights[m] < self.scene.straight_m - 1e-9:
+            return transfer, line
+        p0, p1 = transfer[-1 - back], line[m]
+        s0 = transfer_path.s[-1 - back] if transfer_path.s is not None else None
+        if s0 is None:
+            return transfer, line
+        t0 = np.asarray(transfer_path.spline(s0, 1))
+        t1 = line[min(m + 1, len(line) - 1)] - line[m - 1]
+        chord = float(np.linalg.norm(p1 - p0))
+        t0 = t0 / max(np.linalg.norm(t0), 1e-12) * chord
+        t1 = t1 / max(np.linalg.norm(t1), 1e-12) * chord
+        u = np.linspace(0.0, 1.0, BLEND_POINTS + 2)[1:-1, None]
+        h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+        h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+        blend = h00 * p0 + h10 * t0 + h01 * p1 + h11 * t1
+        return np.vstack([transfer[:-back], blend]), line[m:]
+
+    def _stays_vertical(self, path: GeometricPath, part: _Part, s0: float, s1: float) -> bool:
+        """Whether the tool tip keeps within the scene's straight tolerance of
+        ``part``'s vertical, wherever it is within ``straight_m`` of the
+        part's grasp end (a descent's last point, a lift's first)."""
+        scene = self.scene
+        end = part.path.waypoints[-1 if part.straight == "end" else 0]
+        bottom = fk(self.robot, end)[:3, 3]
+        tips = fk(self.robot, path.spline(np.linspace(s0, s1, 401)))[:, :3, 3]
+        near = tips[:, 2] - bottom[2] <= scene.straight_m + 1e-9
+        drift = np.linalg.norm(tips[near, :2] - bottom[:2], axis=1)
+        return bool(np.all(drift <= scene.straight_tolerance_m))
+
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:
         """Verify the straight parts, time every part, assemble."""
         opts = self.options
         nearest: dict[str, tuple[PathPoint, int]] = {}  # kind -> (place, part index)
-        for index, part in enumerate(parts):
-            started = time.perf_counter()
-            check = part.verified or self.checker.check_path(
-                part.path.sample(opts.check_samples), part.world, allowed=part.allowed
-            )
-            clock.add("check", started)
-            if not check.collision_free:
-                contact = check.first_contact
-                raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
-                                           contact.s)
-            for kind, point in (("world", check.min_world), ("self", check.min_self)):
-                if point is not None and (kind not in nearest
-                                          or point.distance_m < nearest[kind][0].distance_m):
-                    nearest[kind] = (point, index)
-        started = time.perf_counter()
         pieces: list[Piece] = []
-        motion_piece: list[int] = []  # each part's piece (and segment) index
-        for part in parts:
-            motion_piece.append(len(pieces))
-            pieces.append(toppra_path(self.robot, part.path, part.name, opts.timing))
-            if part.gripper_after is not None:
-                pieces.append(hold(self.robot, part.path.waypoints[-1],
-                                   self.robot.gripper.actuation_time_s, part.gripper_after,
-                                   part.gripper_after, part.grip_width_m))
+        part_segment: list[int] = []  # each part's segment index
+        segments = 0
+        for flow in _flows(parts):
+            started = time.perf_counter()
+            separate = [toppra_path(self.robot, part.path, part.name, opts.timing)
+                        for part in flow]
+            flowing, bounds, merged = None, [], self._flowing(flow) if opts.flow else None
+            if merged is not None:
+                path, bounds = merged
+                name = " + ".join(part.name for part in flow)
+                piece = (smoothed_toppra(self.robot, path, name, opts.timing)
+                         if opts.timing.jerk_limited else
+                         toppra_path(self.robot, path, name, opts.timing))
+                # Flow where it is faster than stopping above (a turn the
+                # blend cannot round at speed may not be).
+                if piece.duration_s < sum(p.duration_s for p in separate):
+                    flowing = with_parts(piece, [(part.name, b[0]) for part, b
+                                                 in zip(flow, bounds, strict=True)])
+            clock.add("parameterize", started)
+            started = time.perf_counter()
+            checked = []
+            for part, (s0, s1) in zip(flow, bounds if flowing else [(0.0, 1.0)] * len(flow),
+                                      strict=True):
+                if flowing is None:
+                    check = part.verified or self.checker.check_path(
+                        part.path.sample(opts.check_samples), part.world, allowed=part.allowed)
+                else:
+                    samples = path.spline(np.linspace(s0, s1, opts.check_samples))
+                    check = self.checker.check_path(samples, part.world, allowed=part.allowed)
+                checked.append((part, check))
+            clock.add("check", started)
+            for offset, (part, check) in enumerate(checked):
+                if not check.collision_free:
+                    contact = check.first_contact
+                    raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
+                                               contact.s)
+                for kind, point in (("world", check.min_world), ("self", check.min_self)):
+                    if point is not None and (kind not in nearest
+                                              or point.distance_m < nearest[kind][0].distance_m):
+                        nearest[kind] = (point, len(part_segment) + offset)
+            started = time.perf_counter()
+            if flowing is None:
+                for part, piece in zip(flow, separate, strict=True):
+                    part_segment.append(segments)  # a standing part: its gripper's hold
+                    if not part.path.is_point:
+                        pieces.append(piece)
+                        segments += 1
+            else:
+                split = bool(flowing.parts)  # else one segment (TOPP-RA's timing has no s(t))
+                part_segment.extend(segments + (i if split else 0) for i in range(len(flow)))
+                pieces.append(flowing)
+                segments += len(flowing.parts) if split else 1
+            last = flow[-1]
+            if last.gripper_after is not None:
+                pieces.append(hold(self.robot, last.path.waypoints[-1],
+                                   self.robot.gripper.actuation_time_s, last.gripper_after,
+                                   last.gripper_after, last.grip_width_m))
+                segments += 1
+            clock.add("parameterize", started)
+        started = time.perf_counter()
         limits = check_limits(self.robot, pieces)
         trajectory = assemble(self.robot, pieces, opts.timing.rate_hz)
         clock.add("parameterize", started)
-        clearance = {kind: _clearance_at(trajectory, trajectory.segments[motion_piece[index]],
+        clearance = {kind: _clearance_at(trajectory, trajectory.segments[part_segment[index]],
                                          point)
                      for kind, (point, index) in nearest.items()}
         minimum = nearest["world"][0].distance_m if "world" in nearest else math.inf
@@ -720,10 +856,11 @@ class Planner:
             **{**trajectory.__dict__, "min_clearance_m": minimum, "clearance": clearance,
                "timing_ms": dict(clock.ms)}
         )
+        moving = [part for part in parts if not part.path.is_point]
         return PlanResult(
             trajectory=trajectory,
-            branches=[part.path.waypoints[-1].tolist() for part in parts],
-            waypoints=tuple(part.path.waypoints.copy() for part in parts),
+            branches=[part.path.waypoints[-1].tolist() for part in moving],
+            waypoints=tuple(part.path.waypoints.copy() for part in moving),
             rounds=sum(part.rounds for part in parts),
             timing_ms=dict(clock.ms),
             min_clearance_m=minimum,
@@ -731,6 +868,17 @@ class Planner:
                     "acceleration": limits.acceleration, "jerk": limits.jerk},
             grasps=tuple(part.grasp for part in parts if part.grasp is not None),
         )
+
+
+def _flows(parts: list[_Part]) -> list[list[_Part]]:
+    """The parts between gripper actions: each list ends with a part whose
+    gripper acts after it (or with the last part)."""
+    flows: list[list[_Part]] = [[]]
+    for part in parts:
+        flows[-1].append(part)
+        if part.gripper_after is not None:
+            flows.append([])
+    return [flow for flow in flows if flow]
 
 
 def _clearance_at(trajectory: Trajectory, segment: Segment, point: PathPoint

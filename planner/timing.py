@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -32,6 +32,7 @@ __all__ = [
     "hold",
     "ruckig_move",
     "toppra_path",
+    "with_parts",
 ]
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,11 @@ class Piece:
     evaluate: Evaluate
     gripper: str | None = None  # "open" / "close" at the piece's start
     gripper_width_m: float | None = None  # a close's object width [m]
+    parts: tuple[tuple[str, float], ...] = ()
+    """The named parts one piece flows through, each with its start time
+    [s] (the first at 0): one segment each; empty: the piece is one."""
+    progress: Callable[[np.ndarray], np.ndarray] | None = None
+    """The path parameter s in [0, 1] at the times t (a path's timing)."""
 
 
 class NaturalCubic:
@@ -218,7 +224,12 @@ def _toppra_once(
         t = np.clip(t, 0.0, timed.duration)
         return timed(t), timed(t, 1), timed(t, 2)
 
-    return Piece(name, float(timed.duration), evaluate)
+    def progress(t: np.ndarray) -> np.ndarray:
+        # s(t) of the constant-acceleration parametrization (toppra 0.6's
+        # ParametrizeConstAccel: its own evaluation of s, sd, sdd at t)
+        return timed._eval_params(np.clip(np.atleast_1d(t), 0.0, timed.duration))[0]
+
+    return Piece(name, float(timed.duration), evaluate, progress=progress)
 
 
 def _ruckig_rest_to_rest(start, target, v_max, a_max, j_max, name: str):  # type: ignore[no-untyped-def]
@@ -293,6 +304,10 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
         float(np.max(np.abs(qddd) / robot.jerk)) ** (1.0 / 3.0),
     ) * 1.01  # sampled, not the continuum: a little slack
 
+    def progress(t: np.ndarray) -> np.ndarray:
+        return np.clip(_profile_at(profile, np.atleast_1d(np.asarray(t, float)) / k)[0],
+                       0.0, 1.0)
+
     def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s_t, sd_t, sdd_t, _ = _profile_at(profile, np.atleast_1d(np.asarray(t, float)) / k)
         s_t = np.clip(s_t, 0.0, 1.0)
@@ -301,7 +316,98 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
         return (np.asarray(cubic(s_t)), q_s * sd_t[:, None],
                 q_ss * (sd_t * sd_t)[:, None] + q_s * sdd_t[:, None])
 
-    return Piece(name, float(profile.duration * k), evaluate)
+    return Piece(name, float(profile.duration * k), evaluate, progress=progress)
+
+
+def with_parts(piece: Piece, parts: list[tuple[str, float]]) -> Piece:
+    """``piece`` split into named parts at the path parameters where each
+    starts (the first at 0), by its ``progress``: one segment each."""
+    if piece.progress is None:
+        return piece  # no s(t) (TOPP-RA's timing): one segment
+    t = np.linspace(0.0, piece.duration_s, max(2, int(piece.duration_s / 1e-3) + 1))
+    s = piece.progress(t)
+    starts = [(name, float(t[min(int(np.searchsorted(s, s0, side="left")), len(t) - 1)]))
+              for name, s0 in parts]
+    return replace(piece, parts=tuple((name, 0.0 if i == 0 else start)
+                                      for i, (name, start) in enumerate(starts)))
+
+
+def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
+                    options: TimingOptions | None = None) -> Piece:
+    """Near time-optimal, jerk-limited timing of a path with varying
+    curvature (a flow through a blend), from rest to rest.
+
+    TOPP-RA gives the time-optimal s(t) under the velocity and acceleration
+    limits (scaled by ``options.limit_scale``); its acceleration is
+    piecewise constant. Its path speed, sampled at 1 ms, is averaged over a
+    sliding window of width tau = max_j 2 a_j / j_j (zero speed padded at
+    both ends, so the distance is kept exactly and the motion still starts
+    and ends at rest): the acceleration becomes piecewise linear, its steps
+    ramps of at most twice the limit over tau, within the jerk limits. A
+    uniform time scaling k >= 1 then meets every joint limit, jerk included,
+    on the 1 ms samples. (Ruckig's profile of s under constant bounds, as in
+    :func:`toppra_path`, must take the whole path at the pace of its
+    tightest point; here the pace follows the path.)
+    """
+    options = options or TimingOptions()
+    if path.is_point:
+        return hold(robot, path.waypoints[0], 0.0, name)
+    optimal = _toppra_once(robot, path, name, replace(options, jerk_limited=False),
+                           options.limit_scale)
+    dt = 1e-3
+    tau = float(np.max(2.0 * robot.acceleration / robot.jerk))
+    width = max(1, int(round(tau / dt)))
+    t = np.arange(0.0, optimal.duration_s + dt / 2, dt)
+    assert optimal.progress is not None
+    speed = np.gradient(optimal.progress(t), dt)
+    padded = np.concatenate([np.zeros(width), speed, np.zeros(width)])
+    smooth = np.convolve(padded, np.full(width, 1.0 / width), mode="full")[: len(padded)]
+    moving = np.flatnonzero(smooth > 0.0)
+    smooth = smooth[max(moving[0] - 1, 0): moving[-1] + 2]  # from rest to rest
+    s_t = np.concatenate([[0.0], np.cumsum(0.5 * (smooth[1:] + smooth[:-1]) * dt)])
+    s_t_length = s_t[-1]
+    s_t = np.clip(s_t / s_t_length, 0.0, 1.0)
+    cubic = path.spline
+    sd = smooth / s_t_length  # the filtered speed itself: exactly 0 at both ends
+    sdd = np.gradient(sd, dt)
+    sdd[[0, -1]] = 0.0  # at rest, the acceleration ramps from 0 (one-sided differences)
+    ratio = _limit_use(robot, cubic, s_t, sd, sdd, dt)
+    k = max(1.0, float(ratio.max())) * 1.01  # sampled, not the continuum: a little slack
+    grid = np.arange(len(s_t)) * dt
+    duration = float(grid[-1] * k)
+    log.debug("smoothed %s: optimal %.3f s, smoothed %.3f s, k %.3f", name,
+              optimal.duration_s, grid[-1], k)
+
+    def progress(t: np.ndarray) -> np.ndarray:
+        return np.interp(np.atleast_1d(np.asarray(t, float)) / k, grid, s_t)
+
+    def evaluate(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # the 1 ms samples of s(t) and its derivatives, interpolated, at t / k
+        local = np.atleast_1d(np.asarray(t, float)) / k
+        s_now = np.interp(local, grid, s_t)
+        sd_now, sdd_now = np.interp(local, grid, sd) / k, np.interp(local, grid, sdd) / (k * k)
+        q_s, q_ss = np.asarray(cubic(s_now, 1)), np.asarray(cubic(s_now, 2))
+        return (np.asarray(cubic(s_now)), q_s * sd_now[:, None],
+                q_ss * (sd_now * sd_now)[:, None] + q_s * sdd_now[:, None])
+
+    return Piece(name, duration, evaluate, progress=progress)
+
+
+def _limit_use(robot: Robot, cubic: NaturalCubic, s_t: np.ndarray, sd: np.ndarray,
+               sdd: np.ndarray, dt: float) -> np.ndarray:
+    """Per sample of s(t) (1 ms apart, with its speed and acceleration): the
+    largest use of a joint limit, as the time scaling that would meet it
+    (velocity v, acceleration sqrt(a), jerk cbrt(j) of their limits)."""
+    sddd = np.gradient(sdd, dt)
+    q1, q2, q3 = (np.asarray(cubic(np.clip(s_t, 0.0, 1.0), k)) for k in (1, 2, 3))
+    qd = q1 * sd[:, None]
+    qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
+    qddd = q3 * (sd**3)[:, None] + 3.0 * q2 * (sd * sdd)[:, None] + q1 * sddd[:, None]
+    return np.maximum.reduce([
+        np.max(np.abs(qd) / robot.velocity, axis=1),
+        np.sqrt(np.max(np.abs(qdd) / robot.acceleration, axis=1)),
+        np.cbrt(np.max(np.abs(qddd) / robot.jerk, axis=1)),
+    ])
 
 
 def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-def]
@@ -372,7 +478,10 @@ def assemble(
         q, qd, qdd = piece.evaluate(local)
         if piece.gripper is not None:
             events.append(GripperEvent(t0, piece.gripper, piece.gripper_width_m))
-        segments.append(Segment(piece.name, t0, t0 + piece.duration_s))
+        starts = [*piece.parts, ("", piece.duration_s)] if piece.parts else [
+            (piece.name, 0.0), ("", piece.duration_s)]
+        segments.extend(Segment(name, t0 + start, t0 + end)
+                        for (name, start), (_, end) in zip(starts, starts[1:]))
         times.append(t0 + local)
         qs.append(q)
         qds.append(qd)

@@ -83,6 +83,11 @@ class Scene:
     totem_height_m: float
     totems: tuple[Totem, ...]
     allowed_contacts: tuple[AllowedContact, ...] = field(default=())
+    straight_m: float = 0.02
+    """How much of a descent's end (and a lift's start) is straight and
+    vertical when the motion flows into it without stopping above [m]."""
+    straight_tolerance_m: float = 0.0005
+    """How far the tool tip may stray from the vertical there [m]."""
     source: str = "<memory>"
 
     @property
@@ -191,6 +196,9 @@ def load_scene(path: str | Path) -> Scene:
         approach_m=grasp.number("approach_m", positive=True, hi=1.0),
         max_raise_m=grasp.number("max_raise_m", 0.0, 1.0),
         clearance_m=grasp.number("clearance_m", 0.0, 0.1),
+        straight_m=grasp.number("straight_m", 0.0, 1.0, default=0.02),
+        straight_tolerance_m=grasp.number("straight_tolerance_m", positive=True, hi=0.01,
+                                          default=0.0005),
     )
     grasp.close()
     totem_defaults = root.table("totem")

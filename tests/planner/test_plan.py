@@ -116,7 +116,7 @@ def test_pick_and_place_carried_totem_never_touches(scene_file, pick, place):
     result = planner.pick_and_place(robot.q_home, pick, place)
     trajectory = result.trajectory
     names = [s.name for s in trajectory.segments]
-    assert names == [f"to ({pick[0]},{pick[1]})", "open", f"down to ({pick[0]},{pick[1]})",
+    assert names == ["open", f"to ({pick[0]},{pick[1]})", f"down to ({pick[0]},{pick[1]})",
                      "close",
                      "lift", f"to ({place[0]},{place[1]})", f"down to ({place[0]},{place[1]})",
                      "open", "retreat", "return"]
