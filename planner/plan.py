@@ -839,9 +839,11 @@ class Planner:
                 segments += len(flowing.parts) if split else 1
             last = flow[-1]
             if last.gripper_after is not None:
-                pieces.append(hold(self.robot, last.path.waypoints[-1],
-                                   self.robot.gripper.actuation_time_s, last.gripper_after,
-                                   last.gripper_after, last.grip_width_m))
+                # The event, at rest. The driver stands still while the gripper
+                # moves (its actuation time, docs/driver.md); a hold here too
+                # would make the arm wait twice.
+                pieces.append(hold(self.robot, last.path.waypoints[-1], 0.0,
+                                   last.gripper_after, last.gripper_after, last.grip_width_m))
                 segments += 1
             clock.add("parameterize", started)
         started = time.perf_counter()

@@ -230,6 +230,11 @@ def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimize
                   grasps: Sequence[dict[str, Any]] = ()) -> str:
     """What a plan is and what the user waited for, in a few lines."""
     lines = [f"motion {trajectory.duration_s:.2f} s"]
+    if trajectory.gripper:
+        hold_s = optimizer.robot.gripper.actuation_time_s
+        lines[0] += (f"; with the driver standing still {hold_s:.2f} s for each of the "
+                     f"{len(trajectory.gripper)} gripper actions, "
+                     f"{trajectory.duration_s + len(trajectory.gripper) * hold_s:.2f} s in all")
     for grasp in grasps:
         i, j = grasp["cell"]
         raised = (f", raised {1e3 * grasp['raise_m']:.1f} mm: straight down at the grasp "

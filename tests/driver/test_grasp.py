@@ -112,8 +112,10 @@ def test_a_pick_opens_grips_the_totem_and_sets_it_down(lab, task, with_totem) ->
     # Carried: stopped at the totem's width, pressing under the torque limit.
     lift0, _ = _segment(task, "lift")
     _, carry1 = _segment(task, f"down to ({PLACE[0]},{PLACE[1]})")
+    # (The trajectory's clock stands at the close while the driver holds for
+    # the gripper: the carry starts once it moves on.)
     carried = [s for s in states if s.trajectory_id == accepted.trajectory_id
-               and s.progress_s is not None and lift0 <= s.progress_s < carry1 - 0.05]
+               and s.progress_s is not None and lift0 < s.progress_s < carry1 - 0.05]
     assert len(carried) > 20
     width = lab.totem_at(PICK).radius_m * 2.0  # type: ignore[union-attr]
     for state in carried:
