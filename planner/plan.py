@@ -12,6 +12,7 @@ bounded number of rounds.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -712,7 +713,7 @@ class Planner:
         if sum(not part.path.is_point for part in flow) < 2:
             return None
         waypoints = [flow[0].path.waypoints]
-        for before, part in zip(flow, flow[1:]):
+        for before, part in itertools.pairwise(flow):
             points = part.path.waypoints
             if np.allclose(points[0], waypoints[-1][-1], atol=1e-9):
                 points = points[1:]
@@ -816,7 +817,7 @@ class Planner:
                     check = self.checker.check_path(samples, part.world, allowed=part.allowed)
                 checked.append((part, check))
             clock.add("check", started)
-            for offset, (part, check) in enumerate(checked):
+            for offset, (_, check) in enumerate(checked):
                 if not check.collision_free:
                     contact = check.first_contact
                     raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m,
@@ -828,8 +829,8 @@ class Planner:
             started = time.perf_counter()
             if flowing is None:
                 for part, piece in zip(flow, separate, strict=True):
-                    part_segment.append(segments)  # a standing part: its gripper's hold
-                    if not part.path.is_point:
+                    part_segment.append(segments)  # a standing part: its gripper's event
+                    if not (part.path.is_point and part.gripper_after is not None):
                         pieces.append(piece)
                         segments += 1
             else:

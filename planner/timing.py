@@ -10,6 +10,7 @@ samples at the driver's rate into a :class:`~scenes.trajectory.Trajectory`.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -356,7 +357,7 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
                            options.limit_scale)
     dt = 1e-3
     tau = float(np.max(2.0 * robot.acceleration / robot.jerk))
-    width = max(1, int(round(tau / dt)))
+    width = max(1, round(tau / dt))
     t = np.arange(0.0, optimal.duration_s + dt / 2, dt)
     assert optimal.progress is not None
     speed = np.gradient(optimal.progress(t), dt)
@@ -481,7 +482,7 @@ def assemble(
         starts = [*piece.parts, ("", piece.duration_s)] if piece.parts else [
             (piece.name, 0.0), ("", piece.duration_s)]
         segments.extend(Segment(name, t0 + start, t0 + end)
-                        for (name, start), (_, end) in zip(starts, starts[1:]))
+                        for (name, start), (_, end) in itertools.pairwise(starts))
         times.append(t0 + local)
         qs.append(q)
         qds.append(qd)

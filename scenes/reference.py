@@ -43,6 +43,10 @@ DESCRIPTIONS: dict[str, str] = {
     "grasp.max_raise_m": "How far a grasp point may be raised where straight down at "
                          "`height_m` leaves the joint limits (yellow cells).",
     "grasp.clearance_m": "The distance every checked pair keeps (the collision margin).",
+    "grasp.straight_m": "How much of a descent's end (and a lift's start) stays straight "
+                        "and vertical when the motion flows into it without stopping above.",
+    "grasp.straight_tolerance_m": "How far the tool tip may stray from the vertical there "
+                                  "(else the arm stops above, as without flowing).",
     "totem": "The default totem size (for `[[totems]]` without their own).",
     "totem.radius_m": "Totem radius (at most half a cell less a margin).",
     "totem.height_m": "Totem height.",
