@@ -9,7 +9,8 @@ bounded motion between samples, the scene's 5 mm clearance), on the motion's
 own samples.
 
 - ours: ``Planner.plan_to_cell`` (IK seeds, IPOPT, collision check, timing):
-  transfer to 5 cm above the cell, then straight down.
+  transfer towards 5 cm above the cell, flowing into the straight descent
+  (vertical over the last 2 cm).
 - report: IK (the branch nearest home), then a quintic joint blend in 51
   steps; its duration is the shortest quintic within the same velocity,
   acceleration and jerk limits (``driver.moves.quintic_duration``).
@@ -44,6 +45,11 @@ QUINTIC_STEPS = 51
 
 def _world(scene: Scene, cell: tuple[int, int]) -> WorldState:
     return WorldState(scene.totems, cell if scene.totem_at(cell) is not None else None, None)
+
+
+def _speed_at(trajectory, t_s: float) -> float:  # type: ignore[no-untyped-def]
+    return float(np.linalg.norm([np.interp(t_s, trajectory.t, trajectory.qd[:, j])
+                                 for j in range(trajectory.dof)]))
 
 
 PICK = (2, 2)
@@ -106,7 +112,7 @@ def run_plan(paths_file: str) -> dict:
             ours["collisions"] += not check.collision_free
             ours["min_clearance_m"].append(check.min_clearance.distance_m)
             xy, tilt = approach_deviation(robot, trajectory.q, planner.grasp_point(cell),
-                                          scene.approach_m)
+                                          scene.straight_m)
             ours["approach_xy_m"].append(xy)
             ours["approach_tilt_rad"].append(tilt)
             # Peak joint jerk over the limit, by differences of the sampled
@@ -118,7 +124,8 @@ def run_plan(paths_file: str) -> dict:
             # waypoints rebuild the same spline), for the timing section.
             saved[f"transfer_{key}"] = result.waypoints[0]
             segment = trajectory.segments[0]
-            saved[f"transfer_s_{key}"] = np.array(segment.t1_s - segment.t0_s)
+            if _speed_at(trajectory, segment.t1_s) < 1e-9:  # timed alone, rest to rest
+                saved[f"transfer_s_{key}"] = np.array(segment.t1_s - segment.t0_s)
         # --- the report's method: IK, then the quintic
         started = time.perf_counter()
         try:
@@ -137,7 +144,7 @@ def run_plan(paths_file: str) -> dict:
         check = checker.check_path(path, world)
         report["min_clearance_m"].append(check.min_clearance.distance_m)
         xy, tilt = approach_deviation(robot, quintic_path(robot.q_home, q_goal, 501),
-                                      planner.grasp_point(cell), scene.approach_m)
+                                      planner.grasp_point(cell), scene.straight_m)
         report["approach_xy_m"].append(xy)
         report["approach_tilt_rad"].append(tilt)
         saved[f"grasp_{key}"] = planner.grasp_point(cell)
@@ -260,7 +267,7 @@ def run_rrt(paths_file: str, max_planning_time_s: float = 5.0) -> dict:
         report_s = quintic_duration(robot, robot.q_home, q_goal, margin=0.0)
         ratio_vs_report.append(result.duration_s / report_s)
         xy, tilt = approach_deviation(robot, result.samples, goals[f"grasp_{key[5:]}"],
-                                      scene.approach_m)
+                                      scene.straight_m)
         approach_xy.append(xy)
         approach_tilt.append(tilt)
         ours_key = f"duration_{key[5:]}"

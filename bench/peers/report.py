@@ -167,8 +167,9 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         "the motion's own samples. Durations are at the same joint velocity and "
         "acceleration limits (those of the robot file, listed under Timing); the "
         "planner's timing is its own (see Timing), the others' as stated below. **Approach**: "
-        "over the last part of the motion with the tool tip within 5 cm above the grasp "
-        "point, the largest horizontal distance of the tip from the grasp point's vertical "
+        "over the last part of the motion with the tool tip within 2 cm above the grasp "
+        "point (the scene's `straight_m`: above it armplan's motion flows into the "
+        "descent without stopping), the largest horizontal distance of the tip from the grasp point's vertical "
         "and the largest tilt of the tool from straight down (a totem is grasped from "
         "straight above).",
         "",
@@ -266,8 +267,9 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
             f"{'; '.join(rrt['failures']) or 'none'}. Motions in collision: "
             f"{'; '.join(rrt['collided_cells']) or 'none'}.",
             "",
-            "Reading the durations: armplan's motion is a transfer to 5 cm above the cell, "
-            "a stop, and a straight vertical descent; the quintic and pyroboplan's "
+            "Reading the durations: armplan's motion is a transfer that flows, without "
+            "stopping, into a straight vertical descent over the last 2 cm (where stopping "
+            "5 cm above the cell is faster, it stops there); the quintic and pyroboplan's "
             "trapezoid move on the straight joint line to the grasp, which comes down "
             "onto the cell sideways and tilted (the approach columns). pyroboplan's "
             "trapezoid is the time-optimal velocity- and acceleration-limited timing of "
