@@ -38,6 +38,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+WARPS = 3
+"""Local slow-downs of a smoothed timing before its uniform scaling."""
+
 Evaluate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
@@ -225,10 +228,20 @@ def _toppra_once(
         t = np.clip(t, 0.0, timed.duration)
         return timed(t), timed(t, 1), timed(t, 2)
 
+    # s(t) of the constant-acceleration parametrization: between TOPP-RA's
+    # grid points s, reached at times ts with speeds v, the acceleration u
+    # is constant (ParametrizeConstAccel; evaluated here in one vector step)
+    grid_s = np.asarray(instance.problem_data.gridpoints, dtype=float)
+    grid_v = np.maximum(np.asarray(instance.problem_data.sd_vec, dtype=float), 0.0)
+    grid_t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid_s)
+                                              / np.maximum(grid_v[1:] + grid_v[:-1], 1e-12))])
+    grid_u = (grid_v[1:] ** 2 - grid_v[:-1] ** 2) / (2.0 * np.diff(grid_s))
+
     def progress(t: np.ndarray) -> np.ndarray:
-        # s(t) of the constant-acceleration parametrization (toppra 0.6's
-        # ParametrizeConstAccel: its own evaluation of s, sd, sdd at t)
-        return timed._eval_params(np.clip(np.atleast_1d(t), 0.0, timed.duration))[0]
+        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, grid_t[-1])
+        i = np.clip(np.searchsorted(grid_t, t, side="right") - 1, 0, len(grid_u) - 1)
+        tau = t - grid_t[i]
+        return np.clip(grid_s[i] + grid_v[i] * tau + 0.5 * grid_u[i] * tau * tau, 0.0, 1.0)
 
     return Piece(name, float(timed.duration), evaluate, progress=progress)
 
@@ -353,8 +366,10 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
     options = options or TimingOptions()
     if path.is_point:
         return hold(robot, path.waypoints[0], 0.0, name)
-    optimal = _toppra_once(robot, path, name, replace(options, jerk_limited=False),
-                           options.limit_scale)
+    # (half the grid: the smoothing and the scaling below absorb its coarseness)
+    optimal = _toppra_once(robot, path, name, replace(
+        options, jerk_limited=False, gridpoints=max(50, options.gridpoints // 2)),
+        options.limit_scale)
     dt = 1e-3
     tau = float(np.max(2.0 * robot.acceleration / robot.jerk))
     width = max(1, round(tau / dt))
@@ -370,10 +385,18 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
     s_t = np.clip(s_t / s_t_length, 0.0, 1.0)
     cubic = path.spline
     sd = smooth / s_t_length  # the filtered speed itself: exactly 0 at both ends
-    sdd = np.gradient(sd, dt)
-    sdd[[0, -1]] = 0.0  # at rest, the acceleration ramps from 0 (one-sided differences)
-    ratio = _limit_use(robot, cubic, s_t, sd, sdd, dt)
-    k = max(1.0, float(ratio.max())) * 1.01  # sampled, not the continuum: a little slack
+    best = None
+    for warp in range(WARPS + 1):
+        sdd = np.gradient(sd, dt)
+        sdd[[0, -1]] = 0.0  # at rest, the acceleration ramps from 0 (one-sided differences)
+        ratio = _limit_use(robot, cubic, s_t, sd, sdd, dt)
+        k = max(1.0, float(ratio.max())) * 1.01  # sampled, not the continuum: a little slack
+        if best is None or (len(s_t) - 1) * dt * k < best[0]:
+            best = ((len(s_t) - 1) * dt * k, k, s_t, sd, sdd)
+        if ratio.max() <= 1.0 or warp == WARPS:
+            break
+        s_t, sd = _slow_down(s_t, sd, ratio, dt, width)  # the slower one may end faster
+    _, k, s_t, sd, sdd = best
     grid = np.arange(len(s_t)) * dt
     duration = float(grid[-1] * k)
     log.debug("smoothed %s: optimal %.3f s, smoothed %.3f s, k %.3f", name,
@@ -392,6 +415,29 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
                 q_ss * (sd_now * sd_now)[:, None] + q_s * sdd_now[:, None])
 
     return Piece(name, duration, evaluate, progress=progress)
+
+
+def _slow_down(s_t: np.ndarray, sd: np.ndarray, ratio: np.ndarray, dt: float,
+               width: int) -> tuple[np.ndarray, np.ndarray]:
+    """s(t) and its speed, slowed where a limit is exceeded: each 1 ms step
+    takes lambda times as long, lambda the sample's excess (velocity scales
+    as 1 / lambda, acceleration about 1 / lambda^2, jerk 1 / lambda^3),
+    spread over twice the smoothing window (a running maximum, then a
+    running mean) so that lambda itself varies slowly; then resampled at
+    1 ms. The speed is resampled, not s: differencing interpolated
+    positions three times for the jerk would amplify their error."""
+    excess = np.maximum(ratio, 1.0) * 1.01
+    padded = np.pad(excess, width, mode="edge")
+    peak = np.lib.stride_tricks.sliding_window_view(padded, 2 * width + 1).max(axis=1)
+    slow = np.convolve(np.pad(peak, width, mode="edge"), np.full(2 * width + 1,
+                                                                   1.0 / (2 * width + 1)),
+                       mode="valid")
+    times = np.concatenate([[0.0], np.cumsum(0.5 * (slow[1:] + slow[:-1]) * dt)])
+    grid = np.arange(0.0, times[-1] + dt / 2, dt)
+    speed = np.interp(grid, times, sd / slow)
+    speed[[0, -1]] = 0.0
+    s_new = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt)])
+    return s_new / s_new[-1], speed / s_new[-1]
 
 
 def _limit_use(robot: Robot, cubic: NaturalCubic, s_t: np.ndarray, sd: np.ndarray,

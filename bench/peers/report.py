@@ -169,7 +169,8 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         "planner's timing is its own (see Timing), the others' as stated below. **Approach**: "
         "over the last part of the motion with the tool tip within 2 cm above the grasp "
         "point (the scene's `straight_m`: above it armplan's motion flows into the "
-        "descent without stopping), the largest horizontal distance of the tip from the grasp point's vertical "
+        "descent without stopping), the largest horizontal distance of the tip from the "
+        "grasp point's vertical "
         "and the largest tilt of the tool from straight down (a totem is grasped from "
         "straight above).",
         "",
