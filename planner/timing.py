@@ -38,7 +38,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-WARPS = 3
+WARPS = 1
 """Local slow-downs of a smoothed timing before its uniform scaling."""
 
 Evaluate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
