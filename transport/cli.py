@@ -24,7 +24,7 @@ import numpy as np
 from scenes import DEFAULT_SCENE
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.scene import Scene, load_scene, parse_cell
-from transport.cli_parser import StrictParser, UsageError
+from transport.cli_parser import PRIVATE_HELP, StrictParser, UsageError
 
 __all__ = ["main"]
 
@@ -287,12 +287,20 @@ def _cmd_schemas(args: argparse.Namespace, scene: Scene) -> int:
 # --- serve ---------------------------------------------------------------
 
 
-def _session_settings(args: argparse.Namespace, listen: list[str], connect: list[str]):  # type: ignore[no-untyped-def]
-    from transport.config import SessionSettings
+def _session_settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The planner service's session: it listens as the planner, connects to the driver."""
+    from transport.config import (
+        DEFAULT_DRIVER_ENDPOINT,
+        DEFAULT_PLANNER_ENDPOINT,
+        SessionSettings,
+        endpoints,
+    )
 
     return SessionSettings(
-        listen=args.listen or ([] if args.zenoh_config else listen),
-        connect=args.connect or ([] if args.zenoh_config else connect),
+        listen=endpoints(args.listen, args.zenoh_config, args.private, DEFAULT_PLANNER_ENDPOINT,
+                         "planner"),
+        connect=endpoints(args.connect, args.zenoh_config, args.private,
+                          DEFAULT_DRIVER_ENDPOINT, "driver"),
         config_file=args.zenoh_config,
     )
 
@@ -319,7 +327,7 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import signal
     import threading
 
-    from transport.config import DEFAULT_DRIVER_ENDPOINT, DEFAULT_PLANNER_ENDPOINT, open_session
+    from transport.config import open_session, warn_if_open
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
     from transport.world_store import WorldStore, default_world_file
@@ -333,9 +341,9 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     if not args.verbose:  # a service logs its events (driver gone, failures)
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         logging.getLogger("toppra").setLevel(logging.WARNING)
-    session = open_session(
-        _session_settings(args, [DEFAULT_PLANNER_ENDPOINT], [DEFAULT_DRIVER_ENDPOINT])
-    )
+    settings = _session_settings(args)
+    warn_if_open("armplan serve", settings)
+    session = open_session(settings)
     try:
         world_file = Path(args.world_file) if args.world_file else default_world_file(scene)
         world = WorldStore(scene, world_file)
@@ -359,6 +367,7 @@ def _zenoh_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
+    p.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     p.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
 
 

@@ -7,7 +7,10 @@ import argparse
 import re
 from typing import Any
 
-__all__ = ["StrictParser", "UsageError"]
+__all__ = ["PRIVATE_HELP", "StrictParser", "UsageError"]
+
+PRIVATE_HELP = ("listen and connect on Unix sockets in $XDG_RUNTIME_DIR/armplan (mode 0700): "
+                "only your account's processes reach them")
 
 
 class UsageError(Exception):

@@ -35,7 +35,7 @@ from scenes.exceptions import ArmplanError
 from scenes.model import Robot, load_robot
 from scenes.scene import load_scene
 from scenes.trajectory import Trajectory, load_trajectory
-from transport.cli_parser import StrictParser, UsageError
+from transport.cli_parser import PRIVATE_HELP, StrictParser, UsageError
 
 __all__ = ["main_driver", "main_emulator"]
 
@@ -118,6 +118,7 @@ def _driver_parser() -> StrictParser:
     parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
+    parser.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
     return parser
@@ -155,15 +156,23 @@ def _run_file(executor: Executor, trajectory: Trajectory, done: threading.Event)
 
 def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) -> int:
     # the transport edge, loaded only when serving
-    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
+    from transport.config import (
+        DEFAULT_DRIVER_ENDPOINT,
+        SessionSettings,
+        endpoints,
+        open_session,
+        warn_if_open,
+    )
     from transport.driver_node import DriverNode
     from transport.keys import Keys
 
     settings = SessionSettings(
-        listen=args.listen or ([] if args.zenoh_config else [DEFAULT_DRIVER_ENDPOINT]),
+        listen=endpoints(args.listen, args.zenoh_config, args.private, DEFAULT_DRIVER_ENDPOINT,
+                         "driver"),
         connect=args.connect,
         config_file=args.zenoh_config,
     )
+    warn_if_open("armplan driver", settings)
     session = open_session(settings)
     try:
         node = DriverNode(executor, session, Keys.for_robot(executor.robot.name, args.prefix))
@@ -191,6 +200,7 @@ def _reset_parser() -> StrictParser:
                         help="Zenoh config file (JSON5; with access control: the operator's)")
     parser.add_argument("--connect", action="append", default=[],
                         help="the driver's endpoint (default tcp/127.0.0.1:7448)")
+    parser.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
     parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
     parser.add_argument("--timeout-s", type=float, default=10.0, metavar="S")
@@ -202,7 +212,7 @@ def main_reset(argv: list[str]) -> int:
     it is idle, 1 while the fault stands (it says why), 2 if no driver answered."""
     import json
 
-    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, open_session
+    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, endpoints, open_session
     from transport.keys import Keys
 
     prog = "armplan driver reset"
@@ -210,7 +220,8 @@ def main_reset(argv: list[str]) -> int:
         args = _reset_parser().parse_args(argv)
         robot = load_robot(args.robot)
         session = open_session(SessionSettings(
-            connect=args.connect or ([] if args.zenoh_config else [DEFAULT_DRIVER_ENDPOINT]),
+            connect=endpoints(args.connect, args.zenoh_config, args.private,
+                              DEFAULT_DRIVER_ENDPOINT, "driver"),
             config_file=args.zenoh_config))
     except UsageError as error:
         return _fail(prog, str(error), EXIT_USAGE)
