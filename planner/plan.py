@@ -150,8 +150,10 @@ class PlanResult:
     trajectory: Trajectory
     branches: list[list[float]]
     waypoints: tuple[np.ndarray, ...]
-    """Each part's geometric path as timed (its spline's knots), in the
-    order of ``trajectory.segments``' motions, each shape (n, dof) [rad]."""
+    """Each moving part's own geometric path (its spline's knots), in the
+    order of ``trajectory.segments``' motions, each shape (n, dof) [rad]. A
+    part that flows into the next is timed on the joined path through them,
+    blended at the junction (:meth:`Planner._flowing`)."""
     rounds: int
     timing_ms: dict[str, float]
     min_clearance_m: float
@@ -741,10 +743,12 @@ class Planner:
     def _blend(self, transfer: np.ndarray, transfer_path: GeometricPath, line: np.ndarray,
                descent: _Part) -> tuple[np.ndarray, np.ndarray]:
         """The transfer's end and the descent's top replaced by a cubic
-        Hermite blend, tangent to both, from the transfer's last knot but one
-        to the line's point BLEND_FRACTION of the way down to the straight
-        part: the turn into the vertical has no corner to stop at. Returns
-        the transfer's waypoints and the line's, with the blend between."""
+        Hermite blend, tangent to both, from the transfer's knot BLEND_KNOTS
+        before its end to the line's point BLEND_FRACTION of the way from
+        the line's top down to its straight part: the turn into the vertical
+        has no corner to stop at. (A lift into a transfer is the same blend,
+        reversed.) Returns the transfer's waypoints and the line's, with the
+        blend between them."""
         back = BLEND_KNOTS
         if len(transfer) < back + 2 or len(line) < 3:
             return transfer, line
@@ -830,7 +834,7 @@ class Planner:
             if flowing is None:
                 for part, piece in zip(flow, separate, strict=True):
                     part_segment.append(segments)  # a standing part: its gripper's event
-                    if not (part.path.is_point and part.gripper_after is not None):
+                    if not _standing(part):
                         pieces.append(piece)
                         segments += 1
             else:
@@ -859,7 +863,7 @@ class Planner:
             **{**trajectory.__dict__, "min_clearance_m": minimum, "clearance": clearance,
                "timing_ms": dict(clock.ms)}
         )
-        moving = [part for part in parts if not part.path.is_point]
+        moving = [part for part in parts if not _standing(part)]
         return PlanResult(
             trajectory=trajectory,
             branches=[part.path.waypoints[-1].tolist() for part in moving],
@@ -871,6 +875,12 @@ class Planner:
                     "acceleration": limits.acceleration, "jerk": limits.jerk},
             grasps=tuple(part.grasp for part in parts if part.grasp is not None),
         )
+
+
+def _standing(part: _Part) -> bool:
+    """A part that only stands for its gripper action (the open at a pick's
+    start): no motion piece, no segment of its own, no waypoints."""
+    return part.path.is_point and part.gripper_after is not None
 
 
 def _flows(parts: list[_Part]) -> list[list[_Part]]:

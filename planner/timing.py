@@ -357,9 +357,11 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
     sliding window of width tau = max_j 2 a_j / j_j (zero speed padded at
     both ends, so the distance is kept exactly and the motion still starts
     and ends at rest): the acceleration becomes piecewise linear, its steps
-    ramps of at most twice the limit over tau, within the jerk limits. A
-    uniform time scaling k >= 1 then meets every joint limit, jerk included,
-    on the 1 ms samples. (Ruckig's profile of s under constant bounds, as in
+    ramps of at most twice the limit over tau, within the jerk limits.
+    Where a joint limit is still exceeded, the time there is stretched
+    (:func:`_slow_down`, kept only when the result ends sooner). A uniform
+    time scaling k >= 1 then meets every joint limit, jerk included, on the
+    1 ms samples. (Ruckig's profile of s under constant bounds, as in
     :func:`toppra_path`, must take the whole path at the pace of its
     tightest point; here the pace follows the path.)
     """
