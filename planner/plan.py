@@ -80,9 +80,6 @@ TABLE_PLANE = "table plane"
 
 ALLOW_SET_DOWN = frozenset({("grasped_totem", "table")})
 """The carried totem stands on the table at the bottom of a place."""
-BLEND_FRACTION = 0.0
-"""Where a flowing transfer's blend joins the descent: this fraction of the
-way from its top down to the straight part."""
 BLEND_KNOTS = 5
 """How many of the transfer's last knots the blend replaces."""
 BLEND_POINTS = 10
@@ -123,6 +120,14 @@ class PlannerOptions:
     one path, timed as one piece, straight and vertical over the scene's
     ``straight_m`` at a descent's end and a lift's start (else that flow's
     parts stop above as with False: every part starts and ends at rest)."""
+    blend_fraction: float = 0.0
+    """Where a flowing transfer's blend joins the descent: this fraction of
+    the way from the descent's top down to its straight part. Lower is
+    faster and strays more over the straight part (home -> cell, 44 cells:
+    at 0 the motions take 0.902 of stopping above, the tip drifts up to
+    0.051 mm and tilts up to 0.36 mrad over the last 2 cm; at 0.6: 0.960,
+    0.0088 mm, 0.005 mrad; stopping above: 0.0088 mm, 0.000 mrad). One
+    servo tick (0.088 degree) at the shoulder moves the tip 0.3 mm or more."""
 
 
 @dataclass(frozen=True)
@@ -744,8 +749,8 @@ class Planner:
                descent: _Part) -> tuple[np.ndarray, np.ndarray]:
         """The transfer's end and the descent's top replaced by a cubic
         Hermite blend, tangent to both, from the transfer's knot BLEND_KNOTS
-        before its end to the line's point BLEND_FRACTION of the way from
-        the line's top down to its straight part: the turn into the vertical
+        before its end to the line's point ``blend_fraction`` of the way
+        from the line's top down to its straight part: the turn into the vertical
         has no corner to stop at. (A lift into a transfer is the same blend,
         reversed.) Returns the transfer's waypoints and the line's, with the
         blend between them."""
@@ -754,7 +759,8 @@ class Planner:
             return transfer, line
         heights = fk(self.robot, line)[:, 2, 3] - fk(self.robot, descent.path.waypoints[-1])[2, 3]
         top = heights[0]
-        target = self.scene.straight_m + BLEND_FRACTION * (top - self.scene.straight_m)
+        target = self.scene.straight_m + self.options.blend_fraction * (
+            top - self.scene.straight_m)
         m = int(np.argmax(heights <= target + 1e-12))
         if m == 0 or heights[m] < self.scene.straight_m - 1e-9:
             return transfer, line
