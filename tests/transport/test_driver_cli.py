@@ -165,7 +165,12 @@ def test_driver_serves_until_sigint() -> None:
         assert "armplan/mx28_arm/execute ready on /dev/pts/" in line
         process.send_signal(signal.SIGINT)
         assert process.wait(15) == 0
-        assert process.stderr.read() == ""
+        # Nothing on stderr but the one start-up line: TCP loopback is open
+        # to every local account.
+        lines = process.stderr.read().splitlines()
+        assert len(lines) == 1, lines
+        assert lines[0].startswith(f"armplan driver: listening on {endpoint}: any local "
+                                   "account can connect")
     finally:
         if process.poll() is None:
             process.kill()
