@@ -58,7 +58,7 @@ from planner.timing import (
     assemble,
     check_limits,
     hold,
-    smoothed_toppra,
+    smoothed_optimal,
     toppra_path,
     with_parts,
 )
@@ -124,9 +124,10 @@ class PlannerOptions:
     """Where a flowing transfer's blend joins the descent: this fraction of
     the way from the descent's top down to its straight part. Lower is
     faster and strays more over the straight part (home -> cell, 44 cells:
-    at 0 the motions take 0.902 of stopping above, the tip drifts up to
-    0.051 mm and tilts up to 0.36 mrad over the last 2 cm; at 0.6: 0.960,
-    0.0088 mm, 0.005 mrad; stopping above: 0.0088 mm, 0.000 mrad). One
+    at 0 the motions take 0.913 of stopping above, the tip drifts up to
+    0.049 mm and tilts up to 0.36 mrad over the last 2 cm; at 0.6: 1.000
+    (flowing is seldom faster), 0.0088 mm, 0.006 mrad; stopping above:
+    0.0088 mm, 0.000 mrad). One
     servo tick (0.088 degree) at the shoulder moves the tip 0.3 mm or more."""
 
 
@@ -806,7 +807,7 @@ class Planner:
             if merged is not None:
                 path, bounds = merged
                 name = " + ".join(part.name for part in flow)
-                piece = (smoothed_toppra(self.robot, path, name, opts.timing)
+                piece = (smoothed_optimal(self.robot, path, name, opts.timing)
                          if opts.timing.jerk_limited else
                          toppra_path(self.robot, path, name, opts.timing))
                 # Flow where it is faster than stopping above (a turn the

@@ -32,6 +32,7 @@ __all__ = [
     "check_limits",
     "hold",
     "ruckig_move",
+    "smoothed_optimal",
     "toppra_path",
     "with_parts",
 ]
@@ -228,20 +229,13 @@ def _toppra_once(
         t = np.clip(t, 0.0, timed.duration)
         return timed(t), timed(t, 1), timed(t, 2)
 
-    # s(t) of the constant-acceleration parametrization: between TOPP-RA's
-    # grid points s, reached at times ts with speeds v, the acceleration u
-    # is constant (ParametrizeConstAccel; evaluated here in one vector step)
-    grid_s = np.asarray(instance.problem_data.gridpoints, dtype=float)
-    grid_v = np.maximum(np.asarray(instance.problem_data.sd_vec, dtype=float), 0.0)
-    grid_t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid_s)
-                                              / np.maximum(grid_v[1:] + grid_v[:-1], 1e-12))])
-    grid_u = (grid_v[1:] ** 2 - grid_v[:-1] ** 2) / (2.0 * np.diff(grid_s))
+    # s(t): between TOPP-RA's grid points the acceleration is constant
+    # (its ParametrizeConstAccel)
+    profile = _const_accel(np.asarray(instance.problem_data.gridpoints, dtype=float),
+                           np.asarray(instance.problem_data.sd_vec, dtype=float))
 
     def progress(t: np.ndarray) -> np.ndarray:
-        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, grid_t[-1])
-        i = np.clip(np.searchsorted(grid_t, t, side="right") - 1, 0, len(grid_u) - 1)
-        tau = t - grid_t[i]
-        return np.clip(grid_s[i] + grid_v[i] * tau + 0.5 * grid_u[i] * tau * tau, 0.0, 1.0)
+        return _const_accel_s(*profile, np.atleast_1d(np.asarray(t, float)))
 
     return Piece(name, float(timed.duration), evaluate, progress=progress)
 
@@ -346,14 +340,15 @@ def with_parts(piece: Piece, parts: list[tuple[str, float]]) -> Piece:
                                       for i, (name, start) in enumerate(starts)))
 
 
-def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
+def smoothed_optimal(robot: Robot, path: GeometricPath, name: str,
                     options: TimingOptions | None = None) -> Piece:
     """Near time-optimal, jerk-limited timing of a path with varying
     curvature (a flow through a blend), from rest to rest.
 
-    TOPP-RA gives the time-optimal s(t) under the velocity and acceleration
-    limits (scaled by ``options.limit_scale``); its acceleration is
-    piecewise constant. Its path speed, sampled at 1 ms, is averaged over a
+    The time-optimal s(t) under the velocity and acceleration limits (scaled
+    by ``options.limit_scale``; :func:`_time_optimal`, TOPP-RA's
+    reachability analysis on half its grid) has a piecewise constant
+    acceleration. Its path speed, sampled at 1 ms, is averaged over a
     sliding window of width tau = max_j 2 a_j / j_j (zero speed padded at
     both ends, so the distance is kept exactly and the motion still starts
     and ends at rest): the acceleration becomes piecewise linear, its steps
@@ -368,16 +363,13 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
     options = options or TimingOptions()
     if path.is_point:
         return hold(robot, path.waypoints[0], 0.0, name)
-    # (half the grid: the smoothing and the scaling below absorb its coarseness)
-    optimal = _toppra_once(robot, path, name, replace(
-        options, jerk_limited=False, gridpoints=max(50, options.gridpoints // 2)),
-        options.limit_scale)
+    grid_s, grid_v, grid_t, grid_u = _time_optimal(
+        robot, path, max(50, options.gridpoints // 2), options.limit_scale)
     dt = 1e-3
     tau = float(np.max(2.0 * robot.acceleration / robot.jerk))
     width = max(1, round(tau / dt))
-    t = np.arange(0.0, optimal.duration_s + dt / 2, dt)
-    assert optimal.progress is not None
-    speed = np.gradient(optimal.progress(t), dt)
+    t = np.arange(0.0, grid_t[-1] + dt / 2, dt)
+    speed = np.gradient(_const_accel_s(grid_s, grid_v, grid_t, grid_u, t), dt)
     padded = np.concatenate([np.zeros(width), speed, np.zeros(width)])
     smooth = np.convolve(padded, np.full(width, 1.0 / width), mode="full")[: len(padded)]
     moving = np.flatnonzero(smooth > 0.0)
@@ -401,8 +393,8 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
     _, k, s_t, sd, sdd = best
     grid = np.arange(len(s_t)) * dt
     duration = float(grid[-1] * k)
-    log.debug("smoothed %s: optimal %.3f s, smoothed %.3f s, k %.3f", name,
-              optimal.duration_s, grid[-1], k)
+    log.debug("smoothed %s: optimal %.3f s, smoothed %.3f s, k %.3f", name, grid_t[-1],
+              grid[-1], k)
 
     def progress(t: np.ndarray) -> np.ndarray:
         return np.interp(np.atleast_1d(np.asarray(t, float)) / k, grid, s_t)
@@ -417,6 +409,85 @@ def smoothed_toppra(robot: Robot, path: GeometricPath, name: str,
                 q_ss * (sd_now * sd_now)[:, None] + q_s * sdd_now[:, None])
 
     return Piece(name, duration, evaluate, progress=progress)
+
+
+def _const_accel(grid_s: np.ndarray, grid_v: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The path speeds v at the grid points s as a profile of constant
+    acceleration between them: (s, v, the times t at the grid points, the
+    accelerations u between them)."""
+    grid_v = np.maximum(grid_v, 0.0)
+    steps = np.diff(grid_s)
+    grid_t = np.concatenate([[0.0], np.cumsum(2.0 * steps
+                                              / np.maximum(grid_v[1:] + grid_v[:-1], 1e-12))])
+    return grid_s, grid_v, grid_t, (grid_v[1:] ** 2 - grid_v[:-1] ** 2) / (2.0 * steps)
+
+
+def _const_accel_s(grid_s: np.ndarray, grid_v: np.ndarray, grid_t: np.ndarray,
+                   grid_u: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """s at the times t of a :func:`_const_accel` profile."""
+    t = np.clip(t, 0.0, grid_t[-1])
+    i = np.clip(np.searchsorted(grid_t, t, side="right") - 1, 0, len(grid_u) - 1)
+    tau = t - grid_t[i]
+    return np.clip(grid_s[i] + grid_v[i] * tau + 0.5 * grid_u[i] * tau * tau, 0.0, 1.0)
+
+
+def _time_optimal(robot: Robot, path: GeometricPath, intervals: int, scale: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The time-optimal path speed under the joint velocity and acceleration
+    limits (times ``scale``), from rest to rest, on a grid of ``intervals``
+    in s: the reachability analysis TOPP-RA does, in numpy (importing
+    TOPP-RA costs a process 0.7 s).
+
+    At each grid point the limits bound the path acceleration u = sdd, for
+    a given x = sd^2, to an interval (|q_j' u + q_j'' x| <= a_j, linear in u
+    and x), and x from above: by the velocity (x <= (v_j / |q_j'|)^2), by the
+    acceleration of a joint whose q_j' vanishes (x <= a_j / |q_j''|), and
+    where the joints' intervals for u no longer meet. A
+    backward pass gives the largest x from which the end can still be
+    reached at rest (decelerating, x_i + 2 ds u_min(x_i) <= x_{i+1}: one
+    linear bound per joint); a forward pass accelerates as hard as the
+    limits allow, below it. Returns the :func:`_const_accel` profile.
+    """
+    s = np.linspace(0.0, 1.0, intervals + 1)
+    ds = 1.0 / intervals
+    q1 = np.asarray(path.spline(s, 1))
+    q2 = np.asarray(path.spline(s, 2))
+    v = scale * robot.velocity
+    a = scale * robot.acceleration
+    moving = np.abs(q1) > 1e-9
+    x_max = np.min(np.where(moving, (v / np.where(moving, np.abs(q1), 1.0)) ** 2, np.inf), 1)
+    still = ~moving & (np.abs(q2) > 1e-12)
+    x_max = np.minimum(x_max, np.min(np.where(still, a / np.where(still, np.abs(q2), 1.0),
+                                              np.inf), 1))
+    # u within [lo, hi]: for each moving joint, (-a - q2 x) / q1 and (a - q2 x) / q1
+    # bound u; lo(x) = max_j (c_j + d_j x), hi(x) = min_j (e_j + f_j x)
+    inv = np.where(moving, 1.0 / np.where(moving, q1, 1.0), 0.0)
+    first, second = -a * inv, a * inv
+    c = np.where(moving, np.minimum(first, second), -np.inf)
+    e = np.where(moving, np.maximum(first, second), np.inf)
+    d = np.where(moving, -q2 * inv, 0.0)
+    # ... and an x for which no u meets every joint's bound is out of reach:
+    # lo_j(x) <= hi_k(x) for every pair, x <= (e_k - c_j) / (d_j - d_k) where d_j > d_k
+    gap = d[:, :, None] - d[:, None, :]  # (grid, j, k)
+    room = e[:, None, :] - c[:, :, None]
+    pair = moving[:, :, None] & moving[:, None, :] & (gap > 1e-12)
+    x_max = np.minimum(x_max, np.min(np.where(pair, room / np.where(pair, gap, 1.0), np.inf),
+                                     axis=(1, 2)))
+    x = np.minimum(x_max, 1e12)
+    x[-1] = 0.0
+    for i in range(intervals - 1, -1, -1):  # backward: can still stop at the end
+        # x_i + 2 ds (c_j + d_j x_i) <= x_{i+1} for every moving joint j
+        room = x[i + 1] - 2.0 * ds * c[i]
+        slope = 1.0 + 2.0 * ds * d[i]
+        bound = np.where(moving[i] & (slope > 0.0), room / np.where(slope > 0.0, slope, 1.0),
+                         np.inf)
+        x[i] = max(0.0, min(x[i], float(np.min(bound))))
+    x[0] = 0.0
+    for i in range(intervals):  # forward: as fast as the limits let it, below the backward x
+        hi = float(np.min(np.where(moving[i], e[i] + d[i] * x[i], np.inf)))
+        x[i + 1] = max(0.0, min(x[i + 1], x[i] + 2.0 * ds * hi))
+    return _const_accel(s, np.sqrt(x))
 
 
 def _slow_down(s_t: np.ndarray, sd: np.ndarray, ratio: np.ndarray, dt: float,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner.plan import Planner, PlannerOptions
-from planner.timing import GeometricPath, check_limits, smoothed_toppra
+from planner.timing import GeometricPath, check_limits, smoothed_optimal
 from scenes.kinematics import fk
 
 
@@ -29,7 +29,7 @@ def _segment(trajectory, name):
     return next(s for s in trajectory.segments if s.name == name)
 
 
-@pytest.mark.parametrize("cell", [(9, 9), (1, 5), (8, 3)])
+@pytest.mark.parametrize("cell", [(9, 9), (9, 5), (5, 9)])
 def test_the_transfer_flows_into_the_descent(scene, flowing, stopping, cell):
     robot = scene.robot
     flows = flowing.plan_to_cell(robot.q_home, cell).trajectory
@@ -62,6 +62,20 @@ def test_the_last_part_of_the_descent_is_straight_and_vertical(scene, flowing, c
     assert np.all(poses[near, 2, 2] < -np.cos(np.radians(1.0)))  # within 1 degree of down
 
 
+def test_flowing_is_never_slower_and_usually_taken(scene, flowing, stopping):
+    # Each flow is timed both ways and the faster kept: over every reachable
+    # cell no motion is slower than stopping above, and most flow.
+    robot = scene.robot
+    cells = [c.cell for c in flowing.reach.values() if c.status.name != "RED"]
+    flows = 0
+    for cell in cells:
+        a = flowing.plan_to_cell(robot.q_home, cell).trajectory
+        b = stopping.plan_to_cell(robot.q_home, cell).trajectory
+        assert a.duration_s <= b.duration_s + 1e-9, cell
+        flows += _speed_at(a, _segment(a, f"down to ({cell[0]},{cell[1]})").t0_s) > 0.05
+    assert flows >= len(cells) // 2, (flows, len(cells))
+
+
 def test_a_pick_and_place_stops_only_where_the_gripper_acts(scene, flowing, stopping):
     robot = scene.robot
     flows = flowing.pick_and_place(robot.q_home, (2, 2), (9, 9)).trajectory
@@ -85,7 +99,7 @@ def test_smoothed_timing_stays_within_every_limit_and_ends_at_rest(scene):
     q_b = q_a + np.array([1.2, -0.4, 0.6, -0.3, 0.8])
     q_c = q_b + np.array([-0.5, 0.3, 0.2, 0.1, -0.6])
     path = GeometricPath(np.array([q_a, 0.5 * (q_a + q_b), q_b, 0.5 * (q_b + q_c), q_c]))
-    piece = smoothed_toppra(robot, path, "test")
+    piece = smoothed_optimal(robot, path, "test")
     report = check_limits(robot, [piece])
     assert report.velocity <= 1.0 and report.acceleration <= 1.0
     assert report.jerk <= 1.05  # finite differences of the 1 kHz acceleration

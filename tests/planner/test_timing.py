@@ -154,3 +154,20 @@ def test_the_top_view_draws_the_table_and_the_tool_path(tmp_path, scene) -> None
     assert image.shape[0] > 400 and image.shape[1] > 400
     path_pixels = np.all(np.abs(image.astype(int) - [0, 151, 167]) < 30, axis=-1)
     assert path_pixels.sum() > 300  # the tool path's colour is drawn
+
+
+def test_the_numpy_time_optimal_profile_is_toppras(robot):
+    # The flow timing's reachability analysis (no TOPP-RA import on the
+    # planning path) against TOPP-RA on the same grid and limits.
+    from planner.timing import TimingOptions, _time_optimal, _toppra_once
+
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        steps = rng.uniform(-0.8, 0.8, size=(4, robot.dof))
+        waypoints = robot.q_home + np.vstack([np.zeros(robot.dof), np.cumsum(steps, axis=0)])
+        path = GeometricPath(np.clip(waypoints, robot.lower, robot.upper))
+        ours = _time_optimal(robot, path, 100, 0.95)
+        theirs = _toppra_once(robot, path, "x", TimingOptions(jerk_limited=False,
+                                                              gridpoints=100), 0.95)
+        assert ours[2][-1] == pytest.approx(theirs.duration_s, rel=1e-2)
+        assert ours[1][0] == 0.0 and ours[1][-1] == 0.0  # rest to rest
