@@ -6,11 +6,12 @@ serialization takes about half that. An entry is keyed by everything that
 fixes the NLP: the robot model, the table height, the optimizer's options,
 the problem shape, the fold window's clearance, the CasADi version and the
 source text of the modules that build it, so a change to any of them is a
-new key (stale entries are never read; they are left for ``armplan`` to
-overwrite, each at most a few MB).
+new key. Stale entries are never read; a store keeps the ``KEEP`` most
+recently used entries and removes the rest (each is about 16 MB).
 
-An entry is one ``.npz`` file: the zlib-compressed serialization, its
-SHA-256, and the problem's bounds and indices. It is written atomically (a
+An entry is one ``.npz`` file: the serialization, uncompressed (inflating
+it cost 35 ms of each 0.2 s load), its CRC-32, and the problem's bounds and
+indices. It is written atomically (a
 temporary file renamed into place), and read only when its format, key and
 checksum all match: a truncated, corrupt or foreign file is logged, removed
 and rebuilt, never handed to CasADi's deserializer (which may crash the
@@ -38,7 +39,9 @@ __all__ = ["CACHE_ENV", "NlpCache"]
 log = logging.getLogger(__name__)
 
 CACHE_ENV = "ARMPLAN_CACHE_DIR"
-FORMAT = 1
+KEEP = 24
+"""Entries a cache directory keeps: six sets of the four shapes."""
+FORMAT = 2
 """Raised when the entry layout changes."""
 _SOURCES = ("planner/optimize.py", "planner/spheres.py", "planner/symbolic.py",
             "collision/pairs.py", "collision/geometry.py", "collision/distance.py",
@@ -103,9 +106,9 @@ class NlpCache:
             if int(arrays.pop("format")) != FORMAT or str(arrays.pop("key")) != key:
                 raise ValueError("another format or key")
             blob = arrays.pop("solver").tobytes()
-            if hashlib.sha256(blob).hexdigest() != str(arrays.pop("sha256")):
+            if zlib.crc32(blob) != int(arrays.pop("crc32")):
                 raise ValueError("checksum mismatch")
-            serialized = zlib.decompress(blob).decode()
+            serialized = blob.decode()
         except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error,
                 UnicodeDecodeError) as error:
             self.rejected += 1
@@ -113,23 +116,34 @@ class NlpCache:
             path.unlink(missing_ok=True)
             return None
         self.loads += 1
+        path.touch()  # recently used: the last to be pruned
         return serialized, arrays
+
+    def _prune(self) -> None:
+        """Remove all but the KEEP most recently stored or loaded entries
+        (stale keys pile up as the code or the options change)."""
+        assert self.directory is not None
+        entries = sorted(self.directory.glob("*.npz"), key=lambda p: p.stat().st_mtime,
+                         reverse=True)
+        for old in entries[KEEP:]:
+            old.unlink(missing_ok=True)
 
     def store(self, key: str, serialized: str, arrays: dict[str, Any]) -> None:
         """Keep a built NLP under ``key`` (atomically; a failure to write is
         logged, never raised: the cache only saves time)."""
         if self.directory is None:
             return
-        blob = zlib.compress(serialized.encode(), 1)
+        blob = serialized.encode()
         path = self._path(key)
         temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
             np.savez(temporary, format=np.array(FORMAT), key=np.array(key),
-                     sha256=np.array(hashlib.sha256(blob).hexdigest()),
+                     crc32=np.array(zlib.crc32(blob), dtype=np.int64),
                      solver=np.frombuffer(blob, dtype=np.uint8), **arrays)
             os.replace(temporary, path)
             self.stores += 1
+            self._prune()
         except OSError as error:
             log.warning("could not keep the NLP in %s: %s", self.directory, error)
             temporary.unlink(missing_ok=True)

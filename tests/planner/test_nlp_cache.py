@@ -86,3 +86,23 @@ def test_no_directory_means_no_cache(scene, monkeypatch, tmp_path):
     monkeypatch.delenv("ARMPLAN_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert NlpCache.default().directory == tmp_path / "armplan" / "nlp"
+
+
+def test_a_store_keeps_only_the_most_recently_used_entries(tmp_path):
+    import os
+
+    from planner.nlp_cache import KEEP
+
+    cache = NlpCache(tmp_path)
+    keys = [cache.key(n=str(n)) for n in range(KEEP + 3)]
+    for age, key in enumerate(keys[:KEEP]):
+        cache.store(key, f"solver {key}", {"x": np.arange(3)})
+        stamp = 1_000_000 + age  # stored in this order, a second apart, long ago
+        os.utime(cache._path(key), (stamp, stamp))
+    assert cache.load(keys[0]) is not None  # the oldest, but used now
+    for key in keys[KEEP:]:
+        cache.store(key, f"solver {key}", {"x": np.arange(3)})
+    kept = {p.stem for p in tmp_path.glob("*.npz")}
+    assert len(kept) == KEEP
+    assert keys[0] in kept and set(keys[KEEP:]) <= kept
+    assert not kept & set(keys[1:4])  # the three least recently used went
