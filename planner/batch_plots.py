@@ -32,7 +32,7 @@ PER_PICK_PANELS = 4
 
 def _save(figure: plt.Figure, path: str | Path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=120, bbox_inches="tight")
+    figure.savefig(path, dpi=120)  # constrained layout: no second, "tight" drawing pass
     plt.close(figure)
 
 

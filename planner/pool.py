@@ -46,13 +46,27 @@ class PlannerCrashed(ReasonError):
     template = "the planner worker process died: {reason}"
 
 
+PRELOAD = ["planner.plan", "planner.batch"]
+"""What the forkserver imports once, for every worker it forks."""
+
+
+def start_forkserver() -> None:
+    """Start the forkserver now, so that its imports (0.5 s) run while this
+    process does its own; :func:`process_pool` then forks from it."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(PRELOAD)
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+
+
 def process_pool(workers: int, initializer: Callable[..., None],
                  initargs: Sequence[Any]) -> ProcessPoolExecutor:
     """A process pool whose workers fork from a forkserver that has the
     planner imported: safe when the caller has threads, and quick to start.
     Each worker ends when the calling process does, however it ends."""
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["planner.plan", "planner.batch"])
+    context.set_forkserver_preload(PRELOAD)
     return ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
                                initargs=(os.getpid(), initializer, tuple(initargs)))
 

@@ -136,6 +136,10 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
                 "map", "--ik-only takes no --pairs, --scenes, --workers or --scheduler"
             )
         return _map_ik_only(args, scene)
+    if args.scheduler is None and args.workers != 1:
+        from planner.pool import start_forkserver
+
+        start_forkserver()  # its imports overlap this process's
     from planner import batch
 
     # matplotlib's import (0.5 s) overlaps the plans, which run in other processes.
