@@ -4,7 +4,9 @@ Not a test: ``python bench/bench_service.py [--clients 8] [--queries 50]``.
 Starts ``armplan serve`` as its own process, waits for it, then runs N
 concurrent plain Zenoh clients each sending M plan queries (home -> a cell
 from a fixed list), and reports p50 / p99 latency, busy replies, and
-lost or duplicated replies. ``--kind ik`` measures the IK queryable.
+lost or duplicated replies. ``--kind pick`` plans pick-and-place tasks
+instead (the lab totem from (2, 2) to those cells; planned, not executed,
+so the world stays as it is); ``--kind ik`` measures the IK queryable.
 ``--in-process`` then plans the same cells in this process with a warm
 ``Planner`` and reports its p50 beside the service's (the same run).
 """
@@ -28,6 +30,8 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 PREFIX = "armplan/mx28_arm"
 CELLS = [[9, 9], [1, 1], [9, 1], [1, 9], [5, 9], [9, 5], [1, 5], [5, 1]]
+PICK = (2, 2)
+"""The lab totem's cell (``--kind pick``): picked, placed in a cell, never executed."""
 
 
 def _session(endpoint: str) -> zenoh.Session:
@@ -42,7 +46,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument("--queries", type=int, default=50)
-    parser.add_argument("--kind", choices=["plan", "ik"], default="plan")
+    parser.add_argument("--kind", choices=["plan", "pick", "ik"], default="plan",
+                        help="plan: home -> a cell; pick: the lab totem from (2, 2) to a "
+                        "cell and home; ik: the IK queryable")
     parser.add_argument("--port", type=int, default=17747)
     parser.add_argument("--workers", type=int, default=2, help="the service's worker processes")
     parser.add_argument("--in-process", action="store_true",
@@ -77,10 +83,13 @@ def main() -> None:
             session = _session(endpoint)
             for n in range(args.queries):
                 cell = CELLS[(index + n) % len(CELLS)]
-                body = ({"version": 1, "to_cell": cell, "id": f"{index}-{n}"}
-                        if args.kind == "plan" else {"version": 1, "cell": cell})
+                body = {"plan": {"version": 1, "to_cell": cell, "id": f"{index}-{n}"},
+                        "pick": {"version": 1, "pick": list(PICK), "place": cell,
+                                 "id": f"{index}-{n}"},
+                        "ik": {"version": 1, "cell": cell}}[args.kind]
+                key = "ik" if args.kind == "ik" else "plan"
                 started = time.perf_counter()
-                replies = list(session.get(f"{PREFIX}/{args.kind}", payload=json.dumps(body),
+                replies = list(session.get(f"{PREFIX}/{key}", payload=json.dumps(body),
                                            timeout=60))
                 elapsed = time.perf_counter() - started
                 with lock:
@@ -118,16 +127,19 @@ def main() -> None:
           f"p50 {report['p50_ms']:.0f} ms, p99 {report['p99_ms']:.0f} ms, "
           f"{report['throughput_per_s']:.1f}/s; ok {outcome['ok']}, busy {outcome['busy']}, "
           f"errors {outcome['error']}, lost {outcome['lost']}, duplicated {outcome['duplicated']}")
-    if args.in_process and args.kind == "plan":
-        report["in_process_p50_ms"] = _in_process_p50_ms(args.clients * args.queries)
+    if args.in_process and args.kind != "ik":
+        report["in_process_p50_ms"] = _in_process_p50_ms(args.clients * args.queries,
+                                                         args.kind == "pick")
         print(f"in-process, the same cells: p50 {report['in_process_p50_ms']:.1f} ms; over "
               f"Zenoh +{report['p50_ms'] - report['in_process_p50_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
 
 
-def _in_process_p50_ms(count: int) -> float:
-    """p50 of ``Planner.plan_to_cell`` from home over CELLS, in this process [ms]."""
+def _in_process_p50_ms(count: int, pick: bool) -> float:
+    """p50 of the same plans in this process [ms]: ``Planner.plan_to_cell``
+    from home over CELLS, or with ``pick`` ``Planner.pick_and_place`` of the
+    lab totem from PICK to them."""
     from planner.plan import Planner
     from scenes import DEFAULT_SCENE
     from scenes.scene import load_scene
@@ -137,8 +149,12 @@ def _in_process_p50_ms(count: int) -> float:
     planner.warm_up()
     ms = []
     for n in range(count):
+        cell = tuple(CELLS[n % len(CELLS)])
         started = time.perf_counter()
-        planner.plan_to_cell(scene.robot.q_home, tuple(CELLS[n % len(CELLS)]))
+        if pick:
+            planner.pick_and_place(scene.robot.q_home, PICK, cell)
+        else:
+            planner.plan_to_cell(scene.robot.q_home, cell)
         ms.append(1e3 * (time.perf_counter() - started))
     return float(np.percentile(ms, 50))
 

@@ -17,6 +17,7 @@ from transport.messages import (
     MalformedRequest,
     RequestTooLarge,
     UnsupportedVersion,
+    dumps,
     error_payload,
     parse_request,
 )
@@ -166,3 +167,14 @@ def test_execute_takes_a_whole_plan_reply_as_its_trajectory() -> None:
     reply = {"version": 1, "trajectory": trajectory, "world_revision": 3}
     assert parse_request("trajectory", _json.dumps(reply).encode()) == trajectory
     assert parse_request("trajectory", _json.dumps(trajectory).encode()) == trajectory
+
+
+def test_dumps_writes_finite_json_from_numpy_and_python_values():
+    import numpy as np
+
+    message = {"version": 1, "inf": float("inf"), "nan": float("nan"), "q": np.array([0.5, -1.25]),
+               "x": np.float64(0.1), "n": np.int64(3), "pair": (1, 2), "text": "é", 7: "seven"}
+    assert json.loads(dumps(message)) == {"version": 1, "inf": None, "nan": None,
+                                          "q": [0.5, -1.25], "x": 0.1, "n": 3, "pair": [1, 2],
+                                          "text": "é", "7": "seven"}
+    assert b" " not in dumps({"a": [1, 2], "b": {"c": 1}})  # compact
