@@ -845,10 +845,9 @@ class Planner:
                         pieces.append(piece)
                         segments += 1
             else:
-                split = bool(flowing.parts)  # else one segment (TOPP-RA's timing has no s(t))
-                part_segment.extend(segments + (i if split else 0) for i in range(len(flow)))
+                part_segment.extend(segments + i for i in range(len(flow)))
                 pieces.append(flowing)
-                segments += len(flowing.parts) if split else 1
+                segments += len(flow)
             last = flow[-1]
             if last.gripper_after is not None:
                 # The event, at rest. The driver stands still while the gripper

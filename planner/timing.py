@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -301,16 +300,8 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
     # k from a dense (1 ms) sampling of the exact profile.
     t_check = np.linspace(0.0, profile.duration, max(200, int(profile.duration / 1e-3)))
     s, sd, sdd, sddd = _profile_at(profile, t_check)
-    q1, q2, q3 = (np.asarray(cubic(np.clip(s, 0.0, 1.0), k)) for k in (1, 2, 3))
-    qd = q1 * sd[:, None]
-    qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
-    qddd = q3 * (sd**3)[:, None] + 3.0 * q2 * (sd * sdd)[:, None] + q1 * sddd[:, None]
-    k = max(
-        1.0,
-        float(np.max(np.abs(qd) / robot.velocity)),
-        math.sqrt(float(np.max(np.abs(qdd) / robot.acceleration))),
-        float(np.max(np.abs(qddd) / robot.jerk)) ** (1.0 / 3.0),
-    ) * 1.01  # sampled, not the continuum: a little slack
+    k = max(1.0, float(_limit_use(robot, cubic, s, sd, sdd, sddd).max())) * 1.01
+    # (sampled, not the continuum: a little slack)
 
     def progress(t: np.ndarray) -> np.ndarray:
         return np.clip(_profile_at(profile, np.atleast_1d(np.asarray(t, float)) / k)[0],
@@ -329,9 +320,13 @@ def _jerk_limited(robot: Robot, path: GeometricPath, name: str) -> Piece:
 
 def with_parts(piece: Piece, parts: list[tuple[str, float]]) -> Piece:
     """``piece`` split into named parts at the path parameters where each
-    starts (the first at 0), by its ``progress``: one segment each."""
+    starts (the first at 0), by its ``progress``: one segment each.
+
+    Raises:
+        ValueError: The piece has no s(t) (a hold).
+    """
     if piece.progress is None:
-        return piece  # no s(t) (TOPP-RA's timing): one segment
+        raise ValueError(f"{piece.name!r} has no path parameter to split it by")
     t = np.linspace(0.0, piece.duration_s, max(2, int(piece.duration_s / 1e-3) + 1))
     s = piece.progress(t)
     starts = [(name, float(t[min(int(np.searchsorted(s, s0, side="left")), len(t) - 1)]))
@@ -383,7 +378,7 @@ def smoothed_optimal(robot: Robot, path: GeometricPath, name: str,
     for warp in range(WARPS + 1):
         sdd = np.gradient(sd, dt)
         sdd[[0, -1]] = 0.0  # at rest, the acceleration ramps from 0 (one-sided differences)
-        ratio = _limit_use(robot, cubic, s_t, sd, sdd, dt)
+        ratio = _limit_use(robot, cubic, s_t, sd, sdd, np.gradient(sdd, dt))
         k = max(1.0, float(ratio.max())) * 1.01  # sampled, not the continuum: a little slack
         if best is None or (len(s_t) - 1) * dt * k < best[0]:
             best = ((len(s_t) - 1) * dt * k, k, s_t, sd, sdd)
@@ -478,9 +473,9 @@ def _time_optimal(robot: Robot, path: GeometricPath, intervals: int, scale: floa
     x[-1] = 0.0
     for i in range(intervals - 1, -1, -1):  # backward: can still stop at the end
         # x_i + 2 ds (c_j + d_j x_i) <= x_{i+1} for every moving joint j
-        room = x[i + 1] - 2.0 * ds * c[i]
+        rhs = x[i + 1] - 2.0 * ds * c[i]
         slope = 1.0 + 2.0 * ds * d[i]
-        bound = np.where(moving[i] & (slope > 0.0), room / np.where(slope > 0.0, slope, 1.0),
+        bound = np.where(moving[i] & (slope > 0.0), rhs / np.where(slope > 0.0, slope, 1.0),
                          np.inf)
         x[i] = max(0.0, min(x[i], float(np.min(bound))))
     x[0] = 0.0
@@ -514,11 +509,10 @@ def _slow_down(s_t: np.ndarray, sd: np.ndarray, ratio: np.ndarray, dt: float,
 
 
 def _limit_use(robot: Robot, cubic: NaturalCubic, s_t: np.ndarray, sd: np.ndarray,
-               sdd: np.ndarray, dt: float) -> np.ndarray:
-    """Per sample of s(t) (1 ms apart, with its speed and acceleration): the
-    largest use of a joint limit, as the time scaling that would meet it
-    (velocity v, acceleration sqrt(a), jerk cbrt(j) of their limits)."""
-    sddd = np.gradient(sdd, dt)
+               sdd: np.ndarray, sddd: np.ndarray) -> np.ndarray:
+    """Per sample of s(t) and its first three derivatives: the largest use
+    of a joint limit, as the time scaling that would meet it (velocity v,
+    acceleration sqrt(a), jerk cbrt(j) of their limits)."""
     q1, q2, q3 = (np.asarray(cubic(np.clip(s_t, 0.0, 1.0), k)) for k in (1, 2, 3))
     qd = q1 * sd[:, None]
     qdd = q2 * (sd * sd)[:, None] + q1 * sdd[:, None]
