@@ -1,16 +1,22 @@
 """--private: a Unix socket only the owner's processes reach, checked from
-another uid (``nobody``) on real Zenoh sessions."""
+another uid (``nobody``) on real Zenoh sessions; and the TCP + access-control
+setup, from that uid, without and with credentials."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import socket
 import subprocess
 import tempfile
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from scenes.exceptions import ConfigError, InvalidInput
 from transport.config import (
@@ -21,24 +27,103 @@ from transport.config import (
     private_dir,
     private_endpoint,
 )
+from transport.credentials import write_credentials
 
 SYSTEM_PYTHON = "/usr/bin/python3"
 NOBODY = 65534
-CONNECT = ("import socket, sys\n"
-           "s = socket.socket(socket.AF_UNIX)\n"
-           "try:\n"
-           "    s.connect(sys.argv[1])\n"
-           "except PermissionError:\n"
-           "    sys.exit(3)\n")
+CLIENT = """
+import json, sys, time
+import zenoh
+
+results = []
+for case in json.load(sys.stdin):
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([case["endpoint"]]))
+    if case["user"] is not None:
+        config.insert_json5("transport/auth/usrpwd",
+                            json.dumps({"user": case["user"], "password": case["password"]}))
+    try:
+        session = zenoh.open(config)
+    except Exception:  # nothing reached
+        results.append([])
+        continue
+    replies, deadline = [], time.monotonic() + case["wait_s"]
+    while not replies and time.monotonic() < deadline:
+        replies = [r.ok.payload.to_bytes().decode()
+                   for r in session.get(case["key"], timeout=1.0) if r.ok is not None]
+        if not replies:
+            time.sleep(0.1)
+    session.close()
+    results.append(replies)
+print(json.dumps(results))
+"""
+REACHED_S = 30.0
+"""How long a client that should get through keeps trying (it stops at the
+first reply): the link and, with access control, the handshake come up
+while it asks."""
+REFUSED_S = 3.0
+"""How long a client that should get nowhere keeps asking."""
 
 
-def _as_nobody(path: str) -> int:
-    """Exit status of a plain socket connect to ``path`` run as uid nobody:
-    0 connected, 3 permission denied."""
+@dataclass(frozen=True)
+class Ask:
+    """One Zenoh query from another account: where, as whom, for what."""
+
+    endpoint: str
+    key: str
+    user: str | None = None
+    password: str | None = None
+    reached: bool = False
+    """Whether it should get through (it then waits up to REACHED_S)."""
+
+
+@pytest.fixture(scope="module")
+def zenoh_for_others() -> Iterator[Path]:
+    """This environment's zenoh package, copied where another account can
+    read it (the test's own environment lives under a private home)."""
+    base = Path(tempfile.mkdtemp(prefix="armplan-zenoh-", dir="/tmp"))
+    shutil.copytree(Path(zenoh.__file__).parent, base / "zenoh")
+    for path in [base, *base.rglob("*")]:
+        path.chmod(0o755 if path.is_dir() else 0o644)
+    yield base
+    shutil.rmtree(base, ignore_errors=True)
+
+
+def _ask_as_nobody(site: Path, asks: list[Ask]) -> list[list[str]]:
+    """The replies each of ``asks`` gets from a real Zenoh client session of
+    uid nobody (the system python and a readable copy of zenoh)."""
+    cases = [{"endpoint": a.endpoint, "key": a.key, "user": a.user, "password": a.password,
+              "wait_s": REACHED_S if a.reached else REFUSED_S} for a in asks]
     done = subprocess.run(
         ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups",
-         SYSTEM_PYTHON, "-c", CONNECT, path], capture_output=True, text=True, timeout=30)
-    return done.returncode
+         "env", f"PYTHONPATH={site}", "HOME=/", SYSTEM_PYTHON, "-c", CLIENT],
+        input=json.dumps(cases), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def _owner_asks(endpoint: str, key: str, extra: dict | None = None) -> list[str]:
+    """The replies the owner's own client gets (this process's uid)."""
+    client = open_session(SessionSettings(connect=[endpoint], extra=extra or {}))
+    try:
+        deadline = time.monotonic() + REACHED_S
+        while time.monotonic() < deadline:
+            replies = [r.ok.payload.to_bytes().decode()
+                       for r in client.get(key, timeout=1.0) if r.ok is not None]
+            if replies:
+                return replies
+            time.sleep(0.05)
+        return []
+    finally:
+        client.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
 
 
 needs_root = pytest.mark.skipif(
@@ -58,33 +143,54 @@ def runtime(monkeypatch):
 
 
 @needs_root
-def test_another_account_cannot_reach_the_private_socket(runtime):
+def test_another_account_cannot_reach_the_private_socket(runtime, zenoh_for_others):
     endpoint = private_endpoint("planner")
-    socket_path = endpoint.removeprefix("unixsock-stream/")
+    socket_path = Path(endpoint.removeprefix("unixsock-stream/"))
+    key = "armplan/test/ping"
     server = open_session(SessionSettings(listen=[endpoint]))
     try:
-        queryable = server.declare_queryable("armplan/test/ping",
-                                             lambda query: query.reply(query.key_expr, b"pong"))
-        client = open_session(SessionSettings(connect=[endpoint]))
+        queryable = server.declare_queryable(key, lambda query: query.reply(key, b"pong"))
+        assert _owner_asks(endpoint, key) == ["pong"]
+        socket_path.chmod(0o777)  # even a socket anyone may write to
+        assert socket_path.parent.stat().st_mode & 0o777 == 0o700
+        asks = [Ask(endpoint, key)]
+        assert _ask_as_nobody(zenoh_for_others, asks) == [[]]  # stopped by the directory
+        socket_path.parent.chmod(0o755)  # the control: without it, nobody gets in
         try:
-            replies = []
-            for _ in range(50):  # the owner's client: connected once the link is up
-                replies = [r for r in client.get("armplan/test/ping", timeout=2.0) if r.ok]
-                if replies:
-                    break
-                time.sleep(0.05)
-            assert [r.ok.payload.to_bytes() for r in replies] == [b"pong"]
+            assert _ask_as_nobody(zenoh_for_others, [Ask(endpoint, key, reached=True)]) == [
+                ["pong"]]
         finally:
-            client.close()
-        os.chmod(socket_path, 0o777)  # even a socket anyone may write to
-        directory = Path(socket_path).parent
-        assert directory.stat().st_mode & 0o777 == 0o700
-        assert _as_nobody(socket_path) == 3  # stopped by the directory
-        directory.chmod(0o755)  # the control: without it, nobody gets in
-        try:
-            assert _as_nobody(socket_path) == 0
-        finally:
-            directory.chmod(0o700)
+            socket_path.parent.chmod(0o700)
+        queryable.undeclare()
+    finally:
+        server.close()
+
+
+@needs_root
+def test_another_account_reaches_nothing_without_credentials_on_tcp_acl(
+        tmp_path, zenoh_for_others):
+    """The TCP + access-control setup (docs/ops.md), as `armplan credentials`
+    writes it: the driver's config, on a free loopback port."""
+    written = write_credentials(tmp_path / "zenoh")
+    passwords = dict(line.split(":", 1)
+                     for line in written["credentials.txt"].read_text().split())
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    key = "armplan/test/execute"
+    server = open_session(SessionSettings(
+        listen=[endpoint], config_file=str(written["driver.json5"]),
+        extra={"transport/auth/usrpwd/dictionary_file": str(written["credentials.txt"])}))
+    try:
+        queryable = server.declare_queryable(key, lambda query: query.reply(key, b"moved"))
+        planner = {"transport/auth/usrpwd": {"user": "planner",
+                                             "password": passwords["planner"]}}
+        assert _owner_asks(endpoint, key, planner) == ["moved"]
+        replies = _ask_as_nobody(zenoh_for_others, [
+            Ask(endpoint, key),  # no credentials
+            Ask(endpoint, key, "planner", "not-the-password"),
+            Ask(endpoint, key, "observer", passwords["observer"]),  # known, not allowed
+            Ask(endpoint, key, "planner", passwords["planner"], reached=True),  # the control
+        ])
+        assert replies == [[], [], [], ["moved"]]
         queryable.undeclare()
     finally:
         server.close()
