@@ -492,6 +492,13 @@ class TrajectoryOptimizer:
                 "ipopt.acceptable_tol": 10.0 * opts.tol,
                 "ipopt.constr_viol_tol": 1e-7,
                 "ipopt.mu_strategy": "adaptive",
+                # LOQO's rule for mu (from the complementarity's spread) rather
+                # than the quality-function search, which solves for extra
+                # directions in every iteration (UpdateBarrierParameter was 15
+                # of a 26 ms solve): on the 76 IPOPT solves of the lab's 43
+                # pick-and-place tasks 4.46 -> 3.07 s, on 21 busy-table ones
+                # 1.88 -> 1.60 s, none more failed (docs/planner.md).
+                "ipopt.mu_oracle": "loqo",
                 # Start near the seed (a straight joint line, or the last
                 # round's solution) rather than push it into the interior:
                 # 6 iterations instead of 10 on the lab's transfer problems,

@@ -119,16 +119,25 @@ def _down_problem(scene, optimizer, cell):
     return np.r_[above, pitch], seed
 
 
+def _cost(optimizer, knots):
+    """The NLP's objective at ``knots``: path length plus smoothness."""
+    options = optimizer.options
+    return (options.weight_length * np.sum(np.diff(knots, axis=0) ** 2)
+            + options.weight_smooth * np.sum(np.diff(knots, 2, axis=0) ** 2))
+
+
 @pytest.fixture(scope="module")
 def ipopt_only(scene):
     return TrajectoryOptimizer(scene.robot, scene.table_z_m,
-                               OptimizerOptions(certify_seed=False))
+                               OptimizerOptions(certify_seed=False, tol=1e-6))
 
 
 @pytest.mark.parametrize("cell", [(9, 9), (1, 5), (5, 9)])
 def test_a_certified_seed_is_the_optimum_ipopt_finds(scene, optimizer, ipopt_only, cell):
     # A free move: the straight joint line to the IK branch. The certificate
-    # answers without iterating, and IPOPT from the same seed ends there too.
+    # answers without iterating, and IPOPT from the same seed, solved to 1e-6
+    # (at the planner's 1e-3 the LOQO oracle stops up to 17 mrad short on
+    # this flat optimum), ends there too.
     shape = ProblemShape(False, GoalKind.DOWN)
     goal, seed = _down_problem(scene, optimizer, cell)
     obstacles = _obstacles(optimizer, shape, _totems(scene), scene.clearance_m)
@@ -143,7 +152,8 @@ def test_a_certified_seed_is_the_optimum_ipopt_finds(scene, optimizer, ipopt_onl
 
 def test_the_certificate_refuses_a_seed_that_is_not_optimal(scene, optimizer):
     # The same end points, the knots bunched towards the start: feasible,
-    # but the cost is not stationary, so IPOPT runs and lowers it.
+    # but the cost is not stationary, so IPOPT runs and lowers it to the
+    # optimum (to its 1e-3 tolerance: within 0.5 % of the cost).
     robot = scene.robot
     shape = ProblemShape(False, GoalKind.JOINTS)
     q_goal = solve_ik(robot, scene.grasp_position((9, 9)) + [0.0, 0.0, scene.approach_m])[0].q
@@ -156,7 +166,9 @@ def test_the_certificate_refuses_a_seed_that_is_not_optimal(scene, optimizer):
     straight = optimizer.solve(shape, robot.q_home, q_goal,
                                np.linspace(robot.q_home, q_goal, len(seed)), obstacles)
     assert straight.status == "Seed_Is_Optimal"
-    assert solution.cost == pytest.approx(straight.cost, rel=1e-3)
+    assert solution.cost == pytest.approx(straight.cost, rel=5e-3)
+    assert straight.cost == pytest.approx(_cost(optimizer, straight.q), rel=1e-9)
+    assert solution.cost < 0.9 * _cost(optimizer, seed)
 
 
 def test_the_certificate_refuses_a_seed_through_a_totem(scene, optimizer):

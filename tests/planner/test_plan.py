@@ -86,13 +86,13 @@ def test_regression_scene_quintic_hits_planner_does_not():
 
 
 def test_fcl_contact_the_model_missed_is_resolved_by_a_re_solve():
-    # The sphere model starts 2 cm too permissive (its covering spheres and
+    # The sphere model starts 3 cm too permissive (its covering spheres and
     # sweep bound are conservative, so a zero margin no longer grazes): its
     # optimum cuts into the totem in the way, the checker finds the pair
     # under the clearance, and the re-solve raises that pair's margin until
     # the checker is satisfied.
     scene = load_scene(DATA / "totem_in_the_way.toml")
-    planner = Planner(scene, PlannerOptions(model_margin_m=-0.02))
+    planner = Planner(scene, PlannerOptions(model_margin_m=-0.03))
     robot = scene.robot
     q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
     q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
