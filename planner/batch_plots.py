@@ -93,7 +93,10 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
     from home to each cell [s], labelled with the plan's smallest distance to the world.
     """
     entries = result["cells"]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(13, 6.8), layout="constrained")
+    # Fixed margins rather than a constrained layout: its two drawing passes
+    # were 0.25 of the 0.45 s this figure took to save.
+    figure, (left, right) = plt.subplots(1, 2, figsize=(13, 6.8))
+    figure.subplots_adjust(left=0.05, right=0.97, bottom=0.2, top=0.9, wspace=0.12)
     draw_grid(left, scene, [_cell_reach(e) for e in entries])
     planned: dict[tuple[int, int], float | None] = {}
     for entry in entries:
