@@ -14,9 +14,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import Colormap
-from matplotlib.patches import Patch, Rectangle
+from matplotlib.patches import Rectangle
 
-from planner.plots import COLOURS, draw_grid
+from planner.plots import draw_grid, reach_legend
 from planner.workspace import CellReach, Reach
 from scenes.scene import Scene
 
@@ -105,13 +105,10 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
         planned[(i, j)] = plan.get("duration_s") if plan["success"] else None
         if entry["status"] != Reach.RED.value and not plan["success"]:
             _cross(left, i, j)
-    left.set_title("reach pointing down (IK)")
+    left.set_title("reach (IK)")
     left.legend(
         handles=[
-            Patch(color=COLOURS[Reach.GREEN], label="reachable"),
-            Patch(color=COLOURS[Reach.YELLOW],
-                  label=f"raised ≤ {scene.max_raise_m * 1e3:.0f} mm"),
-            Patch(color=COLOURS[Reach.RED], label="out of range"),
+            *reach_legend(scene),
             plt.Line2D([], [], color=FAILED, linewidth=2.5, label="no plan found"),
             plt.Line2D([], [], marker="o", linestyle="", color="#263238", label="totem"),
         ],

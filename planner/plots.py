@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -16,9 +17,11 @@ from scenes.model import Robot
 from scenes.scene import Scene
 from scenes.trajectory import Trajectory
 
-__all__ = ["draw_grid", "plot_ik_map", "plot_top_view", "plot_tracking", "plot_trajectory"]
+__all__ = ["draw_grid", "plot_ik_map", "plot_top_view", "plot_tracking", "plot_trajectory",
+           "reach_legend"]
 
-COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.RED: "#e57373"}
+COLOURS = {Reach.GREEN: "#4caf50", Reach.YELLOW: "#ffd54f", Reach.TILTED: "#64b5f6",
+           Reach.RED: "#e57373"}
 
 
 def _save(figure: plt.Figure, path: str | Path) -> None:
@@ -48,6 +51,10 @@ def draw_grid(axes: plt.Axes, scene: Scene, cells: list[CellReach]) -> None:
             continue
         if reach.status is Reach.YELLOW and reach.raise_m is not None:
             label += f"\n+{reach.raise_m * 1e3:.1f} mm"
+            if reach.tilt_rad is not None:  # the alternative to raising
+                label += f"\nor {math.degrees(reach.tilt_rad):+.0f}°"
+        elif reach.status is Reach.TILTED and reach.tilt_rad is not None:
+            label += f"\ntilt {math.degrees(reach.tilt_rad):+.1f}°"
         elif reach.status is not Reach.RED:
             label += f"\n{reach.branches} br"
         axes.text(i, j, label, ha="center", va="center", fontsize=7)
@@ -94,23 +101,26 @@ def plot_top_view(scene: Scene, cells: list[CellReach], trajectory: Trajectory,
     _save(figure, path)
 
 
+def reach_legend(scene: Scene) -> list[Patch]:
+    """The legend entries of the reach colours."""
+    return [
+        Patch(color=COLOURS[Reach.GREEN], label="pointing down"),
+        Patch(color=COLOURS[Reach.YELLOW],
+              label=f"pointing down, raised ≤ {scene.max_raise_m * 1e3:.0f} mm"),
+        Patch(color=COLOURS[Reach.TILTED],
+              label=f"tilted ≤ {math.degrees(scene.max_tilt_rad):.0f}°"),
+        Patch(color=COLOURS[Reach.RED], label="out of range"),
+    ]
+
+
 def plot_ik_map(scene: Scene, cells: list[CellReach], path: str | Path) -> None:
     """The IK-only workspace map as a PNG."""
     figure, axes = plt.subplots(figsize=(6.4, 6.4))
     draw_grid(axes, scene, cells)
-    axes.set_title(
-        f"{scene.name}: reach pointing down at z = {scene.grasp_height_m * 1e3:.0f} mm"
-    )
+    axes.set_title(f"{scene.name}: reach at z = {scene.grasp_height_m * 1e3:.0f} mm")
     axes.legend(
-        handles=[
-            Patch(color=COLOURS[Reach.GREEN], label="reachable"),
-            Patch(
-                color=COLOURS[Reach.YELLOW],
-                label=f"reachable raised ≤ {scene.max_raise_m * 1e3:.0f} mm",
-            ),
-            Patch(color=COLOURS[Reach.RED], label="out of range"),
-            plt.Line2D([], [], marker="o", linestyle="", color="#263238", label="totem"),
-        ],
+        handles=[*reach_legend(scene),
+                 plt.Line2D([], [], marker="o", linestyle="", color="#263238", label="totem")],
         loc="upper center",
         bbox_to_anchor=(0.5, -0.1),
         ncol=2,

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from scenes.exceptions import InvalidInput
 from scenes.model import Robot
 
 __all__ = [
@@ -26,6 +27,8 @@ __all__ = [
     "fk",
     "frame_chain",
     "frames",
+    "grasp_rotation",
+    "held_axis",
     "tool_down_rotation",
 ]
 
@@ -191,3 +194,45 @@ def tool_down_rotation(yaw_rad: np.ndarray | float) -> np.ndarray:
     out[..., 1, 0], out[..., 1, 1] = s, -c
     out[..., 2, 2] = -1.0
     return out
+
+
+def grasp_rotation(position_m: np.ndarray, tilt_rad: np.ndarray | float) -> np.ndarray:
+    """Rotation of a grasp at ``position_m`` whose approach axis (tool z)
+    leans by ``tilt_rad`` from straight down in the arm's vertical plane
+    there, the fingers closing horizontally (tool x normal to the plane).
+
+    A positive tilt leans the approach axis outward (the tip beyond the
+    wrist, away from the base axis), a negative one inward. At tilt 0 this
+    is :func:`tool_down_rotation` at the yaw whose fingers close across the
+    arm's plane. An upright totem held so has its axis along
+    :func:`held_axis` in the tool's frame.
+
+    Args:
+        position_m: Tool-tip positions, shape (..., 3) [m]; off the base axis.
+        tilt_rad: Tilts, shape broadcastable to (...) [rad].
+
+    Returns:
+        Rotation matrices, shape (..., 3, 3).
+
+    Raises:
+        InvalidInput: A position on the base axis (no vertical plane).
+    """
+    position = np.asarray(position_m, dtype=float)
+    horizontal = np.hypot(position[..., 0], position[..., 1])
+    if np.any(horizontal < 1e-9):
+        raise InvalidInput("position", "on the base axis a tilt has no vertical plane to lean in")
+    theta = np.arctan2(position[..., 1], position[..., 0])
+    tilt = np.broadcast_to(np.asarray(tilt_rad, dtype=float), theta.shape)
+    ct, st, cl, sl = np.cos(theta), np.sin(theta), np.cos(tilt), np.sin(tilt)
+    out = np.zeros((*theta.shape, 3, 3))
+    out[..., 0, 0], out[..., 1, 0] = -st, ct  # x: the plane's normal
+    out[..., 0, 1], out[..., 1, 1], out[..., 2, 1] = cl * ct, cl * st, sl  # y = z x x
+    out[..., 0, 2], out[..., 1, 2], out[..., 2, 2] = sl * ct, sl * st, -cl  # z: the approach
+    return out
+
+
+def held_axis(tilt_rad: float) -> np.ndarray:
+    """The axis of an upright totem held by a grasp of ``tilt_rad``
+    (:func:`grasp_rotation`), from its top down, in the tool's frame: the
+    world's down, (0, -sin tilt, cos tilt)."""
+    return np.array([0.0, -math.sin(tilt_rad), math.cos(tilt_rad)])

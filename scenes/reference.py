@@ -47,6 +47,10 @@ DESCRIPTIONS: dict[str, str] = {
                         "and vertical when the motion flows into it without stopping above.",
     "grasp.straight_tolerance_m": "How far the tool tip may stray from the vertical there "
                                   "(else the arm stops above, as without flowing).",
+    "grasp.max_tilt_rad": "How far a grasp's approach axis may lean from straight down, in "
+                          "the arm's vertical plane, where straight down cannot reach "
+                          "(tilted cells; 0.436 rad is 25°); the fingers still close "
+                          "horizontally.",
     "totem": "The default totem size (for `[[totems]]` without their own).",
     "totem.radius_m": "Totem radius (at most half a cell less a margin).",
     "totem.height_m": "Totem height.",

@@ -39,6 +39,14 @@ def totem_radius_limit_m(pitch_m: float) -> float:
     return pitch_m / 2.0
 
 
+DEFAULT_MAX_TILT_RAD = math.radians(25.0)
+"""A tilted grasp's default limit: the fingers still pinch an upright totem
+on its sides [rad]."""
+MAX_TILT_LIMIT_RAD = math.radians(45.0)
+"""The largest tilt a scene may allow [rad]: beyond it the tilted fingers'
+pads meet the totem's side at more than 45 degrees."""
+
+
 @dataclass(frozen=True)
 class Totem:
     """A vertical cylinder standing on the table [m], and its name."""
@@ -53,6 +61,10 @@ class Totem:
     """Where its axis stands from its cell's centre, x and y [m]: within the
     cell (a totem put down by hand, given by x/y); (0, 0) once the arm
     placed it."""
+    held_tilt_rad: float = 0.0
+    """While the gripper carries it: the tilt of the grasp that holds it
+    (:func:`scenes.kinematics.grasp_rotation`), so its axis leans by that
+    much in the tool's frame and stays upright in the world. 0 standing."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +100,9 @@ class Scene:
     vertical when the motion flows into it without stopping above [m]."""
     straight_tolerance_m: float = 0.0005
     """How far the tool tip may stray from the vertical there [m]."""
+    max_tilt_rad: float = DEFAULT_MAX_TILT_RAD
+    """How far a grasp's approach axis may lean from straight down, in the
+    arm's vertical plane, where straight down cannot reach [rad]."""
     source: str = "<memory>"
 
     @property
@@ -199,6 +214,8 @@ def load_scene(path: str | Path) -> Scene:
         straight_m=grasp.number("straight_m", 0.0, 1.0, default=0.02),
         straight_tolerance_m=grasp.number("straight_tolerance_m", positive=True, hi=0.01,
                                           default=0.0005),
+        max_tilt_rad=grasp.number("max_tilt_rad", 0.0, MAX_TILT_LIMIT_RAD,
+                                  default=DEFAULT_MAX_TILT_RAD),
     )
     grasp.close()
     totem_defaults = root.table("totem")

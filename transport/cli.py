@@ -184,13 +184,10 @@ def _map_ik_only(args: argparse.Namespace, scene: Scene) -> int:
 
         plot_ik_map(scene, cells, args.png)
     if args.json != "-":
-        counts = {
-            s: sum(c.status.value == s for c in cells) for s in ("green", "yellow", "red")
-        }
-        print(
-            f"{scene.name}: {counts['green']} green, {counts['yellow']} yellow, "
-            f"{counts['red']} red"
-        )
+        from planner.workspace import Reach
+
+        print(f"{scene.name}: " + ", ".join(
+            f"{sum(c.status is reach for c in cells)} {reach.value}" for reach in Reach))
     return 0
 
 

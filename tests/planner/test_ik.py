@@ -13,7 +13,7 @@ from planner.exceptions import ApproachNotInPlane, BeyondJointLimits, OutOfReach
 from planner.ik import IkStatus, solve_ik, solve_ik_batch
 from scenes import DEFAULT_ROBOT
 from scenes.exceptions import InvalidInput
-from scenes.kinematics import fk, tool_down_rotation
+from scenes.kinematics import fk, grasp_rotation, held_axis, tool_down_rotation
 from scenes.model import load_robot
 
 ROBOT = load_robot(DEFAULT_ROBOT)
@@ -189,3 +189,60 @@ def test_batch_statuses(scene):
         IkStatus.BEYOND_LIMITS,
     ]
     assert batch.q.shape == (3, 4, 5)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-0.26, 0.26),
+    st.floats(-0.26, 0.26),
+    st.floats(0.0, 0.2),
+    st.floats(-math.radians(45.0), math.radians(45.0)),
+)
+def test_tilted_grasps_round_trip_through_fk_on_every_branch(x, y, z, tilt):
+    # A tilted grasp: the approach axis leans in the arm's vertical plane,
+    # the fingers close horizontally. Every branch the IK gives (both base
+    # yaws, both elbows, the roll twin; within the limits or not) is the
+    # grasp's pose, to 1e-9.
+    if math.hypot(x, y) < 1e-3:
+        return  # on the base axis a tilt has no plane (InvalidInput, tested below)
+    position = np.array([x, y, z])
+    rotation = grasp_rotation(position, tilt)
+    target = np.eye(4)
+    target[:3, :3], target[:3, 3] = rotation, position
+    batch = solve_ik_batch(ROBOT, position[None], rotation[None])
+    assert batch.status[0] != IkStatus.APPROACH_NOT_IN_PLANE
+    assert np.all(np.isfinite(batch.q))
+    reachable = batch.reachable[0]
+    assert reachable.any() == (batch.status[0] != IkStatus.OUT_OF_REACH)
+    for qb, flipped in zip(batch.q[0][reachable], batch.roll_flipped[0][reachable],
+                           strict=True):
+        position_error, angle_error = _pose_errors(ROBOT, qb, target, bool(flipped))
+        assert position_error < 1e-9
+        assert angle_error < 1e-9
+        pose = fk(ROBOT, qb)
+        assert abs(pose[2, 0]) < 1e-9  # the closing direction (tool x) is horizontal
+        assert math.acos(np.clip(-pose[2, 2], -1.0, 1.0)) == pytest.approx(abs(tilt), abs=1e-7)
+
+
+def test_a_tilted_grasp_leans_the_way_its_sign_says():
+    position = np.array([0.08, 0.06, 0.065])
+    outward = position[:2] / np.linalg.norm(position[:2])
+    for tilt in (0.3, -0.3):
+        approach = grasp_rotation(position, tilt)[:, 2]
+        assert math.copysign(1.0, float(approach[:2] @ outward)) == math.copysign(1.0, tilt)
+        assert held_axis(tilt) @ grasp_rotation(position, tilt).T @ [0, 0, -1.0] == \
+            pytest.approx(1.0)
+    assert np.allclose(grasp_rotation(position, 0.0),
+                       tool_down_rotation(math.atan2(position[1], position[0]) + math.pi / 2))
+    with pytest.raises(InvalidInput, match="base axis"):
+        grasp_rotation(np.array([0.0, 0.0, 0.1]), 0.2)
+
+
+def test_tilted_ik_failures_are_typed(scene):
+    # Too far even tilted: out of reach; (5, 6) next to the base: beyond a limit.
+    far = np.array([0.6, 0.0, 0.065])
+    with pytest.raises(OutOfReach):
+        solve_ik(ROBOT, far, grasp_rotation(far, 0.4))
+    near = scene.grasp_position((5, 6))
+    with pytest.raises(BeyondJointLimits):
+        solve_ik(ROBOT, near, grasp_rotation(near, -math.radians(25.0)))

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from planner.ik import solve_ik_batch
-from planner.workspace import Reach, ik_map, ik_map_to_json
+from planner.workspace import TILT_SLACK_RAD, Reach, ik_map, ik_map_to_json
+from scenes.kinematics import grasp_rotation
 
 DATA = Path(__file__).parents[1] / "data" / "ik_map_lab.json"
 
@@ -22,10 +25,11 @@ def test_lab_map_matches_regression_file(scene):
         assert got["cell"] == want["cell"]
         assert got["status"] == want["status"], got["cell"]
         assert got["branches"] == want["branches"], got["cell"]
-        if want["raise_m"] is None:
-            assert got["raise_m"] is None
-        else:
-            assert got["raise_m"] == pytest.approx(want["raise_m"], abs=1e-6)
+        for key in ("raise_m", "tilt_rad"):
+            if want[key] is None:
+                assert got[key] is None, got["cell"]
+            else:
+                assert got[key] == pytest.approx(want[key], abs=1e-6), got["cell"]
 
 
 def test_map_is_symmetric_and_consistent(scene):
@@ -43,10 +47,39 @@ def test_map_is_symmetric_and_consistent(scene):
         if reach.status is Reach.GREEN:
             batch = solve_ik_batch(scene.robot, scene.grasp_position(reach.cell)[None])
             assert batch.within_limits.sum() == reach.branches >= 1
+            assert reach.tilt_rad == 0.0
+        if reach.tilt_rad and reach.status is not Reach.GREEN:
+            # The smallest tilt: at it a branch is within the limits; nearer
+            # straight down (beyond its slack) none is, nor straight down.
+            assert 0.0 < abs(reach.tilt_rad) <= scene.max_tilt_rad
+            at = scene.grasp_position(reach.cell)
+            tilted = solve_ik_batch(scene.robot, at[None],
+                                    grasp_rotation(at, reach.tilt_rad)[None])
+            assert tilted.within_limits.any()
+            nearer = math.copysign(abs(reach.tilt_rad) - TILT_SLACK_RAD - 1e-6, reach.tilt_rad)
+            closer = solve_ik_batch(scene.robot, at[None], grasp_rotation(at, nearer)[None])
+            assert not closer.within_limits.any(), reach.cell
+            if reach.status is Reach.TILTED:
+                assert tilted.within_limits.sum() == reach.branches and reach.raise_m is None
+                assert not solve_ik_batch(scene.robot, at[None]).within_limits.any()
 
 
 def test_counts(scene):
     statuses = [c.status for c in ik_map(scene)]
     counts = {r: statuses.count(r) for r in Reach}
-    assert counts == {Reach.GREEN: 36, Reach.YELLOW: 8, Reach.RED: 37}
+    assert counts == {Reach.GREEN: 36, Reach.YELLOW: 8, Reach.TILTED: 16, Reach.RED: 21}
     assert np.isfinite([c.raise_m for c in ik_map(scene) if c.raise_m is not None]).all()
+
+
+def test_the_tilt_limit_decides_the_tilted_cells(scene):
+    counts = {}
+    for degrees in (0.0, 12.0, 15.0, 25.0):
+        cells = ik_map(replace(scene, max_tilt_rad=math.radians(degrees)))
+        counts[degrees] = sum(c.status is Reach.TILTED for c in cells)
+        assert all(abs(c.tilt_rad) <= math.radians(degrees) for c in cells
+                   if c.tilt_rad is not None)
+        assert sum(c.status is Reach.GREEN for c in cells) == 36
+        assert sum(c.status is Reach.YELLOW for c in cells) == 8
+    # Straight down only, as before tilts; more cells the more the arm may lean.
+    assert counts[0.0] == 0
+    assert counts[0.0] < counts[12.0] < counts[15.0] < counts[25.0] == 16
