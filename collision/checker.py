@@ -58,6 +58,7 @@ from collision.pairs import (
 from collision.world import WorldState
 from scenes.exceptions import InvalidInput
 from scenes.kinematics import frames as chain_frames
+from scenes.kinematics import held_axis
 from scenes.model import validate_configuration
 from scenes.scene import Scene, Totem
 
@@ -479,7 +480,8 @@ class CollisionChecker:
         if carried is not None:
             tool = frames[:, -1]
             posed.carried_top = tool[:, :3, 3]
-            posed.carried_bottom = tool[:, :3, 3] + carried.height_m * tool[:, :3, 2]
+            posed.carried_bottom = tool[:, :3, 3] + carried.height_m * (
+                tool[:, :3, :3] @ held_axis(carried.held_tilt_rad))
             standing = world.standing()
             posed_row = [-1]
 

@@ -24,6 +24,7 @@ import fcl
 import numpy as np
 
 from collision.constants import TABLE_THICKNESS_M
+from scenes.kinematics import held_axis
 from scenes.model import Robot
 from scenes.scene import Cell, Scene, Totem
 
@@ -110,15 +111,18 @@ def arm_bodies(robot: Robot) -> tuple[Body, ...]:
 def carried_totem_body(robot: Robot, totem: Totem) -> Body:
     """The carried totem: a cylinder whose top is at the tool tip.
 
-    Its axis is the tool z axis and it hangs below the tip (the tool z axis
-    points down when grasping), so at the place pose, with the tip at the
-    totem's height above the table, its bottom touches the table.
+    It hangs below the tip along the tool z axis (which points down when
+    grasping), or, held by a tilted grasp, along :func:`held_axis` of its
+    ``held_tilt_rad``: upright in the world either way, so at the place pose,
+    with the tip at the totem's height above the table, its bottom touches
+    the table.
     """
+    bottom = float(totem.height_m) * held_axis(totem.held_tilt_rad)
     return Body(
         GRASPED_TOTEM,
         robot.dof + 1,
         (0.0, 0.0, 0.0),
-        (0.0, 0.0, float(totem.height_m)),
+        (float(bottom[0]), float(bottom[1]), float(bottom[2])),
         float(totem.radius_m),
         flat_ends=True,
     )
@@ -223,7 +227,8 @@ class FclModel:
             geometry = fcl.Capsule(body.radius_m, body.length_m)
             self._arm[body.name] = (_fcl_object(geometry, local), local, body.frame)
         self._standing: dict[Totem, fcl.CollisionObject] = {}
-        self._carried: dict[tuple[float, float], tuple[fcl.CollisionObject, np.ndarray]] = {}
+        self._carried: dict[tuple[float, float, float],
+                            tuple[fcl.CollisionObject, np.ndarray]] = {}
         self._objects: dict[str, fcl.CollisionObject] = {}
 
     def standing_totem(self, totem: Totem) -> fcl.CollisionObject:
@@ -259,7 +264,8 @@ class FclModel:
         for name, totem in totems.items():
             objects[name] = self.standing_totem(totem)
         if carried is not None:
-            key = (float(carried.radius_m), float(carried.height_m))
+            key = (float(carried.radius_m), float(carried.height_m),
+                   float(carried.held_tilt_rad))
             if key not in self._carried:
                 body = carried_totem_body(self.robot, carried)
                 local = segment_transform(np.array(body.from_m), np.array(body.to_m))

@@ -4,7 +4,8 @@ The emulator's servos know nothing of the arm; this world does. Before each
 packet it reads the joint servos' positions, puts the tool tip where the
 robot file's kinematics say, and when the open fingers stand around a totem
 (the tip within its radius of the totem's axis, between the table and
-:data:`ABOVE_TOP_M` over the totem's top, pointing down) it places the
+:data:`ABOVE_TOP_M` over the totem's top, pointing down or tilted by at
+most :data:`scenes.scene.MAX_TILT_LIMIT_RAD`) it places the
 totem in the gripper servo's way
 (:attr:`~driver.servo_model.ServoModel.stop_below` at the totem's width).
 Closed on it, the totem travels with the gripper; opened again, it stands
@@ -13,12 +14,13 @@ where the tip is. With nothing there the fingers close to their goal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
 from scenes.kinematics import fk
 from scenes.model import Robot, load_robot
-from scenes.scene import Scene
+from scenes.scene import MAX_TILT_LIMIT_RAD, Scene
 
 __all__ = ["TableTotem", "TableWorld", "WorldModel"]
 
@@ -91,7 +93,9 @@ class WorldModel:
         width = gripper.width_at(servo.position_tick)
         pose = fk(robot, robot.from_ticks([servo_of(j.servo_id).position_tick
                                            for j in robot.joints]))
-        tip, down = pose[:3, 3], pose[2, 2] < -0.9
+        # Pointing down, or leaning as a tilted grasp may (the fingers still
+        # straddle an upright totem).
+        tip, down = pose[:3, 3], pose[2, 2] < -math.cos(MAX_TILT_LIMIT_RAD) - 1e-9
         if self.held is not None:
             if width > 2.0 * self.held.radius_m + RELEASE_MARGIN_M:
                 # let go: it stands where the tip is

@@ -38,7 +38,7 @@ def _save(figure: plt.Figure, path: str | Path) -> None:
 
 def _cell_reach(entry: dict[str, Any]) -> CellReach:
     return CellReach((entry["cell"][0], entry["cell"][1]), Reach(entry["status"]),
-                     entry["branches"], entry["raise_m"], entry["reason"])
+                     entry["branches"], entry["raise_m"], entry["reason"], entry["tilt_rad"])
 
 
 def _cross(axes: plt.Axes, i: float, j: float, size: float = 0.3) -> None:
@@ -138,8 +138,8 @@ def plot_map(result: dict[str, Any], scene: Scene, path: str | Path) -> None:
     figure.colorbar(image, ax=right, shrink=0.75, label="motion time from home [s]")
     right.set_title("motion time [s] and smallest distance to the world [mm]")
     summary = result["summary"]
-    reachable = summary["green"]["cells"] + summary["yellow"]["cells"]
-    done = summary["green"]["planned"] + summary["yellow"]["planned"]
+    reachable = sum(summary[r.value]["cells"] for r in Reach if r is not Reach.RED)
+    done = sum(summary[r.value]["planned"] for r in Reach if r is not Reach.RED)
     median = f", median motion {float(np.median(durations)):.2f} s" if durations else ""
     figure.suptitle(f"{result['scene']}: {done} of {reachable} reachable cells planned "
                     f"from home{median}")

@@ -308,7 +308,7 @@ class TrajectoryOptimizer:
         self.fold_clearance_m = fold_clearance_m
         self.cache = cache or NlpCache(None)
         self._problems: dict[ProblemShape, _Problem] = {}
-        self._spheres: dict[ProblemShape, list[Sphere]] = {}
+        self._spheres: dict[tuple[ProblemShape, float], list[Sphere]] = {}
         # One thread at a time in this optimizer's solvers (see planner.symbolic).
         self._solve_lock = threading.Lock()
         self.builds = 0
@@ -324,16 +324,17 @@ class TrajectoryOptimizer:
         """Names of the bodies whose margins are parameters, in order."""
         return self._problem(shape).bodies
 
-    def spheres(self, shape: ProblemShape) -> list[Sphere]:
-        """The sphere model of the arm (and of the carried totem)."""
-        spheres = self._spheres.get(shape)
+    def spheres(self, shape: ProblemShape, held_tilt_rad: float = 0.0) -> list[Sphere]:
+        """The sphere model of the arm (and of the carried totem, held at
+        ``held_tilt_rad``), in the order of the NLP's."""
+        key = (shape, held_tilt_rad)
+        spheres = self._spheres.get(key)
         if spheres is None:
             spheres = arm_spheres(self.robot)
             if shape.carrying:
-                spheres += attached_spheres(
-                    self.robot, shape.carried_radius_m, shape.carried_height_m
-                )
-            self._spheres[shape] = spheres
+                spheres += attached_spheres(self.robot, shape.carried_radius_m,
+                                            shape.carried_height_m, held_tilt_rad)
+            self._spheres[key] = spheres
         return list(spheres)
 
     def _problem(self, shape: ProblemShape) -> _Problem:
@@ -404,7 +405,9 @@ class TrajectoryOptimizer:
         slot_margin = ca.SX.sym("slot_margin", (knots + 1) * spheres_per_knot)
         table_margin = ca.SX.sym("table_margin", len(bodies))
         sweep_scale = ca.SX.sym("sweep_scale")
-        p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin, sweep_scale)
+        held_tilt = ca.SX.sym("held_tilt")  # the carried totem's lean in the tool frame
+        p = ca.vertcat(q_start, goal, slot_xyrh, slot_margin, table_margin, sweep_scale,
+                       held_tilt)
 
         cost = 0
         for k in range(knots):
@@ -449,7 +452,7 @@ class TrajectoryOptimizer:
                     add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k]), 0.0, ca.inf)
         distance_start, curved_rows = sum(e.numel() for e in g), len(g)
         for k in range(1, knots + 1):
-            centres = sphere_centres(robot, q[k], spheres)
+            centres = sphere_centres(robot, q[k], spheres, held_tilt)
             for n, (sphere, centre) in enumerate(zip(spheres, centres, strict=True)):
                 if sphere.frame == 0:
                     continue  # fixed to the base plate: nothing moves it
@@ -549,6 +552,7 @@ class TrajectoryOptimizer:
         seed: np.ndarray,
         obstacles: Obstacles,
         warm: Solution | None = None,
+        held_tilt_rad: float = 0.0,
     ) -> Solution:
         """Solve the transfer NLP from one seed.
 
@@ -561,6 +565,8 @@ class TrajectoryOptimizer:
             obstacles: The knots' totem slots and the margins.
             warm: An earlier solution of this shape whose multipliers start
                 this solve (a re-solve with raised margins); None: zero.
+            held_tilt_rad: The carried totem's tilt in the tool frame (a
+                tilted grasp holds it upright, :func:`scenes.kinematics.held_axis`).
 
         Returns:
             The solution, feasible or not (``success``).
@@ -581,7 +587,7 @@ class TrajectoryOptimizer:
         goal_vector[: len(goal)] = goal
         p = np.concatenate([q_start, goal_vector, obstacles.slots_xyrh.ravel(),
                             obstacles.slot_margin_m.ravel(), obstacles.table_margin_m,
-                            [obstacles.sweep_scale]])
+                            [obstacles.sweep_scale, held_tilt_rad]])
         lbx, ubx = problem.lbx.copy(), problem.ubx.copy()
         lbx[:dof] = ubx[:dof] = q_start
         lbg, ubg = problem.lbg.copy(), problem.ubg.copy()

@@ -32,9 +32,11 @@ from collision import (
     grasp_contacts,
 )
 from planner.exceptions import (
+    BeyondJointLimits,
     CollisionNotResolved,
     GoalInCollision,
     NoSolutionFound,
+    OutOfReach,
     StartInCollision,
 )
 from planner.grasp import choose_yaw
@@ -62,9 +64,16 @@ from planner.timing import (
     toppra_path,
     with_parts,
 )
-from planner.workspace import CellReach, Reach, cell_target, ik_map
+from planner.workspace import (
+    CellGrasp,
+    CellReach,
+    Reach,
+    cell_target,
+    ik_map,
+    tilted_branches,
+)
 from scenes.exceptions import ArmplanError, InvalidInput
-from scenes.kinematics import fk, tool_down_rotation
+from scenes.kinematics import fk, held_tilt, tool_down_rotation
 from scenes.model import Robot, validate_configuration
 from scenes.scene import Cell, Scene, Totem
 from scenes.trajectory import Segment, Trajectory
@@ -142,8 +151,11 @@ class _Part:
     grasp: dict[str, Any] | None = None  # a descent's grasp point, as a plan reports it
     rounds: int = 0  # re-solves after a checker contact
     straight: str | None = None
-    """"end": a descent, whose end must stay on its vertical; "start": a
-    lift or retreat, whose start must (see ``PlannerOptions.flow``)."""
+    """"end": a descent, whose end must stay on its line; "start": a lift or
+    retreat, whose start must (see ``PlannerOptions.flow``)."""
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """The straight line's direction away from the grasp: up, or back along
+    a tilted grasp's approach axis."""
     verified: PathCheck | None = None
     """The checker's verdict on this very path, world and allowed set, when
     the part was checked already (a transfer): not checked again."""
@@ -166,8 +178,9 @@ class PlanResult:
     limits: dict[str, float]
     grasps: tuple[dict[str, Any], ...] = ()
     """Each descent's grasp point: ``cell``, the tool tip's ``height_m``
-    above the table and ``raise_m`` above the scene's grasp height (a yellow
-    cell's, else 0)."""
+    above the table, ``raise_m`` above the scene's grasp height (a yellow
+    cell's, else 0) and the approach axis's ``tilt_rad`` from straight down
+    (a tilted cell's, or the task's, else 0)."""
 
 
 class _Clock:
@@ -214,12 +227,51 @@ class Planner:
             CellOutOfGrid, InvalidInput (the robot's cell), OutOfReach,
             BeyondJointLimits: The cell is red (the message says why).
         """
-        return self._grasp(cell, offset_m)[0]
+        return self._grasp(cell, offset_m).position_m
 
-    def _grasp(self, cell: Cell, offset_m: tuple[float, float]) -> tuple[np.ndarray, float]:
-        """The grasp point [m] and its raise above the grasp height [m]."""
-        grasp, raise_m = cell_target(self.scene, self._reach, cell)
-        return grasp + np.array([*offset_m, 0.0]), raise_m
+    def _grasp(self, cell: Cell, offset_m: tuple[float, float],
+               tilt_rad: float | None = None, roll_flipped: bool = False) -> CellGrasp:
+        """How the tool meets ``cell`` (moved by ``offset_m``): as the IK map
+        says, or at the grasp height tilted by ``tilt_rad`` (a task's tilt),
+        at the roll twin if ``roll_flipped``.
+
+        Raises:
+            As :func:`planner.workspace.cell_target`; BeyondJointLimits,
+            OutOfReach: ``tilt_rad`` does not reach the cell.
+        """
+        grasp = cell_target(self.scene, self._reach, cell)
+        if tilt_rad is not None and (tilt_rad, roll_flipped) != (grasp.tilt_rad, False):
+            grasp = CellGrasp(self.scene.grasp_position(cell), 0.0, tilt_rad, roll_flipped)
+        grasp = replace(grasp, position_m=grasp.position_m + np.array([*offset_m, 0.0]))
+        solve_ik(self.robot, grasp.position_m, grasp.rotation(),  # the typed reason if not
+                 roll_symmetric=not roll_flipped)
+        return grasp
+
+    def _task_tilt(self, pick: Cell, place: Cell) -> float | None:
+        """The tilt of a pick-and-place's grasp: None where both cells are
+        reached pointing down (each at its own raise). A tilted grasp holds
+        the totem upright only at its own tilt, so a task with a tilted cell
+        grasps and sets down at one tilt: the smallest that reaches both.
+
+        Raises:
+            BeyondJointLimits: No tilt within the scene's limit reaches both.
+        """
+        ends = [self._reach[pick], self._reach[place]]
+        if all(r.status in (Reach.GREEN, Reach.YELLOW) for r in ends):
+            return None
+        step = math.radians(0.25)
+        limit = self.scene.max_tilt_rad
+        grid = np.arange(-limit, limit + 1e-12, step)
+        candidates = [r.tilt_rad for r in ends if r.tilt_rad is not None]
+        candidates += sorted(grid, key=abs)
+        positions = np.array([self.scene.grasp_position(c) for c in (pick, place)])
+        for tilt in sorted(candidates, key=abs):
+            if np.all(tilted_branches(self.scene, positions, np.full(2, tilt)) > 0):
+                return float(tilt)
+        raise NoSolutionFound(
+            f"no grasp tilt within {math.degrees(limit):.0f}° reaches both pick {pick} and "
+            f"place {place}: a totem held by a tilted grasp stands upright only at the tilt "
+            "it was grasped at; move it through a cell both reach", 0)
 
     def warm_up(self) -> None:
         """Build (or load) the NLPs a pick-and-place in this scene needs, once:
@@ -301,21 +353,33 @@ class Planner:
         q_start = self._start(q_start, WorldState(totems, pick, None))
         clock = _Clock()
         before = WorldState(totems, pick, None)
-        carrying = WorldState(others, None, totem)
-
+        for name, cell in (("pick", pick), ("place", place)):
+            try:
+                cell_target(scene, self._reach, cell)  # a red cell: its typed reason
+            except ArmplanError as error:
+                raise error.within(f"{name} {cell}") from None
+        try:
+            tilt = self._task_tilt(pick, place)
+        except ArmplanError as error:
+            raise error.within(f"pick {pick} to place {place}") from None
         try:
             to_pick, down_pick = self._visit(q_start, pick, before, clock,
-                                             offset_m=totem.offset_m)
+                                             offset_m=totem.offset_m, tilt_rad=tilt)
         except ArmplanError as error:
             raise error.within(f"pick {pick}") from None
+        # The totem stands upright when the fingers close: it is held at the
+        # tilt of the tool's rotation there (the sign says which roll).
+        grasped = fk(self.robot, down_pick.path.waypoints[-1])[:3, :3]
+        held = replace(totem, held_tilt_rad=held_tilt(grasped) if tilt else 0.0)
+        carrying = WorldState(others, None, held)
         # The gripper opens at the start, at rest (the driver acts on it only
         # at rest), so the approach flows into the descent.
         opening = _Part("open", GeometricPath(q_start[None, :]), before, frozenset(),
                         gripper_after="open")
-        up_pick = _Part("lift", self._lift(down_pick, pick, totem.offset_m, carrying, clock),
-                        carrying, ALLOW_SET_DOWN, straight="start")
+        lift, axis = self._lift(down_pick, carrying, clock)
+        up_pick = _Part("lift", lift, carrying, ALLOW_SET_DOWN, straight="start", axis=axis)
         down_pick = replace(down_pick, gripper_after="close", grip_width_m=2.0 * totem.radius_m)
-        parts = self._put_down(up_pick.path.waypoints[-1], totem, place, others, q_end, clock)
+        parts = self._put_down(up_pick.path.waypoints[-1], held, place, others, q_end, clock)
         return self._finish([opening, to_pick, down_pick, up_pick, *parts], clock)
 
     def place(
@@ -338,6 +402,29 @@ class Planner:
         clock = _Clock()
         return self._finish(self._put_down(q_start, held, place, totems, q_end, clock), clock)
 
+    def _set_down(self, q_from: np.ndarray, totem: Totem, place: Cell, carrying: WorldState,
+                  clock: _Clock) -> tuple[_Part, _Part]:
+        """The transfer above ``place`` and the descent that sets ``totem``
+        down there upright: from the carrying height, else from the usual
+        approach. Held by a tilted grasp, it stands upright only at that tilt
+        in the tool's frame: the grasp leaning by it at the plain roll, or by
+        its negative at the roll twin, the one nearer the cell's own first."""
+        held = totem.held_tilt_rad
+        own = self._reach[place].tilt_rad or 0.0
+        ways: list[tuple[float | None, bool | None]] = [(None, None)] if held == 0.0 else \
+            sorted([(held, False), (-held, True)], key=lambda way: abs(way[0] - own))
+        failure: ArmplanError | None = None
+        for tilt, flipped in ways:
+            for carry in (True, False):
+                try:
+                    approach = self._carry_height_m(place, carrying, tilt) if carry else None
+                    return self._visit(q_from, place, carrying, clock, approach,
+                                       tilt_rad=tilt, roll_flipped=flipped)
+                except (NoSolutionFound, OutOfReach, BeyondJointLimits) as error:
+                    failure = failure or error  # too high there: the usual approach
+        assert failure is not None
+        raise failure
+
     def _check_place(self, place: Cell, totems: tuple[Totem, ...]) -> Cell:
         place = self.scene.check_table_cell(place, "place")
         if any(t.cell == place for t in totems):
@@ -353,19 +440,15 @@ class Planner:
         (:meth:`_check_place`)."""
         q_end = self.robot.q_home if q_end is None else q_end
         carrying = WorldState(others, None, totem)
-        after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0))), place,
-                           None)
+        after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0),
+                                             held_tilt_rad=0.0)), place, None)
         try:
-            try:
-                to_place, down_place = self._visit(q_from, place, carrying, clock,
-                                                   self._carry_height_m(place, carrying))
-            except NoSolutionFound:  # too high to reach there: the usual approach
-                to_place, down_place = self._visit(q_from, place, carrying, clock)
+            to_place, down_place = self._set_down(q_from, totem, place, carrying, clock)
         except ArmplanError as error:
             raise error.within(f"place {place}") from None
         down_place = replace(down_place, gripper_after="open")
         up_place = _Part("retreat", _reverse(down_place.path), after, self.allow_grasp,
-                         straight="start")
+                         straight="start", axis=down_place.axis)
         home = self._transfer(
             "return", up_place.path.waypoints[-1], [self._joint_goal(q_end, after)], None,
             after, clock,
@@ -419,7 +502,6 @@ class Planner:
             raise error(body, TABLE_PLANE, low[body])
 
     def _check_in_limits(self, q: np.ndarray, name: str) -> None:
-        from planner.exceptions import BeyondJointLimits
 
         robot = self.robot
         bad = np.nonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))[0]
@@ -427,7 +509,8 @@ class Planner:
             j = int(bad[0])
             raise BeyondJointLimits(robot.joint_names[j], q[j], robot.lower[j], robot.upper[j])
 
-    def _carry_height_m(self, cell: Cell, carrying: WorldState) -> float:
+    def _carry_height_m(self, cell: Cell, carrying: WorldState,
+                        tilt_rad: float | None = None) -> float:
         """How far above ``cell``'s grasp point a carrying approach starts [m]:
         high enough for the carried totem's bottom to pass CARRY_CLEAR_M plus
         the clearance above every standing totem's top, so the transfer never
@@ -440,50 +523,77 @@ class Planner:
         assert carried is not None
         below_tip_m = max(s.centre_m[2] + s.radius_m for s in attached_spheres(
             self.robot, carried.radius_m, carried.height_m))  # the tool's z points down
-        bottom_m = self.grasp_point(cell)[2] - below_tip_m - scene.table_z_m
+        bottom_m = self._grasp(cell, (0.0, 0.0), tilt_rad).position_m[2] - below_tip_m \
+            - scene.table_z_m
         tallest_m = max((t.height_m for t in carrying.totems), default=0.0)
         return max(scene.approach_m,
                    tallest_m + scene.clearance_m + CARRY_CLEAR_M - bottom_m)
 
-    def _lift(self, down: _Part, cell: Cell, offset_m: tuple[float, float], carrying: WorldState,
-              clock: _Clock) -> GeometricPath:
-        """Straight up from the grasp to the carrying height (or, where that is
-        out of reach, back up the descent)."""
-        grasp = self.grasp_point(cell, offset_m)
+    def _lift(self, down: _Part, carrying: WorldState, clock: _Clock
+              ) -> tuple[GeometricPath, tuple[float, float, float]]:
+        """Straight up from ``down``'s grasp to the carrying height, the tool
+        keeping its rotation (or, where that is out of reach, back up the
+        descent), and that line's direction."""
+        assert down.grasp is not None
+        cell = (down.grasp["cell"][0], down.grasp["cell"][1])
+        q_grasp = down.path.waypoints[-1]
+        pose = fk(self.robot, q_grasp)
+        grasp = pose[:3, 3]
         top = grasp + np.array([0.0, 0.0, self._carry_height_m(cell, carrying)])
+        rotation = pose[:3, :3] if down.grasp["tilt_rad"] else None
         started = time.perf_counter()
         try:
-            return GeometricPath(self._vertical_line(down.path.waypoints[-1], grasp, top))
+            return (GeometricPath(self._straight_line(q_grasp, grasp, top, rotation)),
+                    (0.0, 0.0, 1.0))
         except NoSolutionFound:
-            return _reverse(down.path)
+            return _reverse(down.path), down.axis
         finally:
             clock.add("ik", started)
 
     def _visit(
         self, q_start: np.ndarray, cell: Cell, world: WorldState, clock: _Clock,
         approach_m: float | None = None, offset_m: tuple[float, float] = (0.0, 0.0),
+        tilt_rad: float | None = None, roll_flipped: bool | None = None,
     ) -> tuple[_Part, _Part]:
         """Transfer to above ``cell`` and the straight descent to its grasp
         (moved by ``offset_m`` for a totem off the centre), from ``approach_m``
-        above it (default the scene's)."""
+        (default the scene's) back along the approach axis: straight down, or
+        tilted as the IK map says or by ``tilt_rad`` (:meth:`_grasp`), at
+        either roll, or at the one ``roll_flipped`` says (a held totem's)."""
         scene = self.scene
-        grasp, raise_m = self._grasp(cell, offset_m)
-        above = grasp + np.array([0.0, 0.0, scene.approach_m if approach_m is None
-                                  else approach_m])
         started = time.perf_counter()
-        # Raises OutOfReach / BeyondJointLimits naming the cause.
-        solve_ik(self.robot, grasp, q_ref=q_start)
-        seeds = self._descending([b.q for b in solve_ik(self.robot, above, q_ref=q_start)],
-                                 above, grasp)
+        target = self._grasp(cell, offset_m, tilt_rad, bool(roll_flipped))
+        grasp, rotation = target.position_m, target.rotation()
+        up = np.array([0.0, 0.0, 1.0])
+        # A tilted grasp comes in along its approach axis or, where that
+        # start is out of reach (a far cell at a task's tilt), straight down
+        # at the same rotation.
+        axes = [up] if rotation is None else [-rotation[:, 2], up]
+        seeds, failure = [], None
+        for axis in axes:
+            above = grasp + (scene.approach_m if approach_m is None else approach_m) * axis
+            try:
+                branches = [b.q for b in solve_ik(self.robot, above, rotation, q_ref=q_start,
+                                                  roll_symmetric=roll_flipped is None)]
+            except (OutOfReach, BeyondJointLimits) as error:
+                failure = failure or error
+                continue
+            seeds = self._descending(branches, above, grasp, rotation)
+            if seeds:
+                break
         if not seeds:
+            if failure is not None and len(axes) == 1:
+                raise failure
             raise NoSolutionFound(
-                f"no IK branch goes straight down into {cell} within the joint limits", 0
+                f"no IK branch goes straight {'down' if rotation is None else 'in'} to "
+                f"{cell} within the joint limits", 0
             )
         neighbours = {name: self._xyrh(t) for name, t in world.standing().items()
                       if name != GRASPED_TOTEM}
         choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
-                            scene.clearance_m, _yaw(self.robot, seeds[0]))
-        if choice.yaw_rad is not None:  # the open fingers fit only at some rolls
+                            scene.clearance_m, _yaw(self.robot, seeds[0])) \
+            if rotation is None else None  # a tilted grasp's roll is fixed
+        if choice is not None and choice.yaw_rad is not None:  # the fingers fit at some rolls
             rotations = tool_down_rotation(np.array([choice.yaw_rad, choice.yaw_rad + math.pi]))
             batch = solve_ik_batch(self.robot, np.tile(above, (2, 1)), rotations,
                                    q_ref=q_start, roll_symmetric=False)
@@ -493,19 +603,20 @@ class Planner:
                 raise NoSolutionFound(f"no IK branch at the wrist roll whose open fingers fit "
                                       f"goes straight down into {cell} within the joint limits", 0)
         clock.add("ik", started)
+        free_roll = choice is not None and choice.yaw_rad is None
         transfer = self._transfer("to " + _cell_name(cell), q_start, seeds,
-                                  above if choice.yaw_rad is None else None, world, clock)
+                                  above if free_roll else None, world, clock)
         q_above = transfer.path.waypoints[-1]
         started = time.perf_counter()
-        line = self._vertical_line(q_above, above, grasp)
+        line = self._straight_line(q_above, above, grasp, rotation)
         clock.add("ik", started)
         allowed = self.allow_grasp if world.grasped == cell else frozenset()
         if world.attached is not None:
             allowed = ALLOW_SET_DOWN
         report = {"cell": list(cell), "height_m": float(grasp[2] - scene.table_z_m),
-                  "raise_m": raise_m}
+                  "raise_m": target.raise_m, "tilt_rad": target.tilt_rad}
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed,
-                        grasp=report, straight="end")
+                        grasp=report, straight="end", axis=tuple(float(v) for v in axis))
         return transfer, descent
 
     def _short_move(self, name: str, q_start: np.ndarray, q_end: np.ndarray,
@@ -530,25 +641,28 @@ class Planner:
         return np.array([*self.scene.totem_position(totem)[:2], totem.radius_m, totem.height_m])
 
     def _descending(self, branches: list[np.ndarray], top: np.ndarray,
-                    bottom: np.ndarray) -> list[np.ndarray]:
+                    bottom: np.ndarray, rotation: np.ndarray | None = None
+                    ) -> list[np.ndarray]:
         """The branches that stay within the limits all the way down."""
         out = []
         for q in branches:
             try:
-                self._vertical_line(q, top, bottom)
+                self._straight_line(q, top, bottom, rotation)
             except NoSolutionFound:
                 continue
             out.append(q)
         return out
 
-    def _vertical_line(
-        self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray
+    def _straight_line(
+        self, q_above: np.ndarray, top: np.ndarray, bottom: np.ndarray,
+        rotation: np.ndarray | None = None,
     ) -> np.ndarray:
-        """IK along the straight tool line top -> bottom on q_above's branch."""
-        yaw = _yaw(self.robot, q_above)
+        """IK along the straight tool line top -> bottom on q_above's branch,
+        the tool pointing down at q_above's yaw, or held at ``rotation``."""
         s = np.linspace(0.0, 1.0, self.options.line_samples)
         points = top[None, :] + s[:, None] * (bottom - top)[None, :]
-        rotations = tool_down_rotation(np.full(len(s), yaw))
+        rotations = (tool_down_rotation(np.full(len(s), _yaw(self.robot, q_above)))
+                     if rotation is None else np.broadcast_to(rotation, (len(s), 3, 3)))
         batch = solve_ik_batch(self.robot, points, rotations, q_ref=q_above)
         line = batch.q[:, 0, :]
         if not np.all(batch.within_limits[:, 0]):
@@ -758,7 +872,10 @@ class Planner:
         back = BLEND_KNOTS
         if len(transfer) < back + 2 or len(line) < 3:
             return transfer, line
-        heights = fk(self.robot, line)[:, 2, 3] - fk(self.robot, descent.path.waypoints[-1])[2, 3]
+        # Distances along the line from its grasp end (up, or back along a
+        # tilted approach axis).
+        heights = (fk(self.robot, line)[:, :3, 3]
+                   - fk(self.robot, descent.path.waypoints[-1])[:3, 3]) @ np.array(descent.axis)
         top = heights[0]
         target = self.scene.straight_m + self.options.blend_fraction * (
             top - self.scene.straight_m)
@@ -782,14 +899,17 @@ class Planner:
 
     def _stays_vertical(self, path: GeometricPath, part: _Part, s0: float, s1: float) -> bool:
         """Whether the tool tip keeps within the scene's straight tolerance of
-        ``part``'s vertical, wherever it is within ``straight_m`` of the
-        part's grasp end (a descent's last point, a lift's first)."""
+        ``part``'s line (vertical, or a tilted grasp's approach axis),
+        wherever it is within ``straight_m`` of the part's grasp end (a
+        descent's last point, a lift's first)."""
         scene = self.scene
         end = part.path.waypoints[-1 if part.straight == "end" else 0]
         bottom = fk(self.robot, end)[:3, 3]
-        tips = fk(self.robot, path.spline(np.linspace(s0, s1, 401)))[:, :3, 3]
-        near = tips[:, 2] - bottom[2] <= scene.straight_m + 1e-9
-        drift = np.linalg.norm(tips[near, :2] - bottom[:2], axis=1)
+        offsets = fk(self.robot, path.spline(np.linspace(s0, s1, 401)))[:, :3, 3] - bottom
+        axis = np.array(part.axis)
+        along = offsets @ axis
+        near = along <= scene.straight_m + 1e-9
+        drift = np.linalg.norm(offsets[near] - along[near, None] * axis, axis=1)
         return bool(np.all(drift <= scene.straight_tolerance_m))
 
     def _finish(self, parts: list[_Part], clock: _Clock) -> PlanResult:

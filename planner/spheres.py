@@ -18,7 +18,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from collision.geometry import GRASPED_TOTEM as GRASPED
 from planner.symbolic import frames_casadi
+from scenes.kinematics import held_axis
 from scenes.model import Robot
 
 __all__ = [
@@ -27,6 +29,7 @@ __all__ = [
     "arm_spheres",
     "attached_spheres",
     "cylinder_distance",
+    "held_rotation",
     "smooth_max0",
     "sphere_centres",
 ]
@@ -71,19 +74,37 @@ def arm_spheres(robot: Robot) -> list[Sphere]:
     return out
 
 
-def attached_spheres(robot: Robot, radius_m: float, height_m: float) -> list[Sphere]:
+def attached_spheres(robot: Robot, radius_m: float, height_m: float,
+                     held_tilt_rad: float = 0.0) -> list[Sphere]:
     """Spheres covering a totem hanging below the tool tip (its top at the
-    tip), rims included (see :func:`_cover`)."""
-    return _cover("grasped_totem", robot.dof + 1, np.zeros(3),
-                  np.array([0.0, 0.0, height_m]), radius_m)
+    tip), rims included (see :func:`_cover`): along the tool z axis, or
+    along :func:`scenes.kinematics.held_axis` when a grasp of
+    ``held_tilt_rad`` holds it."""
+    return _cover(GRASPED, robot.dof + 1, np.zeros(3),
+                  height_m * held_axis(held_tilt_rad), radius_m)
 
 
-def sphere_centres(robot: Robot, q: Any, spheres: list[Sphere]) -> list[Any]:
-    """World positions of the sphere centres as CasADi 3-vectors of q."""
+def held_rotation(tilt: Any) -> Any:
+    """The rotation about the tool's x axis that turns the tool z axis into
+    :func:`scenes.kinematics.held_axis` of ``tilt`` (a CasADi expression)."""
+    c, s = ca.cos(tilt), ca.sin(tilt)
+    return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
+
+
+def sphere_centres(robot: Robot, q: Any, spheres: list[Sphere],
+                   held_tilt: Any = None) -> list[Any]:
+    """World positions of the sphere centres as CasADi 3-vectors of q; the
+    carried totem's spheres (given untilted) turned by :func:`held_rotation`
+    of ``held_tilt`` (a parameter) when given."""
     chain = frames_casadi(robot, q)
-    return [
-        chain[s.frame][:3, :3] @ ca.DM(s.centre_m) + chain[s.frame][:3, 3] for s in spheres
-    ]
+    turn = None if held_tilt is None else held_rotation(held_tilt)
+    out = []
+    for s in spheres:
+        local = ca.DM(s.centre_m)
+        if turn is not None and s.body == GRASPED:
+            local = turn @ local
+        out.append(chain[s.frame][:3, :3] @ local + chain[s.frame][:3, 3])
+    return out
 
 
 def smooth_max0(x: Any) -> Any:

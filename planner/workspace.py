@@ -5,7 +5,8 @@ scene's grasp height. Yellow: straight down once the grasp point is raised
 by at most the scene's allowed raise (the smallest such raise is reported).
 Tilted: only with the approach axis leaning in the arm's vertical plane by
 at most the scene's ``max_tilt_rad``, the fingers closing horizontally
-(:func:`scenes.kinematics.grasp_rotation`; the smallest tilt is reported).
+(:func:`scenes.kinematics.grasp_rotation`; the smallest tilt is reported),
+and the grasp's approach start within reach too (:func:`tilted_branches`).
 Red: none of these. A yellow cell that a tilt at the grasp height reaches
 as well reports that tilt too: the alternative to raising.
 """
@@ -26,7 +27,7 @@ from scenes.kinematics import grasp_rotation
 from scenes.scene import Cell, Scene
 
 __all__ = ["CellGrasp", "CellReach", "Reach", "cell_target", "ik_answer", "ik_map",
-           "ik_map_to_json"]
+           "ik_map_to_json", "tilted_branches"]
 
 RAISE_STEP_M = 0.0005
 """Grid step of the raise search [m], refined by bisection afterwards."""
@@ -68,10 +69,17 @@ class CellGrasp:
     position_m: np.ndarray
     raise_m: float
     tilt_rad: float
+    roll_flipped: bool = False
+    """A tilted grasp at the roll twin of :func:`scenes.kinematics.grasp_rotation`
+    (tool x and y reversed): the same pinch, but a totem held since a pick
+    leans the other way in the tool's frame (:func:`scenes.kinematics.held_tilt`)."""
 
     def rotation(self) -> np.ndarray | None:
         """The tilted grasp's tool rotation; None straight down (roll free)."""
-        return None if self.tilt_rad == 0.0 else grasp_rotation(self.position_m, self.tilt_rad)
+        if self.tilt_rad == 0.0:
+            return None
+        rotation = grasp_rotation(self.position_m, self.tilt_rad)
+        return rotation @ np.diag([-1.0, -1.0, 1.0]) if self.roll_flipped else rotation
 
 
 def _within_counts(scene: Scene, cells: list[Cell], raise_m: np.ndarray) -> np.ndarray:
@@ -84,14 +92,29 @@ def _within_counts(scene: Scene, cells: list[Cell], raise_m: np.ndarray) -> np.n
     return batch.within_limits.sum(axis=1).reshape(raises.shape)
 
 
+def tilted_branches(scene: Scene, positions: np.ndarray, tilts: np.ndarray) -> np.ndarray:
+    """Within-limit IK branches of tilted grasps at ``positions`` (N, 3) [m]
+    and ``tilts`` (N,) [rad], counted only where the grasp can also be
+    approached: its start ``approach_m`` back along the approach axis, or
+    straight above, has a within-limit branch at the same rotation (a far
+    cell's tilt may reach the grasp point at full stretch and nothing above
+    it). Shape (N,)."""
+    rotations = grasp_rotation(positions, tilts)
+    starts = [positions - scene.approach_m * rotations[:, :, 2],
+              positions + scene.approach_m * np.array([0.0, 0.0, 1.0])]
+    points = np.concatenate([positions, *starts])
+    within = solve_ik_batch(scene.robot, points, np.concatenate([rotations] * 3)).within_limits
+    at, along, above = within.sum(axis=1).reshape(3, len(positions))
+    return np.where((along > 0) | (above > 0), at, 0)
+
+
 def _tilt_counts(scene: Scene, cells: list[Cell], tilts: np.ndarray) -> np.ndarray:
-    """Within-limit branch counts tilted at the grasp height: ``tilts`` shape
-    (m,) for every cell, or (len(cells), m) per cell; counts (len(cells), m)."""
+    """:func:`tilted_branches` at the grasp height: ``tilts`` shape (m,) for
+    every cell, or (len(cells), m) per cell; counts (len(cells), m)."""
     tilts = np.broadcast_to(tilts, (len(cells), np.shape(tilts)[-1]))
     centres = np.array([scene.grasp_position(c) for c in cells]).reshape(-1, 3)
     targets = np.repeat(centres, tilts.shape[1], axis=0)
-    batch = solve_ik_batch(scene.robot, targets, grasp_rotation(targets, tilts.ravel()))
-    return batch.within_limits.sum(axis=1).reshape(tilts.shape)
+    return tilted_branches(scene, targets, tilts.ravel()).reshape(tilts.shape)
 
 
 def _smallest(values: np.ndarray, counts: np.ndarray, step: float, limit: float,

@@ -29,6 +29,7 @@ __all__ = [
     "frames",
     "grasp_rotation",
     "held_axis",
+    "held_tilt",
     "tool_down_rotation",
 ]
 
@@ -236,3 +237,12 @@ def held_axis(tilt_rad: float) -> np.ndarray:
     (:func:`grasp_rotation`), from its top down, in the tool's frame: the
     world's down, (0, -sin tilt, cos tilt)."""
     return np.array([0.0, -math.sin(tilt_rad), math.cos(tilt_rad)])
+
+
+def held_tilt(rotation: np.ndarray) -> float:
+    """The tilt an upright totem is held at by a tool of ``rotation`` (3, 3)
+    whose x axis (the fingers' closing direction) is horizontal: the inverse
+    of :func:`held_axis`, so that ``rotation @ held_axis(held_tilt(rotation))``
+    is the world's down. For :func:`grasp_rotation` it is the grasp's tilt,
+    for its roll twin (tool x and y reversed) the tilt's negative."""
+    return math.atan2(float(rotation[2, 1]), float(-rotation[2, 2]))

@@ -107,7 +107,7 @@ def test_map_ik_only_writes_json_and_png(tmp_path):
     assert len(payload["cells"]) == 81
     png = (tmp_path / "m.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    assert "36 green, 8 yellow, 37 red" in result.stdout
+    assert "36 green, 8 yellow, 16 tilted, 21 red" in result.stdout
 
 
 def test_plan_pick_place_json_and_plot(tmp_path):

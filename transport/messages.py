@@ -117,6 +117,17 @@ _WORLD_TOTEM = {
               {"required": ["xy_m"], "not": {"anyOf": [{"required": ["cell"]},
                                                        {"required": ["offset_m"]}]}}],
 }
+_GRASPS = {
+    "type": "array",
+    "description": "each descent's grasp point: cell, the tool tip's height_m above the "
+    "table, raise_m above the scene's grasp height (a yellow cell's raise, else 0), and "
+    "tilt_rad, the approach axis's lean from straight down in the arm's vertical plane "
+    "(negative: towards the base; a tilted cell's, or its task's, else 0)",
+    "items": {"type": "object",
+              "properties": {"cell": _CELL, "height_m": {"type": "number"},
+                             "raise_m": {"type": "number"}, "tilt_rad": {"type": "number"}}},
+}
+
 _ERROR = {
     "type": "object",
     "required": ["version", "error"],
@@ -285,15 +296,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "trajectory": {"$ref": "trajectory.json"},
             "world_revision": {"type": "integer",
                                "description": "the world revision it was planned against"},
-            "grasps": {
-                "type": "array",
-                "description": "each descent's grasp point: cell, the tool tip's height_m "
-                "above the table, and raise_m above the scene's grasp height (a yellow "
-                "cell's raise, else 0)",
-                "items": {"type": "object",
-                          "properties": {"cell": _CELL, "height_m": {"type": "number"},
-                                         "raise_m": {"type": "number"}}},
-            },
+            "grasps": _GRASPS,
             "execution": {
                 "type": "object",
                 "description": "Present when execute was requested: the driver's answer.",
@@ -322,6 +325,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "status": {"enum": ["planned", "done", "failed"]},
             "world_revision": {"type": "integer"},
             "trajectory": {"$ref": "trajectory.json"},
+            "grasps": _GRASPS,
             "execution": {"type": "object"},
             "error": _ERROR["properties"]["error"],
         },

@@ -443,6 +443,7 @@ class PlannerService:
                 totem, place, result = self._pick_and_place(planner, world, q_start, task)
                 entry["world_revision"] = world.revision
                 entry["trajectory"] = result.trajectory.to_json()
+                entry["grasps"] = list(result.grasps)
                 if execute:
                     execution, pending = self._execute(entry["trajectory"], (totem, place))
                     entry["execution"] = execution

@@ -1,8 +1,10 @@
 """The world across tasks, end to end: three OS processes (emulator + driver,
 planner) and a plain Zenoh client.
 
-Three chained pick-and-place tasks run on the emulated bus, each later one
-picking the totem an earlier one moved. Where the emulated gripper really
+Four chained pick-and-place tasks run on the emulated bus, each later one
+picking the totem an earlier one moved: the lab task, then to a raised
+(yellow) cell, to (2, 5) next to the base, which only a tilted grasp reaches,
+and from there back to the lab's start at that tilt. Where the emulated gripper really
 left the totem is read from the driver's own published state (the joint
 angles it reports while the gripper opens, through the arm's FK); the world
 the planner publishes after each task must say the same, and a restarted
@@ -28,7 +30,7 @@ pytestmark = pytest.mark.timeout(420)
 
 SCENE = load_scene(DEFAULT_SCENE)
 TASKS = [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [8, 3]},
-         {"pick": "t1", "place": [2, 2]}]
+         {"pick": "t1", "place": [2, 5]}, {"pick": "t1", "place": [2, 2]}]
 TABLE = [{"id": "t1", "cell": [2, 2]}, {"id": "b", "cell": [9, 5]}]
 
 
@@ -62,7 +64,11 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
         (kind, reply), = query(client, f"{PREFIX}/plan", {"version": 1, "tasks": TASKS,
                                                            "execute": True}, timeout=240.0)
         assert kind == "ok", reply
-        assert [t["status"] for t in reply["tasks"]] == ["done", "done", "done"], reply["tasks"]
+        assert [t["status"] for t in reply["tasks"]] == ["done"] * len(TASKS), reply["tasks"]
+        # Straight down, then (into and out of (2, 5)) leaning towards the base.
+        tilts = [[g["tilt_rad"] for g in t["grasps"]] for t in reply["tasks"]]
+        assert tilts[:2] == [[0.0, 0.0], [0.0, 0.0]]
+        assert all(-0.44 < tilt < -0.2 for task in tilts[2:] for tilt in task), tilts
 
         # Where the gripper opened, from the driver's reported joint angles.
         open_tick = SCENE.robot.gripper.open_tick

@@ -81,14 +81,24 @@ def test_every_reachable_cell_has_a_plan_or_a_stated_reason(scene, lab_map):
         # The final joint vector puts the tip on the (raised) grasp point.
         q = np.array(plan["q_final_rad"])
         assert np.all(q >= robot.lower - 1e-6) and np.all(q <= robot.upper + 1e-6), cell
-        raise_m = entry["raise_m"] + (RAISE_SLACK_M if entry["status"] == "yellow" else 0.0)
+        raise_m = {"green": 0.0, "yellow": entry["raise_m"], "tilted": 0.0}[entry["status"]]
+        raise_m += RAISE_SLACK_M if entry["status"] == "yellow" else 0.0
+        tilt = entry["tilt_rad"] if entry["status"] == "tilted" else 0.0
         tip = fk(robot, q)
         assert np.linalg.norm(tip[:3, 3] - scene.grasp_position(cell, raise_m)) < 0.5e-3, cell
-        assert math.degrees(math.acos(min(1.0, -tip[2, 2]))) < 0.5, cell
+        # Straight down, or leaning by the map's tilt with the fingers closing
+        # horizontally.
+        lean = math.acos(min(1.0, -tip[2, 2]))
+        assert abs(lean - abs(tilt)) < math.radians(0.5), cell
+        if tilt:
+            assert abs(tip[2, 0]) < 1e-6, cell
+            outward = tip[:2, 3] @ tip[:2, 2]  # > 0: the approach leans away from the base
+            assert math.copysign(1.0, outward) == math.copysign(1.0, tilt), cell
     # Today every reachable lab cell is planned: a regression figure.
     planned = [e for e in lab_map["cells"] if e["plan"]["success"]]
-    assert len(planned) == 44
-    assert lab_map["summary"]["failures"] == {"beyond_joint_limits": 36, "invalid_input": 1}
+    assert len(planned) == 60
+    assert lab_map["summary"]["tilted"] == {"cells": 16, "planned": 16}
+    assert lab_map["summary"]["failures"] == {"beyond_joint_limits": 20, "invalid_input": 1}
 
 
 @pytest.mark.timeout(120)
@@ -127,9 +137,11 @@ def test_pairs_matrix_and_fast_red_failures(small_pairs):
         for value, place in zip(row, result["places"], strict=True):
             entry = next(p for p in result["pairs"] if p["pick"] == pick and p["place"] == place)
             assert value == entry.get("duration_s")
-    assert result["summary"] == {"pairs": 18, "planned": 12,
-                                 "failures": {"out_of_reach": 6}}
-    assert summary_line(result).startswith("batch_small pairs: 12 of 18 planned; ")
+    # Row 4 is out of reach but for (2, 4), reached tilted outward.
+    assert [p["place"] for p in result["pairs"] if p["place_status"] == "tilted"] == [[2, 4]] * 2
+    assert result["summary"] == {"pairs": 18, "planned": 14,
+                                 "failures": {"out_of_reach": 4}}
+    assert summary_line(result).startswith("batch_small pairs: 14 of 18 planned; ")
 
 
 @pytest.mark.timeout(180)
@@ -145,8 +157,9 @@ def test_pairs_on_a_dask_cluster_equal_the_local_result(small_pairs):
     timing = remote["timing"]
     assert timing["backend"] == "dask" and timing["scheduler"] == address
     assert 1 <= timing["processes"] <= 2
-    # Three NLP shapes (to a cell, carrying, back home) per worker at most.
-    assert timing["nlp_builds_total"] + timing["nlp_loads_total"] <= 3 * timing["processes"]
+    # Four NLP shapes per worker at most: to a cell, carrying with a free
+    # roll, carrying with the roll pinned (the tilted place (2, 4)), home.
+    assert timing["nlp_builds_total"] + timing["nlp_loads_total"] <= 4 * timing["processes"]
     assert _canonical(remote) == _canonical(small_pairs)
 
 

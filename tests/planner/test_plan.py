@@ -42,14 +42,16 @@ def _resampled(trajectory, rate_hz=1000.0):
 def test_every_reachable_cell_from_home(scene, planner):
     robot = scene.robot
     cells = _reachable(planner)
-    assert len(cells) == 44
+    assert len(cells) == 60  # 36 green, 8 yellow, 16 tilted
     for cell in cells:
         result = planner.plan_to_cell(robot.q_home, cell)
         trajectory = result.trajectory
         tip = fk(robot, trajectory.q[-1])
         target = planner.grasp_point(cell)
         assert np.linalg.norm(tip[:3, 3] - target) < 0.5e-3, cell
-        axis_error = math.degrees(math.acos(min(1.0, -tip[2, 2])))
+        tilt = planner.reach[cell].tilt_rad if planner.reach[cell].status is Reach.TILTED else 0.0
+        assert result.grasps[-1]["tilt_rad"] == tilt
+        axis_error = math.degrees(abs(math.acos(min(1.0, -tip[2, 2])) - abs(tilt)))
         assert axis_error < 0.5, cell
         # Limits measured on the 1 kHz resampling of every timed piece.
         assert result.limits["position"] <= 1.0 + 1e-9, cell
@@ -203,7 +205,9 @@ def _busy_totems(scene, count, seed):
 
     from planner.workspace import ik_map
 
-    cells = [r.cell for r in ik_map(scene) if r.status is not Reach.RED]
+    # Cells reached pointing down: a totem from a tilted cell could go only
+    # where its tilt reaches (test_tilted.py).
+    cells = [r.cell for r in ik_map(scene) if r.status in (Reach.GREEN, Reach.YELLOW)]
     return tuple(Totem(c, scene.totem_radius_m, scene.totem_height_m, f"t{k + 1}")
                  for k, c in enumerate(random.Random(seed).sample(cells, count)))
 
