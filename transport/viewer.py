@@ -2,7 +2,8 @@
 
 A `viser <https://viser.studio>`_ server on 127.0.0.1 draws the lab table
 (the cells coloured by the IK-only workspace map: green reachable pointing
-down, yellow with the grasp raised, red out of reach, the robot's own cell
+down, yellow with the grasp raised, blue with the grasp tilted, red out of
+reach, the robot's own cell
 dark, and the cells' boundaries), the totems (a held one in the gripper, and
 a moving one from when the fingers close on it until they open), and the
 arm, whose capsules (the collision model of the robot file) follow the
@@ -60,6 +61,7 @@ VIEW_TRAJECTORY_KEY = "view/trajectory"
 COLORS: dict[str, tuple[int, int, int]] = {
     "green": (30, 165, 50),
     "yellow": (235, 195, 0),
+    "tilted": (60, 110, 230),
     "red": (215, 40, 35),
     "unknown": (200, 200, 200),
     "table": (235, 235, 230),

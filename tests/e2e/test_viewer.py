@@ -179,6 +179,7 @@ def _classes(image: np.ndarray) -> dict[str, np.ndarray]:
         "path": vivid & (hue > 180) & (hue < 200),
         "green": vivid & (hue > 100) & (hue < 140),
         "yellow": vivid & (hue > 40) & (hue < 60),
+        "tilted": vivid & (hue > 210) & (hue < 240),
         "red": vivid & ((hue < 8) | (hue > 352)),
         "totem": vivid & (hue > 20) & (hue < 35),
     }
@@ -299,10 +300,12 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     home = _settled(browser, tmp_path / "home.png")
     counts = {name: int(mask.sum()) for name, mask in home.items()}
     print(f"pixels at home: {counts}")
-    # the map of the lab table: 36 green, 8 yellow, 37 red cells (tests/data/ik_map_lab.json)
+    # the map of the lab table: 36 green, 8 yellow, 16 tilted, 21 red cells
+    # (tests/data/ik_map_lab.json)
     assert counts["green"] > 2000, counts
-    assert counts["red"] > 2000, counts
+    assert counts["red"] > 1000, counts
     assert counts["yellow"] > 200, counts
+    assert counts["tilted"] > 400, counts
     assert counts["totem"] > 50, counts
     assert counts["path"] > 200, counts
     assert counts["arm"] > 3000, counts
