@@ -12,7 +12,7 @@ import pytest
 from collision import WorldState
 from collision.geometry import carried_totem_body
 from planner.exceptions import NoSolutionFound
-from planner.optimize import ProblemShape, GoalKind, sphere_positions
+from planner.optimize import GoalKind, ProblemShape, sphere_positions
 from planner.plan import Planner
 from planner.spheres import attached_spheres, sphere_centres
 from planner.workspace import Reach
@@ -31,8 +31,8 @@ def planner(scene):
 
 def _dense(trajectory, rate_hz=1000.0):
     t = np.arange(0.0, trajectory.duration_s, 1.0 / rate_hz)
-    return t, np.stack([np.interp(t, trajectory.t, trajectory.q[:, j])
-                        for j in range(trajectory.dof)], axis=1)
+    return np.stack([np.interp(t, trajectory.t, trajectory.q[:, j])
+                     for j in range(trajectory.dof)], axis=1)
 
 
 def test_a_tilted_cell_is_planned_along_its_tilted_axis(scene, planner):
@@ -42,7 +42,7 @@ def test_a_tilted_cell_is_planned_along_its_tilted_axis(scene, planner):
     result = planner.plan_to_cell(robot.q_home, TILTED)
     grasp, = result.grasps
     assert grasp["tilt_rad"] == reach.tilt_rad and grasp["raise_m"] == 0.0
-    t, q = _dense(result.trajectory)
+    q = _dense(result.trajectory)
     poses = frames(robot, q)[:, -1]
     end = poses[-1]
     assert np.linalg.norm(end[:3, 3] - scene.grasp_position(TILTED)) < 0.5e-3
