@@ -12,6 +12,7 @@ import argparse
 import importlib
 import json
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -114,7 +115,10 @@ def _cmd_ik(args: argparse.Namespace, scene: Scene) -> int:
         _emit(answer)
         return 0
     x, y, z = answer["position"]
-    print(f"tool tip at ({x:.4f}, {y:.4f}, {z:.4f}) m, pointing down"
+    tilt = answer.get("tilt_rad") or 0.0
+    print(f"tool tip at ({x:.4f}, {y:.4f}, {z:.4f}) m, "
+          + (f"the approach tilted {_tilt_words(tilt)} (a tilted cell: no straight-down "
+             "grasp reaches it), the fingers closing horizontally" if tilt else "pointing down")
           + (f"; grasp point raised {1e3 * answer['raise_m']:.1f} mm (a yellow cell: "
              "straight down at the grasp height leaves the joint limits)"
              if answer.get("raise_m") else ""))
@@ -162,6 +166,12 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
     if args.json != "-":
         print(batch.summary_line(payload))
     return 0
+
+
+def _tilt_words(tilt_rad: float) -> str:
+    """A grasp's tilt as a person reads it: degrees, and which way."""
+    way = "towards the base" if tilt_rad < 0 else "away from the base"
+    return f"{math.degrees(abs(tilt_rad)):.1f}° {way}"
 
 
 def _importing(module: str) -> Future[Any]:
@@ -240,8 +250,10 @@ def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimize
         i, j = grasp["cell"]
         raised = (f", raised {1e3 * grasp['raise_m']:.1f} mm: straight down at the grasp "
                   "height leaves the joint limits" if grasp["raise_m"] > 0 else "")
+        tilted = (f", the approach tilted {_tilt_words(grasp['tilt_rad'])}"
+                  if grasp.get("tilt_rad") else "")
         lines.append(f"grasp in ({i},{j}) with the tool tip {1e3 * grasp['height_m']:.1f} mm "
-                     f"above the table{raised}")
+                     f"above the table{raised}{tilted}")
     for kind, label in (("world", "to the world (table, totems)"),
                         ("self", "within the arm (and the totem it carries)")):
         place = trajectory.clearance.get(kind)
