@@ -259,15 +259,17 @@ class Planner:
         ends = [self._reach[pick], self._reach[place]]
         if all(r.status in (Reach.GREEN, Reach.YELLOW) for r in ends):
             return None
-        step = math.radians(0.25)
         limit = self.scene.max_tilt_rad
-        grid = np.arange(-limit, limit + 1e-12, step)
-        candidates = [r.tilt_rad for r in ends if r.tilt_rad is not None]
-        candidates += sorted(grid, key=abs)
+        # The ends' own smallest tilts first, then a 0.25° grid, by size.
+        tilts = np.array(sorted([*(r.tilt_rad for r in ends if r.tilt_rad is not None),
+                                 *np.arange(-limit, limit + 1e-12, math.radians(0.25))],
+                                key=abs))
         positions = np.array([self.scene.grasp_position(c) for c in (pick, place)])
-        for tilt in sorted(candidates, key=abs):
-            if np.all(tilted_branches(self.scene, positions, np.full(2, tilt)) > 0):
-                return float(tilt)
+        counts = tilted_branches(self.scene, np.tile(positions, (len(tilts), 1)),
+                                 np.repeat(tilts, 2)).reshape(len(tilts), 2)
+        both = np.flatnonzero(np.all(counts > 0, axis=1))
+        if both.size:
+            return float(tilts[both[0]])
         raise NoSolutionFound(
             f"no grasp tilt within {math.degrees(limit):.0f}° reaches both pick {pick} and "
             f"place {place}: a totem held by a tilted grasp stands upright only at the tilt "
