@@ -38,7 +38,7 @@ def test_plan_reply_is_a_trajectory(service, scene):
     body = replies[0][1]
     assert body["version"] == 1 and body["id"] == "a"
     assert body["grasps"] == [{"cell": [9, 9], "height_m": pytest.approx(0.065),
-                               "raise_m": 0.0}]
+                               "raise_m": 0.0, "tilt_rad": 0.0}]
     q_end = np.array(body["trajectory"]["q"][-1])
     assert np.linalg.norm(fk(scene.robot, q_end)[:3, 3] - scene.grasp_position((9, 9))) < 5e-4
 
