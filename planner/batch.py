@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.ik import solve_ik
+from planner.optimize import GoalKind, ProblemShape
 from planner.plan import Planner, PlanResult
 from planner.pool import process_pool
 from planner.workspace import Reach, ik_map, ik_map_to_json
@@ -122,6 +123,14 @@ def _planner(ref: SceneRef) -> tuple[Planner, threading.Lock]:
                 scene = scene.with_totems(ref.totems)
             _PLANNERS[ref.key] = (Planner(scene), threading.Lock())
         return _PLANNERS[ref.key]
+
+
+def preload(scene_file: str) -> None:
+    """Build this process's planner for ``scene_file`` now, its free-move
+    NLPs loaded (:mod:`planner.preload`: in the forkserver, for every worker)."""
+    planner, _ = _planner(scene_ref(scene_file)[0])
+    for goal in (GoalKind.DOWN, GoalKind.JOINTS):
+        planner.optimizer.bodies(ProblemShape(False, goal))
 
 
 def clear_planner_cache() -> None:

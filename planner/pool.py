@@ -31,7 +31,7 @@ from typing import Any
 from scenes.exceptions import ReasonError
 from scenes.scene import Scene
 
-__all__ = ["PlannerCrashed", "PlannerPool", "process_pool"]
+__all__ = ["PRELOAD_SCENE_ENV", "PlannerCrashed", "PlannerPool", "process_pool", "start_forkserver"]
 
 log = logging.getLogger(__name__)
 
@@ -46,18 +46,29 @@ class PlannerCrashed(ReasonError):
     template = "the planner worker process died: {reason}"
 
 
-PRELOAD = ["planner.plan", "planner.batch"]
+PRELOAD = ["planner.plan", "planner.batch", "planner.preload"]
 """What the forkserver imports once, for every worker it forks."""
+PRELOAD_SCENE_ENV = "ARMPLAN_PRELOAD_SCENE"
+"""A scene file whose batch planner the forkserver builds once (its IK map
+and its free-move NLPs loaded, :mod:`planner.preload`): every worker forked
+from it starts with them."""
 
 
-def start_forkserver() -> None:
+def start_forkserver(scene_file: str | os.PathLike[str] | None = None) -> None:
     """Start the forkserver now, so that its imports (0.5 s) run while this
-    process does its own; :func:`process_pool` then forks from it."""
+    process does its own; :func:`process_pool` then forks from it. With
+    ``scene_file`` it also builds that scene's batch planner once, for
+    every worker (the NLP loads, 0.2 s per shape, otherwise run in each)."""
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(PRELOAD)
     from multiprocessing import forkserver
 
-    forkserver.ensure_running()
+    if scene_file is not None:
+        os.environ[PRELOAD_SCENE_ENV] = str(scene_file)  # the forkserver's environment
+    try:
+        forkserver.ensure_running()
+    finally:
+        os.environ.pop(PRELOAD_SCENE_ENV, None)
 
 
 def process_pool(workers: int, initializer: Callable[..., None],

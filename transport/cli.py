@@ -143,7 +143,8 @@ def _cmd_map(args: argparse.Namespace, scene: Scene) -> int:
     if args.scheduler is None and args.workers != 1:
         from planner.pool import start_forkserver
 
-        start_forkserver()  # its imports overlap this process's
+        # Its imports, and the scene's NLP loads, overlap this process's imports.
+        start_forkserver(None if args.scenes else scene.source)
     from planner import batch
 
     # matplotlib's import (0.5 s) overlaps the plans, which run in other processes.

@@ -118,3 +118,50 @@ def _running(pid: int) -> bool:
             return stat.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+PRELOADED = """
+import os, sys
+from planner import batch
+from planner.pool import process_pool, start_forkserver
+from scenes import DEFAULT_SCENE
+
+
+def planners_here():
+    # In the worker, before it plans anything: which planners it has, and
+    # how many NLPs it loaded or built itself (the forkserver's counts are
+    # the ones it inherited, so they are read at fork time too).
+    return [(key[0], p.optimizer.loads + p.optimizer.builds) for key, (p, _) in
+            batch._PLANNERS.items()]
+
+
+if __name__ == "__main__":
+    start_forkserver(DEFAULT_SCENE if sys.argv[1] == "preload" else None)
+    assert "ARMPLAN_PRELOAD_SCENE" not in os.environ  # only the forkserver's
+    pool = process_pool(1, os.getpid, ())
+    print(pool.submit(planners_here).result())
+    pool.shutdown()
+"""
+
+
+@pytest.mark.parametrize("mode", ["preload", "plain"])
+def test_the_forkserver_builds_the_scenes_planner_once_for_every_worker(tmp_path, mode):
+    # A fresh process, so a fresh forkserver: with the scene, a worker forks
+    # with its planner and both free-move NLPs already loaded; without, none.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from scenes import DEFAULT_SCENE
+
+    script = tmp_path / "preloaded.py"
+    script.write_text(PRELOADED)
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, str(script), mode], capture_output=True, text=True,
+                          timeout=120, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert done.returncode == 0, done.stderr
+    planners = eval(done.stdout.strip())  # a list of (path, count) tuples
+    if mode == "plain":
+        assert planners == []
+    else:
+        assert planners == [(str(Path(DEFAULT_SCENE).resolve()), 2)]
