@@ -21,7 +21,7 @@ from collision.checker import WorldState
 from driver.moves import quintic_duration, quintic_path
 from planner.ik import solve_ik
 from planner.plan import Planner
-from planner.workspace import Reach
+from planner.workspace import Reach, cell_target
 from scenes import DEFAULT_SCENE
 from scenes.scene import load_scene
 
@@ -45,7 +45,8 @@ def main() -> None:
         stages["total"].append(1e3 * (time.perf_counter() - started))
         for key, value in result.timing_ms.items():
             stages[key].append(value)
-        q_goal = solve_ik(robot, planner.grasp_point(cell), q_ref=robot.q_home)[0].q
+        grasp = cell_target(scene, planner.reach, cell)  # a tilted cell's tilt too
+        q_goal = solve_ik(robot, grasp.position_m, grasp.rotation(), q_ref=robot.q_home)[0].q
         quintic = quintic_path(robot.q_home, q_goal, 51)
         # The same world the planner has: a totem in the goal cell is the one
         # being grasped (the fingers may touch it).

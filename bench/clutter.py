@@ -99,18 +99,21 @@ def run_rrt(planner: Planner, checker: CollisionChecker, totems: tuple[Totem, ..
             pick: Totem, place: tuple[int, int], rrt_s: float,
             seed: int) -> tuple[bool, str, float, float]:
     """RRT-Connect for the three transfers; (success, cause, plan_ms, min clearance).
-    The grasp points are armplan's (a yellow cell's raised as the map says)."""
+    The grasps are armplan's (a yellow cell's raised as the map says, a task
+    with a tilted end tilted at both)."""
     scene = planner.scene
     robot = scene.robot
     started = time.perf_counter()
     q_home = robot.q_home
     try:
-        grasp_pick, grasp_place = (planner.grasp_point(c) for c in (pick.cell, place))
+        at_pick, at_place = planner.task_grasps(pick.cell, place)
         lift = np.array([0.0, 0.0, scene.approach_m])
-        q_pick = solve_ik(robot, grasp_pick, q_ref=q_home)[0].q
-        q_above_pick = solve_ik(robot, grasp_pick + lift, q_ref=q_pick)[0].q
-        q_place = solve_ik(robot, grasp_place, q_ref=q_above_pick)[0].q
-        q_above_place = solve_ik(robot, grasp_place + lift, q_ref=q_place)[0].q
+        pick_r, place_r = at_pick.rotation(), at_place.rotation()
+        q_pick = solve_ik(robot, at_pick.position_m, pick_r, q_ref=q_home)[0].q
+        q_above_pick = solve_ik(robot, at_pick.position_m + lift, pick_r, q_ref=q_pick)[0].q
+        q_place = solve_ik(robot, at_place.position_m, place_r, q_ref=q_above_pick)[0].q
+        q_above_place = solve_ik(robot, at_place.position_m + lift, place_r,
+                                 q_ref=q_place)[0].q
     except ArmplanError as error:
         return False, error.code, 1e3 * (time.perf_counter() - started), float("nan")
     others = tuple(t for t in totems if t.id != pick.id)

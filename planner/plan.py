@@ -247,6 +247,16 @@ class Planner:
                  roll_symmetric=not roll_flipped)
         return grasp
 
+    def task_grasps(self, pick: Cell, place: Cell) -> tuple[CellGrasp, CellGrasp]:
+        """How a pick-and-place from ``pick`` to ``place`` grasps at each end
+        (both straight down, or both at the task's tilt, :meth:`_task_tilt`).
+
+        Raises:
+            As :meth:`pick_and_place` for red cells and ends no tilt joins.
+        """
+        tilt = self._task_tilt(pick, place)
+        return self._grasp(pick, (0.0, 0.0), tilt), self._grasp(place, (0.0, 0.0), tilt)
+
     def _task_tilt(self, pick: Cell, place: Cell) -> float | None:
         """The tilt of a pick-and-place's grasp: None where both cells are
         reached pointing down (each at its own raise). A tilted grasp holds
