@@ -229,7 +229,6 @@ def provenance() -> dict[str, Any]:
 def render(report: dict[str, Any]) -> str:
     """The doc's clutter section (between markers that bench/run_all.py keeps)."""
     lines = [
-        "<!-- clutter: begin -->",
         "## Busy tables (bench/clutter.py)",
         "",
         sections.describe(report["provenance"], "python bench/clutter.py --doc "
@@ -262,8 +261,7 @@ def render(report: dict[str, Any]) -> str:
         if "solved_by_others_not_armplan" in methods:
             lines.append(f"| {size} | tasks another method solved and armplan did not | "
                          f"{methods['solved_by_others_not_armplan']} | | | |")
-    lines += ["<!-- clutter: end -->", ""]
-    return "\n".join(lines)
+    return sections.section("clutter", lines)
 
 
 def main() -> None:

@@ -104,7 +104,6 @@ def render(report: dict[str, Any]) -> str:
     straight, tilted = report["armplan_straight_down"], report["armplan_tilted"]
     method = report["report_method"]
     lines = [
-        "<!-- reach: begin -->",
         "## Reach (bench/reach.py)",
         "",
         sections.describe(report["provenance"], "python bench/reach.py --doc docs/benchmarks.md")
@@ -130,8 +129,7 @@ def render(report: dict[str, Any]) -> str:
     for degrees, counts in report["classes_by_tilt_limit_deg"].items():
         lines.append(f"| {degrees}° | {counts['green']} | {counts['yellow']} | "
                      f"{counts['tilted']} | {counts['red']} |")
-    lines += ["<!-- reach: end -->", ""]
-    return "\n".join(lines)
+    return sections.section("reach", lines)
 
 
 def main() -> None:

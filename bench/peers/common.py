@@ -99,27 +99,32 @@ def distinct_branches(solutions: list[np.ndarray], joints: slice) -> int:
 
 
 def approach_deviation(
-    robot: Robot, q_samples: np.ndarray, grasp_m: np.ndarray, approach_m: float
+    robot: Robot, q_samples: np.ndarray, grasp_m: np.ndarray, approach_m: float,
+    rotation: np.ndarray | None = None,
 ) -> tuple[float, float]:
-    """How straight a motion comes down onto its grasp point.
+    """How straight a motion comes in onto its grasp point.
 
     Over the motion's last samples with the tool tip at most ``approach_m``
-    above the grasp point: the largest horizontal distance of the tip from
-    the grasp point's vertical [m] and the largest tilt of the tool axis
-    from straight down [rad]. A totem is grasped cleanly only from a
-    straight vertical approach.
+    from the grasp point along its approach line (up; for a tilted grasp of
+    ``rotation``, back along its approach axis): the largest distance of the
+    tip from that line [m] and the largest angle of the tool axis from the
+    approach direction (straight down, or the tilted axis) [rad]. A totem is
+    grasped cleanly only from a straight approach.
 
     Args:
         q_samples: The motion, shape (N, dof) [rad], ending at the grasp.
         grasp_m: Grasp point, shape (3,) [m].
+        rotation: A tilted grasp's tool rotation, shape (3, 3); None: down.
     """
+    approach = np.array([0.0, 0.0, -1.0]) if rotation is None else rotation[:, 2]
     pose = fk(robot, q_samples)
-    tip = pose[:, :3, 3]
-    low = tip[:, 2] <= grasp_m[2] + approach_m + 1e-9
+    offsets = pose[:, :3, 3] - grasp_m
+    along = offsets @ -approach
+    low = along <= approach_m + 1e-9
     start = len(low)
     while start > 0 and low[start - 1]:
         start -= 1
     zone = slice(start, len(low))
-    horizontal = np.linalg.norm(tip[zone, :2] - grasp_m[:2], axis=1)
-    tilt = axis_error_rad(pose[zone, :3, :3], np.array([0.0, 0.0, -1.0]))
+    horizontal = np.linalg.norm(offsets[zone] - along[zone, None] * -approach, axis=1)
+    tilt = axis_error_rad(pose[zone, :3, :3], approach)
     return float(horizontal.max(initial=0.0)), float(tilt.max(initial=0.0))

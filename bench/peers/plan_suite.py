@@ -34,7 +34,7 @@ from collision.checker import WorldState
 from driver.moves import quintic_duration, quintic_path
 from planner.ik import solve_ik
 from planner.plan import Planner
-from planner.workspace import Reach
+from planner.workspace import Reach, cell_target
 from scenes import DEFAULT_SCENE
 from scenes.scene import Scene, load_scene
 
@@ -111,8 +111,9 @@ def run_plan(paths_file: str) -> dict:
             check = checker.check_path(trajectory.q, world)
             ours["collisions"] += not check.collision_free
             ours["min_clearance_m"].append(check.min_clearance.distance_m)
-            xy, tilt = approach_deviation(robot, trajectory.q, planner.grasp_point(cell),
-                                          scene.straight_m)
+            grasp = cell_target(scene, planner.reach, cell)  # a tilted cell's axis
+            xy, tilt = approach_deviation(robot, trajectory.q, grasp.position_m,
+                                          scene.straight_m, grasp.rotation())
             ours["approach_xy_m"].append(xy)
             ours["approach_tilt_rad"].append(tilt)
             # Peak joint jerk over the limit, by differences of the sampled
