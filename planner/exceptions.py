@@ -209,11 +209,13 @@ class FingersDoNotFit(ArmplanError):
     code = "fingers_do_not_fit"
 
     def __init__(self, cell: Sequence[int], neighbour: str, clearance_m: float,
-                 required_m: float) -> None:
+                 required_m: float, tilted: bool = False) -> None:
         self.cell = (int(cell[0]), int(cell[1]))
         self.neighbour, self.clearance_m, self.required_m = neighbour, clearance_m, required_m
+        how = ("tilted as the cell needs, their roll fixed (closing horizontally), they"
+               if tilted else "at every wrist roll they")
         super().__init__(
-            f"the open fingers do not fit into cell {self.cell}: at every wrist roll they "
+            f"the open fingers do not fit into cell {self.cell}: {how} "
             f"come within {1e3 * clearance_m:.1f} mm of {neighbour} (at best), "
             f"{1e3 * required_m:.1f} mm required; move that totem first"
         )

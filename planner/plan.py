@@ -34,6 +34,7 @@ from collision import (
 from planner.exceptions import (
     BeyondJointLimits,
     CollisionNotResolved,
+    FingersDoNotFit,
     GoalInCollision,
     NoSolutionFound,
     OutOfReach,
@@ -432,7 +433,8 @@ class Planner:
                     approach = self._carry_height_m(place, carrying, tilt) if carry else None
                     return self._visit(q_from, place, carrying, clock, approach,
                                        tilt_rad=tilt, roll_flipped=flipped)
-                except (NoSolutionFound, OutOfReach, BeyondJointLimits) as error:
+                except (NoSolutionFound, OutOfReach, BeyondJointLimits, FingersDoNotFit,
+                        CollisionNotResolved) as error:
                     failure = failure or error  # too high there: the usual approach
         assert failure is not None
         raise failure
@@ -576,30 +578,22 @@ class Planner:
         started = time.perf_counter()
         target = self._grasp(cell, offset_m, tilt_rad, bool(roll_flipped))
         grasp, rotation = target.position_m, target.rotation()
-        up = np.array([0.0, 0.0, 1.0])
-        # A tilted grasp comes in along its approach axis or, where that
-        # start is out of reach (a far cell at a task's tilt), straight down
-        # at the same rotation.
-        axes = [up] if rotation is None else [-rotation[:, 2], up]
-        seeds, failure = [], None
-        for axis in axes:
-            above = grasp + (scene.approach_m if approach_m is None else approach_m) * axis
-            try:
-                branches = [b.q for b in solve_ik(self.robot, above, rotation, q_ref=q_start,
-                                                  roll_symmetric=roll_flipped is None)]
-            except (OutOfReach, BeyondJointLimits) as error:
-                failure = failure or error
-                continue
-            seeds = self._descending(branches, above, grasp, rotation)
-            if seeds:
-                break
-        if not seeds:
-            if failure is not None and len(axes) == 1:
-                raise failure
-            raise NoSolutionFound(
-                f"no IK branch goes straight {'down' if rotation is None else 'in'} to "
-                f"{cell} within the joint limits", 0
-            )
+        allowed = self.allow_grasp if world.grasped == cell else frozenset()
+        if world.attached is not None:
+            allowed = ALLOW_SET_DOWN
+        approach = scene.approach_m if approach_m is None else approach_m
+        if rotation is None:
+            axis = np.array([0.0, 0.0, 1.0])
+            above = grasp + approach * axis
+            seeds = self._descending([b.q for b in solve_ik(self.robot, above, q_ref=q_start)],
+                                     above, grasp)
+            if not seeds:
+                raise NoSolutionFound(
+                    f"no IK branch goes straight down into {cell} within the joint limits", 0)
+        else:
+            seeds, above, axis = self._tilted_approach(
+                cell, grasp, rotation, approach, q_start, world, allowed,
+                roll_symmetric=roll_flipped is None, clock=clock)
         neighbours = {name: self._xyrh(t) for name, t in world.standing().items()
                       if name != GRASPED_TOTEM}
         choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
@@ -622,14 +616,69 @@ class Planner:
         started = time.perf_counter()
         line = self._straight_line(q_above, above, grasp, rotation)
         clock.add("ik", started)
-        allowed = self.allow_grasp if world.grasped == cell else frozenset()
-        if world.attached is not None:
-            allowed = ALLOW_SET_DOWN
         report = {"cell": list(cell), "height_m": float(grasp[2] - scene.table_z_m),
                   "raise_m": target.raise_m, "tilt_rad": target.tilt_rad}
         descent = _Part("down to " + _cell_name(cell), GeometricPath(line), world, allowed,
                         grasp=report, straight="end", axis=tuple(float(v) for v in axis))
         return transfer, descent
+
+    def _tilted_approach(
+        self, cell: Cell, grasp: np.ndarray, rotation: np.ndarray, approach_m: float,
+        q_start: np.ndarray, world: WorldState, allowed: frozenset[tuple[str, str]],
+        roll_symmetric: bool, clock: _Clock,
+    ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """The IK branches above a tilted grasp whose straight line in stays
+        within the limits and clear of the world, that start, and the line's
+        direction away from the grasp.
+
+        The line runs back along the approach axis (the fingers come in as
+        they close) or straight up at the same rotation: a carried totem
+        goes down among its neighbours straight first, open fingers along
+        the axis first; the other where the first is out of reach or hits.
+        The lines are checked here, before any optimization: a tilted
+        grasp's roll is fixed, so open fingers that meet a neighbour
+        cannot turn away from it (as :func:`planner.grasp.choose_yaw`
+        turns a straight-down grasp's).
+
+        Raises:
+            FingersDoNotFit: The open fingers meet a neighbour on every line.
+            CollisionNotResolved: Something else does (the carried totem).
+            OutOfReach, BeyondJointLimits, NoSolutionFound: No line is
+                within reach and the limits.
+        """
+        along, up = -rotation[:, 2], np.array([0.0, 0.0, 1.0])
+        failure: ArmplanError | None = None
+        contact = None
+        for axis in ([up, along] if world.attached is not None else [along, up]):
+            above = grasp + approach_m * axis
+            try:
+                branches = [b.q for b in solve_ik(self.robot, above, rotation, q_ref=q_start,
+                                                  roll_symmetric=roll_symmetric)]
+            except (OutOfReach, BeyondJointLimits) as error:
+                failure = failure or error
+                continue
+            seeds = []
+            for q in self._descending(branches, above, grasp, rotation):
+                started = time.perf_counter()
+                line = GeometricPath(self._straight_line(q, above, grasp, rotation))
+                check = self.checker.check_path(line.sample(self.options.check_samples), world,
+                                                allowed=allowed)
+                clock.add("check", started)
+                if check.collision_free:
+                    seeds.append(q)
+                elif contact is None or check.first_contact.distance_m > contact.distance_m:
+                    contact = check.first_contact
+            if seeds:
+                return seeds, above, axis
+        if contact is not None:
+            if contact.link in self.robot.gripper.finger_links:
+                raise FingersDoNotFit(cell, contact.obj, contact.distance_m,
+                                      self.scene.clearance_m, tilted=True)
+            raise CollisionNotResolved(contact.link, contact.obj, contact.distance_m, contact.s)
+        if failure is not None:
+            raise failure
+        raise NoSolutionFound(f"no IK branch goes straight in to {cell} within the joint "
+                              "limits", 0)
 
     def _short_move(self, name: str, q_start: np.ndarray, q_end: np.ndarray,
                     world: WorldState, clock: _Clock) -> _Part | None:

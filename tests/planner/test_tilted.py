@@ -11,7 +11,7 @@ import pytest
 
 from collision import WorldState
 from collision.geometry import carried_totem_body
-from planner.exceptions import NoSolutionFound
+from planner.exceptions import FingersDoNotFit, NoSolutionFound
 from planner.optimize import GoalKind, ProblemShape, sphere_positions
 from planner.plan import Planner
 from planner.spheres import attached_spheres, sphere_centres
@@ -122,3 +122,24 @@ def test_no_common_tilt_is_a_typed_refusal(scene, planner):
     totems = (Totem((7, 7), scene.totem_radius_m, scene.totem_height_m, "t1"),)
     with pytest.raises(NoSolutionFound, match="no grasp tilt within 25° reaches both"):
         planner.pick_and_place(scene.robot.q_home, (7, 7), (9, 9), totems=totems)
+
+
+def test_open_fingers_between_tangential_neighbours_do_not_fit_tilted(scene, planner):
+    # A tilted grasp's roll is fixed (the fingers close across the arm's
+    # plane): beside (2, 5) along that direction, (2, 4), the open fingers
+    # come within the clearance. Refused before any optimization; a
+    # neighbour along the plane, (1, 5), leaves room.
+    def totems(*cells):
+        return tuple(Totem(c, scene.totem_radius_m, scene.totem_height_m, f"t{k}")
+                     for k, c in enumerate(cells))
+
+    solves = planner.optimizer.solves
+    with pytest.raises(FingersDoNotFit, match="roll fixed") as raised:
+        planner.pick_and_place(scene.robot.q_home, TILTED, (9, 9),
+                               totems=totems(TILTED, (2, 4)))
+    assert raised.value.neighbour == "totem(2,4)"
+    assert raised.value.clearance_m < scene.clearance_m
+    assert planner.optimizer.solves == solves
+    result = planner.pick_and_place(scene.robot.q_home, TILTED, (9, 9),
+                                    totems=totems(TILTED, (1, 5)))
+    assert result.min_clearance_m >= scene.clearance_m
