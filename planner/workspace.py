@@ -121,11 +121,10 @@ def _smallest(values: np.ndarray, counts: np.ndarray, step: float, limit: float,
               count_at: Callable[[list[int], np.ndarray], np.ndarray]) -> list[float | None]:
     """Per row of ``counts`` (branch counts on the grid ``values``), the
     value of smallest size that has a branch, refined by bisection between
-    it and the grid point ``step`` nearer 0 (every row bisected together:
-    ``count_at(rows, values)`` counts row k at its own value k, shape
-    (len(rows),)); None where
-    no grid value has one. Refined values keep their sign and are capped at
-    ``limit``."""
+    it and the grid point ``step`` nearer 0; None where no grid value has
+    one. Every row is bisected at once: ``count_at(rows, values)`` counts
+    row k at its own value k, shape (len(rows),). Refined values keep their
+    sign and are capped at ``limit``."""
     best: list[float | None] = []
     for row in counts:
         ok = np.nonzero(row > 0)[0]
