@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 from planner.ik import solve_ik
-from planner.optimize import GoalKind, ProblemShape
 from planner.plan import Planner, PlanResult
 from planner.pool import process_pool
 from planner.workspace import Reach, ik_map, ik_map_to_json
@@ -121,16 +120,13 @@ def _planner(ref: SceneRef) -> tuple[Planner, threading.Lock]:
                                   "file the batch was started with")
             if scene.totems != ref.totems:
                 scene = scene.with_totems(ref.totems)
-            _PLANNERS[ref.key] = (Planner(scene), threading.Lock())
+            # The forkserver's, when it built this scene's (planner.preload,
+            # imported there after this module: it imports this one).
+            from planner.preload import PLANNERS
+
+            planner = PLANNERS.get(ref.key) or Planner(scene)
+            _PLANNERS[ref.key] = (planner, threading.Lock())
         return _PLANNERS[ref.key]
-
-
-def preload(scene_file: str) -> None:
-    """Build this process's planner for ``scene_file`` now, its free-move
-    NLPs loaded (:mod:`planner.preload`: in the forkserver, for every worker)."""
-    planner, _ = _planner(scene_ref(scene_file)[0])
-    for goal in (GoalKind.DOWN, GoalKind.JOINTS):
-        planner.optimizer.bodies(ProblemShape(False, goal))
 
 
 def clear_planner_cache() -> None:

@@ -286,17 +286,23 @@ class Planner:
             f"place {place}: a totem held by a tilted grasp stands upright only at the tilt "
             "it was grasped at; move it through a cell both reach", 0)
 
-    def warm_up(self) -> None:
-        """Build (or load) the NLPs a pick-and-place in this scene needs, once:
-        their size does not depend on how many totems stand on the table;
-        then plan one motion, so the first request is as fast as the rest."""
+    def load_nlps(self, carrying: bool = True) -> None:
+        """Build (or load) the NLPs a pick-and-place in this scene needs (with
+        ``carrying`` False: the moves that carry nothing), once: their size
+        does not depend on how many totems stand on the table."""
         shapes = [ProblemShape(False, GoalKind.DOWN), ProblemShape(False, GoalKind.JOINTS)]
         sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
             (self.scene.totem_radius_m, self.scene.totem_height_m)}
-        shapes += [ProblemShape(True, goal, r, h) for r, h in sorted(sizes)
-                   for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
+        if carrying:
+            shapes += [ProblemShape(True, goal, r, h) for r, h in sorted(sizes)
+                       for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
             self.optimizer.bodies(shape)
+
+    def warm_up(self) -> None:
+        """Load the NLPs (:meth:`load_nlps`), then plan one motion, so the
+        first request is as fast as the rest."""
+        self.load_nlps()
         # One small plan on an empty table: the first one otherwise pays for
         # the libraries and caches it uses first (measured 0.7 s over Zenoh).
         cell = next((c for c, r in sorted(self._reach.items()) if r.status is Reach.GREEN), None)

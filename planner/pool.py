@@ -31,7 +31,8 @@ from typing import Any
 from scenes.exceptions import ReasonError
 from scenes.scene import Scene
 
-__all__ = ["PRELOAD_SCENE_ENV", "PlannerCrashed", "PlannerPool", "process_pool", "start_forkserver"]
+__all__ = ["PRELOAD_CARRYING_ENV", "PRELOAD_SCENE_ENV", "PlannerCrashed", "PlannerPool",
+           "process_pool", "start_forkserver"]
 
 log = logging.getLogger(__name__)
 
@@ -49,26 +50,33 @@ class PlannerCrashed(ReasonError):
 PRELOAD = ["planner.plan", "planner.batch", "planner.preload"]
 """What the forkserver imports once, for every worker it forks."""
 PRELOAD_SCENE_ENV = "ARMPLAN_PRELOAD_SCENE"
-"""A scene file whose batch planner the forkserver builds once (its IK map
-and its free-move NLPs loaded, :mod:`planner.preload`): every worker forked
-from it starts with them."""
+"""A scene file whose planner the forkserver builds once (its IK map and
+NLPs loaded, :mod:`planner.preload`): every worker forked from it starts
+with them."""
+PRELOAD_CARRYING_ENV = "ARMPLAN_PRELOAD_CARRYING"
+"""Set: the preloaded planner loads the carrying NLPs too."""
 
 
-def start_forkserver(scene_file: str | os.PathLike[str] | None = None) -> None:
+def start_forkserver(scene_file: str | os.PathLike[str] | None = None,
+                     carrying: bool = False) -> None:
     """Start the forkserver now, so that its imports (0.5 s) run while this
     process does its own; :func:`process_pool` then forks from it. With
-    ``scene_file`` it also builds that scene's batch planner once, for
-    every worker (the NLP loads, 0.2 s per shape, otherwise run in each)."""
+    ``scene_file`` it also builds that scene's planner once, for every
+    worker (the NLP loads, 0.2 s per shape, otherwise run in each): the
+    NLPs of moves that carry nothing, and with ``carrying`` the rest."""
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(PRELOAD)
     from multiprocessing import forkserver
 
-    if scene_file is not None:
-        os.environ[PRELOAD_SCENE_ENV] = str(scene_file)  # the forkserver's environment
+    settings = {} if scene_file is None else {PRELOAD_SCENE_ENV: str(scene_file)}
+    if scene_file is not None and carrying:
+        settings[PRELOAD_CARRYING_ENV] = "1"
+    os.environ.update(settings)  # the forkserver's environment, only
     try:
         forkserver.ensure_running()
     finally:
-        os.environ.pop(PRELOAD_SCENE_ENV, None)
+        for name in settings:
+            os.environ.pop(name, None)
 
 
 def process_pool(workers: int, initializer: Callable[..., None],
@@ -136,7 +144,10 @@ def _init_worker(scene: Scene, factory: Callable[[Scene], Any], warm: bool,
     logging.basicConfig(level=log_level,
                         format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
     try:
-        planner = factory(scene)
+        from planner.plan import Planner
+        from planner.preload import preloaded
+
+        planner = (preloaded(scene) if factory is Planner else None) or factory(scene)
         if warm:
             with turn:
                 planner.warm_up()

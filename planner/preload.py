@@ -1,28 +1,63 @@
-"""Imported by the planner's forkserver (:func:`planner.pool.start_forkserver`):
-with ``$ARMPLAN_PRELOAD_SCENE`` set, the batch planner of that scene file is
-built here once (its IK map, and the NLPs of moves that carry nothing
-loaded from the cache), so that every worker forked from the forkserver has
-them. A scene that fails to load is left to the workers, which report it.
+"""Planners built once in the planner's forkserver, for every worker it forks.
+
+The forkserver imports this module after :mod:`planner.batch` (which reads
+its planners lazily: this module imports it).
+
+With ``$ARMPLAN_PRELOAD_SCENE`` set when the forkserver starts
+(:func:`planner.pool.start_forkserver`), importing this module there builds
+a :class:`~planner.plan.Planner` for that scene file: its IK map, and its
+NLPs loaded from the cache (those of moves that carry nothing, or with
+``$ARMPLAN_PRELOAD_CARRYING`` all a pick-and-place needs). Nothing is
+solved here, so no solver's threads exist when the workers fork. A worker
+that plans in the same scene (the same file, contents and totems) starts
+with it (:func:`preloaded`) instead of loading the NLPs itself, 0.2 s per
+shape. A scene that fails to load is left to the workers, which say why.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+from typing import Any
 
-from planner.pool import PRELOAD_SCENE_ENV
+from planner.pool import PRELOAD_CARRYING_ENV, PRELOAD_SCENE_ENV
+
+__all__ = ["preloaded"]
 
 log = logging.getLogger(__name__)
 
+PLANNERS: dict[tuple[Any, ...], Any] = {}
+"""The preloaded planners, by :attr:`planner.batch.SceneRef.key`."""
 
-def _preload(path: str) -> None:
-    from planner.batch import preload
+
+def preloaded(scene: Any) -> Any:
+    """The preloaded planner for ``scene`` (a Scene loaded from a file, or a
+    scene file's path), or None."""
+    if not PLANNERS:
+        return None
+    from planner.batch import scene_ref
+    from scenes.exceptions import ArmplanError
 
     try:
-        preload(path)
+        ref, _ = scene_ref(scene)
+    except ArmplanError:  # a scene made in memory: nothing can match
+        return None
+    return PLANNERS.get(ref.key)
+
+
+def _preload(path: str, carrying: bool) -> None:
+    from planner.batch import scene_ref
+    from planner.plan import Planner
+
+    try:
+        ref, scene = scene_ref(path)
+        planner = Planner(scene)
+        planner.load_nlps(carrying=carrying)
     except Exception as error:  # the workers load it again and say what is wrong
         log.warning("preloading %s failed: %s", path, error)
+        return
+    PLANNERS[ref.key] = planner
 
 
 if os.environ.get(PRELOAD_SCENE_ENV):
-    _preload(os.environ[PRELOAD_SCENE_ENV])
+    _preload(os.environ[PRELOAD_SCENE_ENV], bool(os.environ.get(PRELOAD_CARRYING_ENV)))

@@ -122,17 +122,16 @@ def _running(pid: int) -> bool:
 
 PRELOADED = """
 import os, sys
-from planner import batch
+from planner import preload
 from planner.pool import process_pool, start_forkserver
 from scenes import DEFAULT_SCENE
 
 
 def planners_here():
-    # In the worker, before it plans anything: which planners it has, and
-    # how many NLPs it loaded or built itself (the forkserver's counts are
-    # the ones it inherited, so they are read at fork time too).
-    return [(key[0], p.optimizer.loads + p.optimizer.builds) for key, (p, _) in
-            batch._PLANNERS.items()]
+    # In the worker, before it plans anything: the planners it has from the
+    # forkserver, and how many NLPs each has loaded or built.
+    return [(key[0], p.optimizer.loads + p.optimizer.builds) for key, p in
+            preload.PLANNERS.items()]
 
 
 if __name__ == "__main__":
