@@ -141,6 +141,13 @@ class PlannerOptions:
     servo tick (0.088 degree) at the shoulder moves the tip 0.3 mm or more."""
 
 
+NEIGHBOUR_REACH_M = 0.09
+"""A standing totem's axis this near a tilted grasp's point [m] may meet its
+open fingers (22 mm out), the carried totem or the tilted wrist on the
+straight line in (5 cm, leaning up to 45 degrees): the lines are checked
+before optimizing only then."""
+
+
 @dataclass(frozen=True)
 class _Part:
     name: str
@@ -655,6 +662,11 @@ class Planner:
         along, up = -rotation[:, 2], np.array([0.0, 0.0, 1.0])
         failure: ArmplanError | None = None
         contact = None
+        # Only a neighbour within reach of the fingers (or of the carried
+        # totem) can meet the lines: without one, the plan's own check of
+        # the descent stands alone.
+        near = any(np.hypot(*(self._xyrh(t)[:2] - grasp[:2])) < NEIGHBOUR_REACH_M
+                   for name, t in world.standing().items() if name != GRASPED_TOTEM)
         for axis in ([up, along] if world.attached is not None else [along, up]):
             above = grasp + approach_m * axis
             try:
@@ -665,6 +677,9 @@ class Planner:
                 continue
             seeds = []
             for q in self._descending(branches, above, grasp, rotation):
+                if not near:
+                    seeds.append(q)
+                    continue
                 started = time.perf_counter()
                 line = GeometricPath(self._straight_line(q, above, grasp, rotation))
                 check = self.checker.check_path(line.sample(self.options.check_samples), world,

@@ -352,6 +352,11 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
         check_no_placeholder(args.zenoh_config)
     # A crash in native code (CasADi, IPOPT, FCL) leaves its Python stack in the log.
     faulthandler.enable()
+    from planner.pool import start_forkserver
+
+    # The workers' forkserver loads the scene's NLPs while this process
+    # opens its session; every worker then forks with them.
+    start_forkserver(scene.source, carrying=True)
     if not args.verbose:  # a service logs its events (driver gone, failures)
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         logging.getLogger("toppra").setLevel(logging.WARNING)
