@@ -31,10 +31,12 @@ PLANNERS: dict[tuple[Any, ...], Any] = {}
 
 
 def preloaded(scene: Any) -> Any:
-    """The preloaded planner for ``scene`` (a Scene loaded from a file, or a
-    scene file's path), or None."""
+    """The preloaded planner for ``scene``, or None: the same file, contents
+    and totems, and no other change made in memory (the scenes pickle alike)."""
     if not PLANNERS:
         return None
+    import pickle
+
     from planner.batch import scene_ref
     from scenes.exceptions import ArmplanError
 
@@ -42,7 +44,10 @@ def preloaded(scene: Any) -> Any:
         ref, _ = scene_ref(scene)
     except ArmplanError:  # a scene made in memory: nothing can match
         return None
-    return PLANNERS.get(ref.key)
+    planner = PLANNERS.get(ref.key)
+    if planner is None or pickle.dumps(planner.scene) != pickle.dumps(scene):
+        return None
+    return planner
 
 
 def _preload(path: str, carrying: bool) -> None:

@@ -164,3 +164,20 @@ def test_the_forkserver_builds_the_scenes_planner_once_for_every_worker(tmp_path
         assert planners == []
     else:
         assert planners == [(str(Path(DEFAULT_SCENE).resolve()), 2)]
+
+
+def test_a_preloaded_planner_serves_only_its_own_scene(scene, monkeypatch):
+    from dataclasses import replace
+
+    from planner import preload
+    from scenes import DEFAULT_SCENE
+    from scenes.scene import load_scene
+
+    monkeypatch.setattr(preload, "PLANNERS", {})
+    preload._preload(str(DEFAULT_SCENE), carrying=False)
+    planner, = preload.PLANNERS.values()
+    assert preload.preloaded(load_scene(DEFAULT_SCENE)) is planner
+    # The same file changed in memory, or other totems: not this planner.
+    assert preload.preloaded(replace(scene, max_tilt_rad=0.0)) is None
+    assert preload.preloaded(scene.with_totems(())) is None
+    assert preload.preloaded(replace(scene, source="<memory>")) is None
