@@ -244,16 +244,12 @@ class Planner:
         at the roll twin if ``roll_flipped``.
 
         Raises:
-            As :func:`planner.workspace.cell_target`; BeyondJointLimits,
-            OutOfReach: ``tilt_rad`` does not reach the cell.
+            As :func:`planner.workspace.cell_target` (a red cell).
         """
         grasp = cell_target(self.scene, self._reach, cell)
         if tilt_rad is not None and (tilt_rad, roll_flipped) != (grasp.tilt_rad, False):
             grasp = CellGrasp(self.scene.grasp_position(cell), 0.0, tilt_rad, roll_flipped)
-        grasp = replace(grasp, position_m=grasp.position_m + np.array([*offset_m, 0.0]))
-        solve_ik(self.robot, grasp.position_m, grasp.rotation(),  # the typed reason if not
-                 roll_symmetric=not roll_flipped)
-        return grasp
+        return replace(grasp, position_m=grasp.position_m + np.array([*offset_m, 0.0]))
 
     def task_grasps(self, pick: Cell, place: Cell) -> tuple[CellGrasp, CellGrasp]:
         """How a pick-and-place from ``pick`` to ``place`` grasps at each end
@@ -272,7 +268,7 @@ class Planner:
         grasps and sets down at one tilt: the smallest that reaches both.
 
         Raises:
-            BeyondJointLimits: No tilt within the scene's limit reaches both.
+            NoSolutionFound: No tilt within the scene's limit reaches both.
         """
         ends = [self._reach[pick], self._reach[place]]
         if all(r.status in (Reach.GREEN, Reach.YELLOW) for r in ends):
@@ -591,6 +587,9 @@ class Planner:
         started = time.perf_counter()
         target = self._grasp(cell, offset_m, tilt_rad, bool(roll_flipped))
         grasp, rotation = target.position_m, target.rotation()
+        # Raises OutOfReach / BeyondJointLimits naming the cause (a totem off
+        # its cell's centre, a task's tilt).
+        solve_ik(self.robot, grasp, rotation, q_ref=q_start, roll_symmetric=roll_flipped is None)
         allowed = self.allow_grasp if world.grasped == cell else frozenset()
         if world.attached is not None:
             allowed = ALLOW_SET_DOWN
