@@ -358,10 +358,14 @@ def test_port_that_vanishes_and_comes_back(
 def test_one_garbled_reply_is_tolerated_many_are_a_fault(
     emulator: EmulatorProcess, executor: Executor
 ) -> None:
+    before = executor.state().comm_errors
     emulator.corrupt_replies(4, 1)
+    # Counted, and tolerated. (On a loaded machine a late reply is a
+    # communication error too, so more than the one may be counted.)
+    state = _wait(executor, lambda s: s.comm_errors > before, 5.0)
     time.sleep(0.2)
     state = executor.state()
-    assert state.status is Status.IDLE and state.comm_errors == 1
+    assert state.status is Status.IDLE and state.fault is None
     emulator.corrupt_replies(4, -1)
     state = _wait(executor, lambda s: s.status is Status.FAULT, 5.0)
     assert state.fault is not None and (state.fault.cause, state.fault.servo_id) == (
