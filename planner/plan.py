@@ -515,7 +515,7 @@ class Planner:
         spheres = [s for s in arm_spheres(self.robot) if s.frame != 0]  # not the base plate's
         if world.attached is not None:
             spheres += attached_spheres(self.robot, world.attached.radius_m,
-                                        world.attached.height_m)
+                                        world.attached.height_m, world.attached.held_tilt_rad)
         heights = sphere_positions(self.robot, q[None], spheres)[0, :, 2]
         low = {s.body: math.inf for s in spheres}
         for s, z in zip(spheres, heights, strict=True):
@@ -798,7 +798,8 @@ class Planner:
         bodies = self.optimizer.bodies(shape)
         # (sphere, obstacle) pairs the checker checks: every totem; a mounted body
         # only for the bodies paired with it.
-        spheres = self.optimizer.spheres(shape)
+        held = world.attached.held_tilt_rad if world.attached is not None else 0.0
+        spheres = self.optimizer.spheres(shape, held)
         paired = np.ones((len(spheres), len(names)), dtype=bool)
         for column, mounted in enumerate(self._mounted, start=len(standing)):
             partners = self._mounted_partners[mounted]
@@ -823,17 +824,17 @@ class Planner:
             margins = np.full((len(bodies), 1 + len(names)), start_margin)  # table, totems
             warm = None  # a re-solve starts from the last round's solution and multipliers
             for round_index in range(opts.max_rounds + 1):
-                obstacles = self._obstacles(shape, seed, xyrh, margins, paired)
+                obstacles = self._obstacles(shape, seed, xyrh, margins, paired, held)
                 started = time.perf_counter()
                 solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles,
-                                                warm)
+                                                warm, held_tilt_rad=held)
                 if not solution.success:
                     # The sweep bound can close a tight goal (a neighbour 1 cm
                     # away): margins at the knots only, the checker guarding
                     # between them.
                     obstacles = replace(obstacles, sweep_scale=0.0)
                     solution = self.optimizer.solve(shape, q_start, goal_vector, seed,
-                                                    obstacles)
+                                                    obstacles, held_tilt_rad=held)
                 clock.add("optimize", started)
                 if not solution.success:
                     last_status = solution.status
@@ -878,7 +879,7 @@ class Planner:
 
     def _obstacles(
         self, shape: ProblemShape, q_knots: np.ndarray, xyrh: np.ndarray, margins: np.ndarray,
-        paired: np.ndarray,
+        paired: np.ndarray, held_tilt_rad: float = 0.0,
     ) -> Obstacles:
         """Each knot's nearest obstacles in its slots, with their pairs' margins.
 
@@ -887,13 +888,14 @@ class Planner:
             xyrh: Every obstacle (standing totems, mounted bodies), shape (T, 4) [m].
             margins: Per body: the table's, then each obstacle's, (bodies, 1 + T).
             paired: Which (sphere, obstacle) pairs may fill a slot, (spheres, T).
+            held_tilt_rad: The carried totem's tilt in the tool frame.
         """
         optimizer = self.optimizer
         empty = optimizer.empty_obstacles(shape, 0.0)  # fresh arrays, filled here
         table_margin = margins[:, 0].copy()
         if len(xyrh) == 0:
             return replace(empty, table_margin_m=table_margin)
-        spheres = optimizer.spheres(shape)
+        spheres = optimizer.spheres(shape, held_tilt_rad)
         distances = totem_distances(self.robot, spheres, q_knots, xyrh, self.scene.table_z_m)
         distances[:, ~paired] = np.inf
         chosen = nearest_totems(distances, optimizer.options.totem_slots)  # (K+1, S, slots)

@@ -143,3 +143,22 @@ def test_open_fingers_between_tangential_neighbours_do_not_fit_tilted(scene, pla
     result = planner.pick_and_place(scene.robot.q_home, TILTED, (9, 9),
                                     totems=totems(TILTED, (1, 5)))
     assert result.min_clearance_m >= scene.clearance_m
+
+
+def test_the_carrying_nlp_is_given_the_held_tilt(scene, monkeypatch):
+    # Every carrying solve of a tilted task gets the totem's held tilt (the
+    # checker has it from the totem; the NLP from this parameter).
+    planner = Planner(scene)
+    seen = []
+    solve = planner.optimizer.solve
+
+    def spy(shape, *args, **kwargs):  # the real solve, its tilt recorded
+        seen.append((shape.carrying, kwargs.get("held_tilt_rad", 0.0)))
+        return solve(shape, *args, **kwargs)
+
+    monkeypatch.setattr(planner.optimizer, "solve", spy)
+    result = planner.pick_and_place(scene.robot.q_home, (2, 2), TILTED)
+    tilt = result.grasps[0]["tilt_rad"]
+    carrying = [held for carried, held in seen if carried]
+    assert carrying and all(abs(abs(held) - abs(tilt)) < 1e-6 for held in carrying)
+    assert all(held == 0.0 for carried, held in seen if not carried)
