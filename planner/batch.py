@@ -32,7 +32,7 @@ from typing import Any
 from planner.ik import solve_ik
 from planner.plan import Planner, PlanResult
 from planner.pool import process_pool
-from planner.workspace import Reach, ik_map, ik_map_to_json
+from planner.workspace import CellReach, Reach, ik_map, ik_map_to_json
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.scene import Cell, Scene, Totem, load_scene
 
@@ -320,18 +320,19 @@ def _run(
 # --- the map --------------------------------------------------------------------
 
 
-def _map_tasks(ref: SceneRef, scene: Scene) -> list[Task]:
+def _map_tasks(ref: SceneRef, scene: Scene, cells: list[CellReach]) -> list[Task]:
     """Every cell but the robot's, the expensive (reachable) ones first."""
-    reach = {c.cell: c.status for c in ik_map(scene)}
+    reach = {c.cell: c.status for c in cells}
     cells = [c for c in scene.cells if c != scene.robot_cell]
     cells.sort(key=lambda c: reach[c] is Reach.RED)
     return [Task(ref, (cell,)) for cell in cells]
 
 
-def _map_json(scene: Scene, tasks: list[Task], results: list[dict[str, Any]],
+def _map_json(scene: Scene, cells: list[CellReach], tasks: list[Task],
+              results: list[dict[str, Any]],
               timing: dict[str, Any]) -> dict[str, Any]:
     by_cell = {t.cells[0]: r for t, r in zip(tasks, results, strict=True)}
-    payload = ik_map_to_json(scene, ik_map(scene))
+    payload = ik_map_to_json(scene, cells)
     payload = {"version": BATCH_VERSION, "kind": "map",
                **{k: v for k, v in payload.items() if k != "version"}}
     robot_error = InvalidInput("cell", f"{scene.robot_cell} is the robot's own cell")
@@ -380,9 +381,10 @@ def plan_map(
         and detail), a ``summary``, and wall-clock figures under ``timing``.
     """
     ref, scene = scene_ref(scene_path_or_scene)
-    tasks = _map_tasks(ref, scene)
+    cells = ik_map(scene)  # once: the tasks' order and the JSON
+    tasks = _map_tasks(ref, scene, cells)
     results, timing = _run(tasks, workers, scheduler, progress, f"{scene.name} map")
-    return _map_json(scene, tasks, results, timing)
+    return _map_json(scene, cells, tasks, results, timing)
 
 
 # --- pick → place ------------------------------------------------------------------
@@ -503,7 +505,8 @@ def sweep(
         raise InvalidInput("scenes", f"scene names must differ, repeated: {duplicates}")
     jobs: list[tuple[str, Callable[..., dict[str, Any]], list[Task], tuple[Any, ...]]] = []
     for ref, scene in loaded:
-        jobs.append(("map", _map_json, _map_tasks(ref, scene), (scene,)))
+        cells = ik_map(scene)
+        jobs.append(("map", _map_json, _map_tasks(ref, scene, cells), (scene, cells)))
         if pairs:
             pick_list, place_list = _pair_cells(scene, None, None)
             jobs.append(("pairs", _pairs_json, _pairs_tasks(ref, pick_list, place_list),
