@@ -62,6 +62,11 @@ from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
+GRIPPER_AT_GOAL_TICKS = 8
+"""An open's hold ends once the gripper reports its open goal within this
+many ticks (of 512 between closed and open: 0.7 mm of the gap), or after
+the actuation time at the latest."""
+
 log = logging.getLogger(__name__)
 
 
@@ -170,6 +175,7 @@ class Executor:
         self._lead_s = (robot.servo.response_lag_s if self.options.lead_s is None
                         else self.options.lead_s)
         self._grip: GripperEvent | None = None  # a close on an object, checked as its hold ends
+        self._opening = False  # an open's hold, which ends once the gripper is open
         self._fault: Fault | None = None
         self._last_fault: Fault | None = None
         self._failures = 0
@@ -518,6 +524,11 @@ class Executor:
         """
         if self._run is None:
             return self._tracker.brake()
+        if self._opening and self._run.hold_cycles > 0 and self._gripper_open():
+            # Open already (the open at a task's start, after a place), or
+            # sooner than the actuation time: the arm stands no longer.
+            self._run.hold_cycles = 0
+            self._opening = False
         done, event = self._run.advance(self._tracker, self.dt_s)
         if event is not None:
             self._actuate_gripper(event)
@@ -531,6 +542,7 @@ class Executor:
         inside its width (the servo presses with its proportional torque,
         under its torque limit) and is checked when the hold ends."""
         gripper = self.robot.gripper
+        self._opening = event.action == "open"
         if event.action == "open":
             self._gripper_tick = gripper.open_tick
         elif event.width_m is None:
@@ -544,6 +556,15 @@ class Executor:
         self._gripper_speed_rad_s = 1.5 * span_rad / max(gripper.actuation_time_s, 0.05)
         log.info("gripper %s%s", event.action,
                  "" if event.width_m is None else f" on {1e3 * event.width_m:.1f} mm")
+
+    def _gripper_open(self) -> bool:
+        """Whether the gripper's last reported position is its open goal."""
+        readout = self._readout
+        if readout is None:
+            return False
+        gripper = self.robot.gripper
+        tick = readout.by_id(gripper.servo_id).position_tick
+        return abs(tick - gripper.open_tick) <= GRIPPER_AT_GOAL_TICKS
 
     def _check_grasp(self, event: GripperEvent) -> None:
         """Holding, or :class:`GraspFailed` (``missed`` / ``jammed``), from the

@@ -256,6 +256,32 @@ def test_gripper_closes_while_the_arm_holds_still(
     assert emulator.registers(robot.gripper.servo_id)["goal_position"] == robot.gripper.closed_tick
 
 
+def test_an_open_hold_ends_once_the_gripper_is_open(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    # The gripper starts open: the open at the first waypoint needs no wait.
+    # Closed first, the same open holds until the gripper reports its open
+    # goal: then the arm goes on, not after the whole actuation time.
+    middle = robot.q_home + np.array([0.3, 0, 0, 0, 0])
+    full = round(robot.gripper.actuation_time_s / 0.01)  # the hold's cycles at 100 Hz
+
+    def held_cycles(gripper: dict[int, str]) -> list[int]:
+        trajectory = chain(robot, [robot.q_home, middle, robot.q_home], gripper=gripper)
+        accepted = executor.execute(trajectory)
+        executor.wait_idle(accepted.expected_s + 5.0)
+        rows = [r for r in executor.command_log() if r.trajectory_id == accepted.trajectory_id]
+        return [sum(r.t_traj_s == pytest.approx(e.t_s) for r in rows)
+                for e in trajectory.gripper]
+
+    already, = held_cycles({1: "open"})
+    assert already <= 3 < full
+    close, reopen = held_cycles({0: "close", 1: "open"})
+    assert close >= full  # a close holds its whole actuation time (its grasp is checked)
+    assert 3 < reopen <= full  # until the gripper is open, at most the actuation time
+    assert emulator.registers(robot.gripper.servo_id)["present_position"] >= (
+        robot.gripper.open_tick - 8)
+
+
 def test_servo_that_stops_answering_mid_trajectory(
     robot: Robot, emulator: EmulatorProcess, executor: Executor
 ) -> None:
