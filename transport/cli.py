@@ -244,8 +244,9 @@ def _plan_summary(trajectory: Any, wall_s: float, constructed_s: float, optimize
     lines = [f"motion {trajectory.duration_s:.2f} s"]
     if trajectory.gripper:
         hold_s = optimizer.robot.gripper.actuation_time_s
-        lines[0] += (f"; with the driver standing still {hold_s:.2f} s for each of the "
-                     f"{len(trajectory.gripper)} gripper actions, "
+        lines[0] += (f"; with the driver standing still up to {hold_s:.2f} s for each of the "
+                     f"{len(trajectory.gripper)} gripper actions (an open only until the "
+                     f"gripper is open), at most "
                      f"{trajectory.duration_s + len(trajectory.gripper) * hold_s:.2f} s in all")
     for grasp in grasps:
         i, j = grasp["cell"]
