@@ -21,9 +21,10 @@ scene, for every reachable cell (home -> grasp) and for the lab task
   report never defines ql. Those cells are timed with the qc route at the
   report's lowered grasp and flagged.
 
-The lab task's cycle time is what the driver executes: the trajectory plus
-its three gripper holds (the driver stands still for the gripper's
-actuation time at each event), alike for every method.
+The lab task's cycle time here is the trajectory plus three full gripper
+holds (the gripper's actuation time at each event), alike for every
+method: an upper bound of what the driver executes, whose opens end once
+the gripper is open (``python -m bench.bench_executed`` measures that).
 """
 
 from __future__ import annotations
