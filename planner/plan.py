@@ -525,7 +525,6 @@ class Planner:
             raise error(body, TABLE_PLANE, low[body])
 
     def _check_in_limits(self, q: np.ndarray, name: str) -> None:
-
         robot = self.robot
         bad = np.nonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))[0]
         if bad.size:
@@ -603,9 +602,11 @@ class Planner:
                 raise NoSolutionFound(
                     f"no IK branch goes straight down into {cell} within the joint limits", 0)
         else:
+            clock.add("ik", started)  # the approach's own checks are "check"
             seeds, above, axis = self._tilted_approach(
                 cell, grasp, rotation, approach, q_start, world, allowed,
                 roll_symmetric=roll_flipped is None, clock=clock)
+            started = time.perf_counter()
         neighbours = {name: self._xyrh(t) for name, t in world.standing().items()
                       if name != GRASPED_TOTEM}
         choice = choose_yaw(self.robot, cell, grasp, neighbours, scene.table_z_m,
@@ -668,19 +669,28 @@ class Planner:
                    for name, t in world.standing().items() if name != GRASPED_TOTEM)
         for axis in ([up, along] if world.attached is not None else [along, up]):
             above = grasp + approach_m * axis
+            started = time.perf_counter()
             try:
                 branches = [b.q for b in solve_ik(self.robot, above, rotation, q_ref=q_start,
                                                   roll_symmetric=roll_symmetric)]
             except (OutOfReach, BeyondJointLimits) as error:
                 failure = failure or error
                 continue
+            finally:
+                clock.add("ik", started)
             seeds = []
-            for q in self._descending(branches, above, grasp, rotation):
+            for q in branches:
+                started = time.perf_counter()
+                try:  # within the limits all the way in (as _descending)
+                    line = GeometricPath(self._straight_line(q, above, grasp, rotation))
+                except NoSolutionFound:
+                    continue
+                finally:
+                    clock.add("ik", started)
                 if not near:
                     seeds.append(q)
                     continue
                 started = time.perf_counter()
-                line = GeometricPath(self._straight_line(q, above, grasp, rotation))
                 check = self.checker.check_path(line.sample(self.options.check_samples), world,
                                                 allowed=allowed)
                 clock.add("check", started)
