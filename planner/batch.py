@@ -122,9 +122,9 @@ def _planner(ref: SceneRef) -> tuple[Planner, threading.Lock]:
                 scene = scene.with_totems(ref.totems)
             # The forkserver's, when it built this scene's (planner.preload,
             # imported there after this module: it imports this one).
-            from planner.preload import PLANNERS
+            from planner.preload import preloaded
 
-            planner = PLANNERS.get(ref.key) or Planner(scene)
+            planner = preloaded(scene) or Planner(scene)
             _PLANNERS[ref.key] = (planner, threading.Lock())
         return _PLANNERS[ref.key]
 
