@@ -57,10 +57,12 @@ from planner.spheres import arm_spheres, attached_spheres
 from planner.timing import (
     GeometricPath,
     Piece,
+    PiecewisePolynomial,
     TimingOptions,
     assemble,
     check_limits,
     hold,
+    quintic_hermite,
     smoothed_optimal,
     toppra_path,
     with_parts,
@@ -132,13 +134,12 @@ class PlannerOptions:
     parts stop above as with False: every part starts and ends at rest)."""
     blend_fraction: float = 0.0
     """Where a flowing transfer's blend joins the descent: this fraction of
-    the way from the descent's top down to its straight part. Lower is
-    faster and strays more over the straight part (home -> cell, 44 cells:
-    at 0 the motions take 0.913 of stopping above, the tip drifts up to
-    0.049 mm and tilts up to 0.36 mrad over the last 2 cm; at 0.6: 1.000
-    (flowing is seldom faster), 0.0088 mm, 0.006 mrad; stopping above:
-    0.0088 mm, 0.000 mrad). One
-    servo tick (0.088 degree) at the shoulder moves the tip 0.3 mm or more."""
+    the way from the descent's top down to its straight part. At 0 the
+    motions are fastest (home -> cell, 60 cells: 0.942 of stopping above,
+    median); below the join the path is the straight line's own curve, as
+    straight as stopping above (the tip within 0.0091 mm of the vertical
+    over the last 2 cm, no tilt) whatever the fraction. One servo tick
+    (0.088 degree) at the shoulder moves the tip 0.3 mm or more."""
 
 
 NEIGHBOUR_REACH_M = 0.09
@@ -922,22 +923,34 @@ class Planner:
     def _flowing(self, flow: list[_Part]) -> tuple[GeometricPath, list[tuple[float, float]]] | None:
         """The flow's parts as one path, and each part's range of its path
         parameter; None when fewer than two parts move, or when the joined
-        spline strays more than the scene's ``straight_tolerance_m`` from a
+        path strays more than the scene's ``straight_tolerance_m`` from a
         descent's vertical over its last ``straight_m`` (or a lift's over
-        its first): then each part starts and ends at rest."""
+        its first): then each part starts and ends at rest.
+
+        The path is the C2 spline through the parts' waypoints, the blends
+        between them included (:meth:`_blend`), except where a flow begins
+        with a lift's or ends with a descent's straight line: from the
+        blend's end on it is that line's own spline, the one stopping above
+        follows, joined C2 (:meth:`GeometricPath.spliced`)."""
         if sum(not part.path.is_point for part in flow) < 2:
             return None
         waypoints = [flow[0].path.waypoints]
+        exact: list[tuple[_Part, int, bool]] = []  # (line, its points kept, at the end)
         for before, part in itertools.pairwise(flow):
             points = part.path.waypoints
             if np.allclose(points[0], waypoints[-1][-1], atol=1e-9):
                 points = points[1:]
             if part.straight == "end" and not before.path.is_point:
-                waypoints[-1], points = self._blend(waypoints[-1], before.path, points, part)
+                waypoints[-1], points, blended = self._blend(waypoints[-1], before.path, points,
+                                                             part)
+                if blended and part is flow[-1]:
+                    exact.append((part, len(points), True))
             elif before.straight == "start" and not part.path.is_point:
-                tail, head = self._blend(points[::-1], _reverse(part.path),
-                                         waypoints[-1][::-1], before)
+                tail, head, blended = self._blend(points[::-1], _reverse(part.path),
+                                                  waypoints[-1][::-1], before)
                 waypoints[-1], points = head[::-1], tail[::-1]
+                if blended and before is flow[0]:
+                    exact.append((before, len(head), False))
             waypoints.append(points)
         joined = np.concatenate(waypoints)
         length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(joined, axis=0),
@@ -947,6 +960,9 @@ class Planner:
         bounds = [(0.0 if i == 0 else float(cut[i - 1]), float(cut[i]))
                   for i in range(len(flow))]
         path = GeometricPath(joined)
+        for line, count, at_end in exact:
+            # The straight part on the line's own spline, as when stopping above.
+            path = path.spliced(line.path, count, at_end, BLEND_POINTS + 1)
         for part, (s0, s1) in zip(flow, bounds, strict=True):
             if part.straight is not None and not self._stays_vertical(path, part, s0, s1):
                 log.info("%s: the joined path leaves the vertical; stopping above", part.name)
@@ -954,41 +970,44 @@ class Planner:
         return path, bounds
 
     def _blend(self, transfer: np.ndarray, transfer_path: GeometricPath, line: np.ndarray,
-               descent: _Part) -> tuple[np.ndarray, np.ndarray]:
-        """The transfer's end and the descent's top replaced by a cubic
-        Hermite blend, tangent to both, from the transfer's knot BLEND_KNOTS
-        before its end to the line's point ``blend_fraction`` of the way
-        from the line's top down to its straight part: the turn into the vertical
-        has no corner to stop at. (A lift into a transfer is the same blend,
-        reversed.) Returns the transfer's waypoints and the line's, with the
-        blend between them."""
+               descent: _Part) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The transfer's end and the descent's top replaced by a quintic
+        blend from the transfer's knot BLEND_KNOTS before its end to the
+        line's point ``blend_fraction`` of the way from the line's top
+        (``line[0]``; its grasp end is ``line[-1]``) down to its straight part:
+        the turn into the vertical has no corner to stop at. The blend meets
+        both curves with their tangent and their curvature, so the joined
+        spline barely turns over the straight part (and
+        :meth:`GeometricPath.spliced` makes it straight there). A lift into a
+        transfer is the same blend, reversed. Returns the transfer's
+        waypoints and the line's, with the blend's BLEND_POINTS between
+        them, and whether there is a blend."""
         back = BLEND_KNOTS
-        if len(transfer) < back + 2 or len(line) < 3:
-            return transfer, line
+        if len(transfer) < back + 2 or len(line) < 3 or transfer_path.s is None:
+            return transfer, line, False
         # Distances along the line from its grasp end (up, or back along a
         # tilted approach axis).
-        heights = (fk(self.robot, line)[:, :3, 3]
-                   - fk(self.robot, descent.path.waypoints[-1])[:3, 3]) @ np.array(descent.axis)
-        top = heights[0]
+        heights = (fk(self.robot, line)[:, :3, 3] - fk(self.robot, line[-1])[:3, 3]
+                   ) @ np.array(descent.axis)
         target = self.scene.straight_m + self.options.blend_fraction * (
-            top - self.scene.straight_m)
+            heights[0] - self.scene.straight_m)
         m = int(np.argmax(heights <= target + 1e-12))
         if m == 0 or heights[m] < self.scene.straight_m - 1e-9:
-            return transfer, line
+            return transfer, line, False
         p0, p1 = transfer[-1 - back], line[m]
-        s0 = transfer_path.s[-1 - back] if transfer_path.s is not None else None
-        if s0 is None:
-            return transfer, line
-        t0 = np.asarray(transfer_path.spline(s0, 1))
-        t1 = line[min(m + 1, len(line) - 1)] - line[m - 1]
+        line_path = GeometricPath(line)
         chord = float(np.linalg.norm(p1 - p0))
-        t0 = t0 / max(np.linalg.norm(t0), 1e-12) * chord
-        t1 = t1 / max(np.linalg.norm(t1), 1e-12) * chord
-        u = np.linspace(0.0, 1.0, BLEND_POINTS + 2)[1:-1, None]
-        h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
-        h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
-        blend = h00 * p0 + h10 * t0 + h01 * p1 + h11 * t1
-        return np.vstack([transfer[:-back], blend]), line[m:]
+
+        def ends(curve: PiecewisePolynomial, s: float) -> tuple[np.ndarray, ...]:
+            # q, q', q'' at s for a blend parameter u in [0, 1] whose speed
+            # there is the chord: q_u = q_s s_u, q_uu = q_ss s_u^2 (s_uu = 0).
+            s_u = chord / max(float(np.linalg.norm(curve(s, 1))), 1e-12)
+            return curve(s), curve(s, 1) * s_u, curve(s, 2) * s_u**2
+
+        curve = quintic_hermite(0.0, 1.0, ends(transfer_path.spline, transfer_path.s[-1 - back]),
+                                ends(line_path.spline, line_path.s[m]))
+        blend = curve(np.linspace(0.0, 1.0, BLEND_POINTS + 2)[1:-1])
+        return np.vstack([transfer[:-back], blend]), line[m:], True
 
     def _stays_vertical(self, path: GeometricPath, part: _Part, s0: float, s1: float) -> bool:
         """Whether the tool tip keeps within the scene's straight tolerance of

@@ -10,8 +10,10 @@ samples at the driver's rate into a :class:`~scenes.trajectory.Trajectory`.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -26,10 +28,13 @@ __all__ = [
     "LimitReport",
     "NaturalCubic",
     "Piece",
+    "PiecewisePolynomial",
     "TimingOptions",
     "assemble",
     "check_limits",
     "hold",
+    "joined",
+    "quintic_hermite",
     "ruckig_move",
     "smoothed_optimal",
     "toppra_path",
@@ -80,7 +85,124 @@ class Piece:
     """The path parameter s in [0, 1] at the times t (a path's timing)."""
 
 
-class NaturalCubic:
+class PiecewisePolynomial:
+    """A curve of polynomial pieces between knots, with its derivatives.
+
+    On interval i, y(x_i + t) = sum_k c[k, i] t^k; beyond [x_0, x_n] the end
+    pieces continue. Pieces of other curves can be cut out at their knots,
+    moved and rescaled (:meth:`between`, :meth:`mapped`) and joined
+    (:func:`joined`): a flowing path keeps a straight approach's own spline
+    that way (:meth:`GeometricPath.spliced`).
+    """
+
+    def __init__(self, x: np.ndarray, c: np.ndarray) -> None:
+        self.x = np.asarray(x, dtype=float)
+        self.c = np.asarray(c, dtype=float)  # (degree + 1, intervals, dof)
+
+    def __call__(self, s: np.ndarray | float, order: int = 0) -> np.ndarray:
+        """The curve (``order`` 0) or its derivative of that order at s."""
+        s = np.asarray(s, dtype=float)
+        i = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
+        t = (s - self.x[i])[..., None]
+        terms = len(self.c)
+        if order >= terms:
+            return np.zeros(t.shape[:-1] + self.c.shape[-1:])
+
+        def c(k: int) -> np.ndarray:  # coefficient k of the derivative at each s
+            factor = math.perm(k + order, order)  # (np.take: the fast gather)
+            return factor * np.take(self.c[k + order], i, axis=0)
+
+        value = c(terms - 1 - order)
+        for k in range(terms - 2 - order, -1, -1):
+            value = c(k) + t * value
+        return value
+
+    def between(self, first: int, last: int) -> PiecewisePolynomial:
+        """The pieces from knot ``first`` to knot ``last``."""
+        return PiecewisePolynomial(self.x[first: last + 1], self.c[:, first:last])
+
+    def plus(self, other: PiecewisePolynomial) -> PiecewisePolynomial:
+        """This curve plus a one-piece ``other`` (its polynomial continued
+        over all of this curve's intervals)."""
+        terms = max(len(self.c), len(other.c))
+        c = np.concatenate([self.c, np.zeros((terms - len(self.c),) + self.c.shape[1:])])
+        # The Taylor shift to each interval's start d: c'_m = sum_k C(k, m) d^(k-m) c_k.
+        k = np.arange(len(other.c))
+        power = np.maximum(k[None, :] - k[:, None], 0)  # [m, k]
+        binomial = np.array([[math.comb(b, a) for b in k] for a in k], dtype=float)
+        d = (self.x[:-1] - other.x[0])[:, None, None]
+        shift = np.where(k[None, :] >= k[:, None], binomial * d ** power, 0.0)  # [i, m, k]
+        c[: len(k)] += np.einsum("imk,kd->mid", shift, other.c[:, 0])
+        return PiecewisePolynomial(self.x, c)
+
+    def mapped(self, start: float, end: float) -> PiecewisePolynomial:
+        """The same curve stretched onto [start, end]: y'(start + r (x - x_0))
+        = y(x), r = (end - start) / (x_n - x_0)."""
+        r = (end - start) / (self.x[-1] - self.x[0])
+        x = start + (self.x - self.x[0]) * r
+        x[-1] = end
+        return PiecewisePolynomial(x, self.c / r ** np.arange(len(self.c))[:, None, None])
+
+
+def joined(pieces: list[PiecewisePolynomial]) -> PiecewisePolynomial:
+    """Curves one after the other, each starting at the knot where the one
+    before ends."""
+    terms = max(len(piece.c) for piece in pieces)
+    c = [np.concatenate([piece.c, np.zeros((terms - len(piece.c),) + piece.c.shape[1:])])
+         for piece in pieces]
+    x = np.concatenate([pieces[0].x] + [piece.x[1:] for piece in pieces[1:]])
+    return PiecewisePolynomial(x, np.concatenate(c, axis=1))
+
+
+def quintic_hermite(x0: float, x1: float, start: tuple[np.ndarray, ...],
+                    end: tuple[np.ndarray, ...]) -> PiecewisePolynomial:
+    """The quintic from x0 to x1 with the given value, first and second
+    derivative at each end (``start`` and ``end``: (y, y', y''))."""
+    (y0, d0, a0), (y1, d1, a1) = start, end
+    h = x1 - x0
+    step = y1 - y0
+    c3 = (20 * step - (8 * d1 + 12 * d0) * h - (3 * a0 - a1) * h * h) / (2 * h**3)
+    c4 = (-30 * step + (14 * d1 + 16 * d0) * h + (3 * a0 - 2 * a1) * h * h) / (2 * h**4)
+    c5 = (12 * step - 6 * (d1 + d0) * h - (a0 - a1) * h * h) / (2 * h**5)
+    c = np.stack([y0, d0, a0 / 2.0, c3, c4, c5])[:, None, :]
+    return PiecewisePolynomial(np.array([x0, x1]), c)
+
+
+def _jet(curve: PiecewisePolynomial, x: float) -> tuple[np.ndarray, ...]:
+    """The value and first two derivatives of ``curve`` at x."""
+    return tuple(np.asarray(curve(x, order)) for order in range(3))
+
+
+_TOPPRA_CURVE: type | None = None
+
+
+def _toppra_curve(curve: PiecewisePolynomial):  # type: ignore[no-untyped-def]
+    """``curve`` on s in [x_0, x_n] as a TOPP-RA geometric path (the class is
+    made on first use: importing TOPP-RA costs a process 0.7 s)."""
+    global _TOPPRA_CURVE
+    if _TOPPRA_CURVE is None:
+        import toppra.interpolator as interpolator
+
+        class Curve(interpolator.AbstractGeometricPath):  # type: ignore[misc]
+            def __init__(self, curve: PiecewisePolynomial) -> None:
+                self.curve = curve
+
+            def __call__(self, path_positions, order: int = 0):  # type: ignore[no-untyped-def]
+                return self.curve(path_positions, order)
+
+            @property
+            def dof(self) -> int:
+                return int(self.curve.c.shape[-1])
+
+            @property
+            def path_interval(self) -> np.ndarray:
+                return np.array([self.curve.x[0], self.curve.x[-1]])
+
+        _TOPPRA_CURVE = Curve
+    return _TOPPRA_CURVE(curve)
+
+
+class NaturalCubic(PiecewisePolynomial):
     """The natural cubic spline through (x_i, y_i), with its derivatives.
 
     The same curve as scipy's ``CubicSpline(x, y, bc_type="natural")`` (what
@@ -99,28 +221,9 @@ class NaturalCubic:
             system = (np.diag(2.0 * (h[:-1] + h[1:])) + np.diag(h[1:-1], 1)
                       + np.diag(h[1:-1], -1))
             m[1:-1] = np.linalg.solve(system, 6.0 * np.diff(slope, axis=0))
-        self.x = x
-        # y(x_i + t) = c0 + c1 t + c2 t^2 + c3 t^3 on interval i.
-        self.c = np.stack([y[:-1], slope - h[:, None] * (2.0 * m[:-1] + m[1:]) / 6.0,
-                           m[:-1] / 2.0, (m[1:] - m[:-1]) / (6.0 * h[:, None])])
-
-    def __call__(self, s: np.ndarray | float, order: int = 0) -> np.ndarray:
-        """The curve (``order`` 0) or its derivative of that order at s."""
-        s = np.asarray(s, dtype=float)
-        i = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
-        t = (s - self.x[i])[..., None]
-
-        def c(k: int) -> np.ndarray:  # coefficient k at each s (np.take: the fast gather)
-            return np.take(self.c[k], i, axis=0)
-
-        if order == 0:
-            return c(0) + t * (c(1) + t * (c(2) + t * c(3)))
-        if order == 1:
-            return c(1) + t * (2.0 * c(2) + t * 3.0 * c(3))
-        if order == 2:
-            return 2.0 * c(2) + 6.0 * t * c(3)
-        shape = t.shape[:-1] + self.c.shape[-1:]
-        return np.broadcast_to(6.0 * c(3), shape).copy() if order == 3 else np.zeros(shape)
+        super().__init__(x, np.stack([
+            y[:-1], slope - h[:, None] * (2.0 * m[:-1] + m[1:]) / 6.0,
+            m[:-1] / 2.0, (m[1:] - m[:-1]) / (6.0 * h[:, None])]))
 
 
 class GeometricPath:
@@ -147,12 +250,47 @@ class GeometricPath:
         return self.spline is None
 
     def toppra(self):  # type: ignore[no-untyped-def]
-        """The same spline as TOPP-RA's path object (imports TOPP-RA)."""
-        import toppra as ta
-
-        if self.s is None:
+        """The same curve as TOPP-RA's path object (imports TOPP-RA)."""
+        if self.spline is None:
             raise ValueError("a single point is not a path")
-        return ta.SplineInterpolator(self.s, self.waypoints, bc_type="natural")
+        return _toppra_curve(self.spline)
+
+    def spliced(self, line: GeometricPath, count: int, at_end: bool, blend: int
+                ) -> GeometricPath:
+        """This path with its last (``at_end``) or first ``count`` waypoints,
+        which are ``line``'s last or first, on ``line``'s own spline between
+        them: a flowing path that is, over a straight approach, that
+        approach's own curve (the joined spline strays from it between the
+        knots). The ``blend`` intervals beside them are corrected by the
+        quintic that makes the joint C2 (it is zero, with its first two
+        derivatives, at the far end). Unchanged when there are not ``blend``
+        intervals beside them."""
+        x, n, curve = self.s, len(self.waypoints), self.spline
+        if (curve is None or line.spline is None or x is None
+                or not 2 <= count <= len(line.waypoints) or count + blend > n):
+            return self
+        # The curve's own knots (an earlier splice may have merged some).
+        j, k = (n - count, n - count - blend) if at_end else (count - 1, count - 1 + blend)
+        kj, kk = (int(np.argmin(np.abs(curve.x - x[i]))) for i in (j, k))
+        if not np.allclose(curve.x[[kj, kk]], x[[j, k]], rtol=0.0, atol=1e-12):
+            return self
+        last = len(curve.x) - 1
+        if at_end:
+            first = len(line.waypoints) - count
+            exact = line.spline.between(first, first + count - 1).mapped(x[j], x[-1])
+        else:
+            exact = line.spline.between(0, count - 1).mapped(0.0, x[j])
+        step = tuple(e - c for e, c in zip(_jet(exact, x[j]), _jet(curve, x[j]), strict=True))
+        zero = (np.zeros_like(step[0]),) * 3
+        if at_end:
+            pieces = [curve.between(0, kk)] if kk > 0 else []
+            pieces += [curve.between(kk, kj).plus(quintic_hermite(x[k], x[j], zero, step)), exact]
+        else:
+            pieces = [exact, curve.between(kj, kk).plus(quintic_hermite(x[j], x[k], step, zero))]
+            pieces += [curve.between(kk, last)] if kk < last else []
+        path = copy.copy(self)
+        path.spline = joined(pieces)
+        return path
 
     def sample(self, count: int) -> np.ndarray:
         """Points at ``count`` uniform values of s, shape (count, dof) [rad]."""
@@ -652,3 +790,4 @@ def check_limits(robot: Robot, pieces: list[Piece], rate_hz: float = 1000.0) -> 
             dt = piece.duration_s / (count - 1)
             jerk = max(jerk, float(np.max(np.abs(np.diff(qdd, axis=0)) / dt / robot.jerk)))
     return LimitReport(position, velocity, acceleration, jerk)
+

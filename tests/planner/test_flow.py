@@ -7,6 +7,7 @@ import pytest
 
 from planner.plan import Planner, PlannerOptions
 from planner.timing import GeometricPath, check_limits, smoothed_optimal
+from planner.workspace import cell_target
 from scenes.kinematics import fk
 
 
@@ -84,13 +85,58 @@ def test_a_pick_and_place_stops_only_where_the_gripper_acts(scene, flowing, stop
     assert [e.action for e in flows.gripper] == ["open", "close", "open"]
     assert flows.gripper[0].t_s == 0.0  # the gripper opens at the start, at rest
     speed = np.linalg.norm(flows.qd, axis=1)
-    # The approach to the pick flows: inside it the arm never rests. (The
-    # carry and the return stop above their cells when flowing would not be
-    # faster: the planner times both ways and keeps the faster.)
-    for first, last in (("to (2,2)", "down to (2,2)"),):
+    # Between the gripper's actions the arm never rests: the approach flows
+    # into the descent, the lift into the carry and the carry into the
+    # place's descent, the retreat into the return.
+    for first, last in (("to (2,2)", "down to (2,2)"), ("lift", "down to (9,9)"),
+                        ("retreat", "return")):
         inside = (flows.t > _segment(flows, first).t0_s + 1e-9) & (
             flows.t < _segment(flows, last).t1_s - 1e-9)
         assert inside.sum() > 50 and speed[inside].min() > 1e-4, (first, last)
+
+
+def _approach(robot, trajectory, axis_m, straight_m):
+    """Over the samples whose tip is within straight_m of the trajectory's
+    grasp end (its last sample) along the approach axis: the largest
+    distance of the tip from that axis [m] and of the tool axis from it [rad]."""
+    poses = fk(robot, trajectory.q)
+    offsets = poses[:, :3, 3] - poses[-1, :3, 3]
+    along = offsets @ axis_m
+    near = along <= straight_m
+    drift = np.linalg.norm(offsets[near] - along[near, None] * axis_m, axis=1)
+    tilt = np.arccos(np.clip(poses[near, :3, 2] @ -axis_m, -1.0, 1.0))
+    return float(drift.max()), float(tilt.max())
+
+
+@pytest.mark.parametrize("cell", [(9, 9), (1, 4), (3, 3), (7, 1)])
+def test_a_flowing_descent_is_as_straight_as_stopping_above(scene, flowing, stopping, cell):
+    # Over the last straight_m the flowing path is the straight line's own
+    # curve, the one stopping above follows: no more drift, and no tilt.
+    # (Before the splice the joined spline drifted up to 0.05 mm and tilted
+    # 0.36 mrad there, against stopping's 0.009 mm and 0.)
+    robot = scene.robot
+    rotation = cell_target(scene, flowing.reach, cell).rotation()  # a tilted cell's
+    up = np.array([0.0, 0.0, 1.0]) if rotation is None else -rotation[:, 2]
+    flows = flowing.plan_to_cell(robot.q_home, cell).trajectory
+    stops = stopping.plan_to_cell(robot.q_home, cell).trajectory
+    drift, tilt = _approach(robot, flows, up, scene.straight_m)
+    stop_drift, _ = _approach(robot, stops, up, scene.straight_m)
+    assert drift <= stop_drift + 1e-6
+    assert tilt <= 1e-6
+
+
+def test_a_lift_leaves_as_straight_as_it_would_from_rest(scene, flowing):
+    # The lift flows into the carry, and over its first straight_m it is the
+    # vertical line's own curve: the reversed motion, read from its start.
+    robot = scene.robot
+    trajectory = flowing.pick_and_place(robot.q_home, (2, 2), (9, 9)).trajectory
+    lift = _segment(trajectory, "lift")
+    inside = (trajectory.t >= lift.t0_s - 1e-9) & (trajectory.t <= lift.t1_s + 1e-9)
+    assert _speed_at(trajectory, lift.t1_s) > 0.05
+    reversed_lift = type(trajectory)(**{**trajectory.__dict__,
+                                        "q": trajectory.q[inside][::-1]})
+    drift, tilt = _approach(robot, reversed_lift, np.array([0.0, 0.0, 1.0]), scene.straight_m)
+    assert drift <= 1.5e-5 and tilt <= 1e-6
 
 
 def test_smoothed_timing_stays_within_every_limit_and_ends_at_rest(scene):

@@ -171,3 +171,63 @@ def test_the_numpy_time_optimal_profile_is_toppras(robot):
                                                               gridpoints=100), 0.95)
         assert ours[2][-1] == pytest.approx(theirs.duration_s, rel=1e-2)
         assert ours[1][0] == 0.0 and ours[1][-1] == 0.0  # rest to rest
+
+
+def test_a_spliced_path_is_the_lines_own_curve_and_c2_where_it_joins() -> None:
+    """``GeometricPath.spliced``: over the kept points it is the line's own
+    spline (moved onto the path's parameter), before the blend it is the
+    path's own, and at both joints value, slope and curvature agree."""
+    from planner.timing import GeometricPath
+
+    rng = np.random.default_rng(5)
+    line = GeometricPath(np.cumsum(rng.normal(scale=0.05, size=(11, 5)), axis=0))
+    head = line.waypoints[0] + np.cumsum(rng.normal(scale=0.2, size=(12, 5)), axis=0)[::-1]
+    count, blend = 5, 4
+    path = GeometricPath(np.vstack([head, line.waypoints[-count:]]))
+    for at_end, joined, kept in ((True, path, line), (False, _reversed(path), _reversed(line))):
+        spliced = joined.spliced(kept, count, at_end, blend)
+        x, n = joined.s, len(joined.waypoints)
+        j, k = (n - count, n - count - blend) if at_end else (count - 1, count - 1 + blend)
+        inside = np.linspace(*sorted((x[j], x[-1] if at_end else 0.0)), 50)
+        size = len(kept.waypoints)
+        lo, hi = (size - count, size - 1) if at_end else (0, count - 1)
+        sigma = np.interp(inside, x[[j, -1]] if at_end else x[[0, j]], kept.s[[lo, hi]])
+        assert np.allclose(spliced.spline(inside), kept.spline(sigma), atol=1e-12)
+        outside = np.linspace(*sorted((x[k], 0.0 if at_end else 1.0)), 50)
+        assert np.allclose(spliced.spline(outside), joined.spline(outside), atol=1e-12)
+        for knot in (x[j], x[k]):
+            for order in range(3):
+                left, right = (spliced.spline(knot + d, order) for d in (-1e-9, 1e-9))
+                assert np.allclose(left, right, rtol=1e-5, atol=1e-5), (at_end, knot, order)
+        assert np.allclose(spliced.spline(np.array([0.0, 1.0])),
+                           joined.waypoints[[0, -1]], atol=1e-12)
+
+
+def _reversed(path):
+    from planner.timing import GeometricPath
+
+    return GeometricPath(path.waypoints[::-1])
+
+
+def test_piecewise_polynomials_add_move_and_join() -> None:
+    """The pieces a splice is made of: the quintic meets its ends to the
+    second derivative; ``plus``, ``mapped`` and ``joined`` keep the curve."""
+    from planner.timing import NaturalCubic, joined, quintic_hermite
+
+    rng = np.random.default_rng(7)
+    start, end = ([rng.normal(size=3) for _ in range(3)] for _ in range(2))
+    quintic = quintic_hermite(0.2, 0.7, tuple(start), tuple(end))
+    for order in range(3):
+        assert np.allclose(quintic(0.2, order), start[order], atol=1e-9)
+        assert np.allclose(quintic(0.7, order), end[order], atol=1e-9)
+    cubic = NaturalCubic(np.linspace(0.0, 1.0, 6), rng.normal(size=(6, 3)))
+    s = np.linspace(0.21, 0.79, 9)  # not on a knot
+    for order in range(4):
+        assert np.allclose(cubic.between(1, 4).plus(quintic)(s, order),
+                           cubic(s, order) + quintic(s, order), atol=1e-9)
+    moved = cubic.between(2, 5).mapped(0.0, 2.0)  # [0.4, 1] onto [0, 2]
+    u = np.linspace(0.0, 2.0, 7)
+    assert np.allclose(moved(u), cubic(0.4 + 0.3 * u), atol=1e-12)
+    assert np.allclose(moved(u, 1), 0.3 * cubic(0.4 + 0.3 * u, 1), atol=1e-12)
+    again = joined([cubic.between(0, 2), cubic.between(2, 5)])
+    assert np.allclose(again(np.linspace(0.0, 1.0, 11)), cubic(np.linspace(0.0, 1.0, 11)))
