@@ -73,6 +73,7 @@ from scenes.kinematics import frames
 from scenes.model import Robot
 
 __all__ = [
+    "SEED_AT_KNOTS",
     "GoalKind",
     "Obstacles",
     "OptimizerOptions",
@@ -184,6 +185,9 @@ class Solution:
     multipliers: tuple[np.ndarray, np.ndarray] | None = None
     """The bounds' and the rows' multipliers (lam_x, lam_g): a re-solve of
     the same shape starts from them (:meth:`TrajectoryOptimizer.solve`)."""
+    swept: bool = True
+    """The model's margins hold between the knots too (the sweep bound);
+    False: at the knots only, and only the checker guards between them."""
 
 
 @dataclass
@@ -199,6 +203,10 @@ class _Problem:
     slack_index: slice  # the rows t >= |dq| and u >= S: active by construction
     arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
 
+
+SEED_AT_KNOTS = "Seed_Is_Optimal_At_Knots"
+"""A :class:`Solution`'s status: the seed is the optimum of the margins at
+the knots, not between them (:meth:`TrajectoryOptimizer.solve`)."""
 
 TABLE_PRUNE_M = 0.03
 """A sphere that provably stays this far above the table [m] gets no table
@@ -553,6 +561,7 @@ class TrajectoryOptimizer:
         obstacles: Obstacles,
         warm: Solution | None = None,
         held_tilt_rad: float = 0.0,
+        certify: bool = True,
     ) -> Solution:
         """Solve the transfer NLP from one seed.
 
@@ -567,6 +576,13 @@ class TrajectoryOptimizer:
                 this solve (a re-solve with raised margins); None: zero.
             held_tilt_rad: The carried totem's tilt in the tool frame (a
                 tilted grasp holds it upright, :func:`scenes.kinematics.held_axis`).
+            certify: Answer with the seed where it is the optimum
+                (:meth:`_seed_optimum`; with ``certify_seed``). Where the
+                sweep bound alone keeps it from being one (a finger's
+                margin 0.9 mm short between the last knots above a totem),
+                it is answered as the optimum of the margins at the knots
+                (``swept`` False): the caller's checker must then clear the
+                motion between them, or solve again with ``certify`` False.
 
         Returns:
             The solution, feasible or not (``success``).
@@ -595,9 +611,15 @@ class TrajectoryOptimizer:
                    1.1 * float(np.max(np.abs(seed[-1] - q_start))) / knots)
         lbg[problem.step_index], ubg[problem.step_index] = -step, step
         x0 = np.clip(self._initial(problem, seed), lbx, ubx)
-        if warm is None and self.options.certify_seed:
+        if warm is None and certify and self.options.certify_seed:
             started = time.perf_counter()
             certified = self._seed_optimum(problem, x0, p, lbx, ubx, lbg, ubg)
+            if certified is None and obstacles.sweep_scale > 0.0:
+                at_knots = p.copy()
+                at_knots[-2] = 0.0  # sweep_scale
+                certified = self._seed_optimum(problem, x0, at_knots, lbx, ubx, lbg, ubg)
+                if certified is not None:
+                    certified = replace(certified, swept=False, status=SEED_AT_KNOTS)
             if certified is not None:
                 return replace(certified, solve_ms=1e3 * (time.perf_counter() - started))
         duals = {}
@@ -622,6 +644,7 @@ class TrajectoryOptimizer:
             solve_ms=solve_ms,
             iterations=int(stats.get("iter_count", 0)),
             multipliers=(np.array(result["lam_x"]).ravel(), g_multipliers),
+            swept=obstacles.sweep_scale > 0.0,
         )
 
     def _seed_optimum(self, problem: _Problem, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray,

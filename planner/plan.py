@@ -44,6 +44,7 @@ from planner.grasp import choose_yaw
 from planner.ik import solve_ik, solve_ik_batch
 from planner.nlp_cache import NlpCache
 from planner.optimize import (
+    SEED_AT_KNOTS,
     GoalKind,
     Obstacles,
     OptimizerOptions,
@@ -836,26 +837,35 @@ class Planner:
             warm = None  # a re-solve starts from the last round's solution and multipliers
             for round_index in range(opts.max_rounds + 1):
                 obstacles = self._obstacles(shape, seed, xyrh, margins, paired, held)
-                started = time.perf_counter()
-                solution = self.optimizer.solve(shape, q_start, goal_vector, seed, obstacles,
-                                                warm, held_tilt_rad=held)
-                if not solution.success:
-                    # The sweep bound can close a tight goal (a neighbour 1 cm
-                    # away): margins at the knots only, the checker guarding
-                    # between them.
-                    obstacles = replace(obstacles, sweep_scale=0.0)
+                for certify in (True, False):
+                    started = time.perf_counter()
                     solution = self.optimizer.solve(shape, q_start, goal_vector, seed,
-                                                    obstacles, held_tilt_rad=held)
-                clock.add("optimize", started)
+                                                    obstacles, warm, held_tilt_rad=held,
+                                                    certify=certify)
+                    if not solution.success:
+                        # The sweep bound can close a tight goal (a neighbour 1 cm
+                        # away): margins at the knots only, the checker guarding
+                        # between them.
+                        solution = self.optimizer.solve(
+                            shape, q_start, goal_vector, seed,
+                            replace(obstacles, sweep_scale=0.0), held_tilt_rad=held)
+                    clock.add("optimize", started)
+                    if not solution.success:
+                        break
+                    path = GeometricPath(solution.q)
+                    started = time.perf_counter()
+                    samples = path.sample(opts.check_samples)
+                    check = self.checker.check_path(samples, world)
+                    contacts = ([] if check.collision_free
+                                else self.checker.contacts(samples, world))
+                    clock.add("check", started)
+                    if not contacts or solution.status != SEED_AT_KNOTS:
+                        break
+                    # The seed held its margins at the knots only, and the
+                    # checker found what the sweep bound guards against: solve.
                 if not solution.success:
                     last_status = solution.status
                     break
-                path = GeometricPath(solution.q)
-                started = time.perf_counter()
-                samples = path.sample(opts.check_samples)
-                check = self.checker.check_path(samples, world)
-                contacts = [] if check.collision_free else self.checker.contacts(samples, world)
-                clock.add("check", started)
                 if not contacts:
                     candidates.append((solution.cost, path, round_index, check))
                     break

@@ -9,6 +9,7 @@ import pytest
 
 from planner.ik import solve_ik
 from planner.optimize import (
+    SEED_AT_KNOTS,
     GoalKind,
     Obstacles,
     OptimizerOptions,
@@ -148,6 +149,30 @@ def test_a_certified_seed_is_the_optimum_ipopt_finds(scene, optimizer, ipopt_onl
     assert solved.success and solved.iterations > 0
     assert np.abs(solved.q - certified.q).max() < 1e-3
     assert certified.cost == pytest.approx(solved.cost, rel=1e-3)
+
+
+def test_a_seed_short_of_the_sweep_bound_alone_is_answered_at_the_knots(scene, optimizer):
+    # Home to above the lab totem's cell: the open fingers' margin to the
+    # totem holds at every knot, but between the last two knots the sweep
+    # bound asks 0.9 mm more. The seed is the optimum of the margins at the
+    # knots, and answered so (the planner's checker then judges the motion
+    # between them); with ``certify`` False IPOPT bends it for the bound.
+    shape = ProblemShape(False, GoalKind.DOWN)
+    goal, seed = _down_problem(scene, optimizer, (2, 2))
+    obstacles = _obstacles(optimizer, shape, _totems(scene), scene.clearance_m)
+    at_knots = optimizer.solve(shape, scene.robot.q_home, goal, seed, obstacles)
+    assert at_knots.status == SEED_AT_KNOTS and not at_knots.swept
+    assert at_knots.iterations == 0 and np.array_equal(at_knots.q, seed)
+    solved = optimizer.solve(shape, scene.robot.q_home, goal, seed, obstacles, certify=False)
+    assert solved.success and solved.swept and solved.iterations > 0
+    assert solved.cost >= at_knots.cost * (1.0 - 1e-3)
+    assert np.abs(solved.q - seed).max() > 1e-4
+    # Without the sweep bound, IPOPT from the seed stays at the seed.
+    knots_only = Obstacles(obstacles.slots_xyrh, obstacles.slot_margin_m,
+                           obstacles.table_margin_m, sweep_scale=0.0)
+    free = optimizer.solve(shape, scene.robot.q_home, goal, seed, knots_only, certify=False)
+    assert free.success and not free.swept
+    assert np.abs(free.q - seed).max() < 1e-2
 
 
 def test_the_certificate_refuses_a_seed_that_is_not_optimal(scene, optimizer):

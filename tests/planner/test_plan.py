@@ -14,6 +14,7 @@ from driver.moves import quintic_path
 from planner.exceptions import BeyondJointLimits, GoalInCollision, OutOfReach, StartInCollision
 from planner.ik import solve_ik
 from planner.plan import Planner, PlannerOptions
+from planner.timing import GeometricPath
 from planner.workspace import Reach
 from scenes.exceptions import CellOutOfGrid, InvalidInput
 from scenes.kinematics import fk
@@ -106,6 +107,30 @@ def test_fcl_contact_the_model_missed_is_resolved_by_a_re_solve():
     assert check.min_clearance.distance_m >= scene.clearance_m
     # With the scene's margin from the start, no re-solve is needed.
     assert Planner(scene).plan_to_joints(q_from, q_to).rounds == 0
+
+
+def test_a_seed_answered_at_the_knots_is_solved_when_the_checker_refuses_it():
+    # The sphere model 2 cm too permissive: the straight joint line past the
+    # totem keeps its margins at the knots (and is answered there), but the
+    # checker finds it under the clearance between them. The planner then
+    # solves the same problem with the sweep bound (no re-solve round: the
+    # margins were not wrong), and that motion passes.
+    scene = load_scene(DATA / "totem_in_the_way.toml")
+    planner = Planner(scene, PlannerOptions(model_margin_m=-0.02))
+    robot = scene.robot
+    q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
+    q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
+    world = WorldState(scene.totems, None, None)
+    straight = np.linspace(q_from, q_to, planner.options.optimizer.knots + 1)
+    assert not planner.checker.check_path(GeometricPath(straight).sample(200), world).collision_free
+    solves, certified = planner.optimizer.solves, planner.optimizer.certified
+    result = planner.plan_to_joints(q_from, q_to)
+    assert planner.optimizer.certified > certified  # the seed, answered at the knots
+    assert planner.optimizer.solves > solves and result.rounds == 0  # then IPOPT's
+    assert np.abs(result.waypoints[0] - straight).max() > 1e-3
+    check = planner.checker.check_path(_resampled(result.trajectory, 200.0), world)
+    assert check.collision_free, check.first_contact
+    assert check.min_clearance.distance_m >= scene.clearance_m
 
 
 @pytest.mark.parametrize(("scene_file", "pick", "place"),
