@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.collections import PatchCollection
 from matplotlib.colors import Colormap
 from matplotlib.patches import Rectangle
 
@@ -59,10 +60,10 @@ def _time_grid(
     image = axes.imshow(np.ma.masked_invalid(grid), origin="lower", cmap=cmap,
                         extent=(0.5, rows + 0.5, 0.5, cols + 0.5), vmin=vmin, vmax=vmax,
                         zorder=1)
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            axes.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False, edgecolor="white",
-                                     linewidth=1.5, zorder=2))
+    axes.add_collection(PatchCollection(
+        [Rectangle((i - 0.5, j - 0.5), 1, 1) for i in range(1, rows + 1)
+         for j in range(1, cols + 1)],
+        facecolors="none", edgecolors="white", linewidths=1.5, zorder=2))
     axes.set_xlim(0.5, rows + 0.5)
     axes.set_ylim(0.5, cols + 0.5)
     axes.set_aspect("equal")

@@ -52,6 +52,7 @@ import enum
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -190,9 +191,14 @@ class Solution:
     False: at the knots only, and only the checker guards between them."""
 
 
+CERTIFICATE_FUNCTIONS = ("nlp_jac_g", "nlp_grad_f")
+"""The solver's functions the seed's certificate evaluates: kept apart, so a
+process that needs no IPOPT solve never deserializes the solver (0.2 s)."""
+
+
 @dataclass
 class _Problem:
-    solver: ca.Function
+    functions: dict[str, ca.Function]  # CERTIFICATE_FUNCTIONS
     lbx: np.ndarray
     ubx: np.ndarray
     lbg: np.ndarray
@@ -202,6 +208,22 @@ class _Problem:
     step_index: slice
     slack_index: slice  # the rows t >= |dq| and u >= S: active by construction
     arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
+    load_solver: Callable[[], ca.Function] | None = None
+    _solver: ca.Function | None = None
+
+    @property
+    def solver(self) -> ca.Function:
+        """IPOPT's function, deserialized at its first use (one thread at a
+        time: CasADi construction)."""
+        if self._solver is None:
+            with CASADI_LOCK:
+                if self._solver is None:
+                    assert self.load_solver is not None
+                    started = time.perf_counter()
+                    self._solver = self.load_solver()
+                    log.info("loaded the solver in %.0f ms",
+                             1e3 * (time.perf_counter() - started))
+        return self._solver
 
 
 SEED_AT_KNOTS = "Seed_Is_Optimal_At_Knots"
@@ -354,7 +376,7 @@ class TrajectoryOptimizer:
                 if problem is None:
                     start = time.perf_counter()
                     key = self._key(shape)
-                    problem = self._load(key)
+                    problem = self._load(key, shape)
                     if problem is None:
                         problem = self._build(shape)
                         self.builds += 1
@@ -374,20 +396,38 @@ class TrajectoryOptimizer:
                               table_z_m=repr(float(self.table_z_m)), options=repr(self.options),
                               shape=repr(shape), fold_clearance_m=repr(self.fold_clearance_m))
 
-    def _load(self, key: str) -> _Problem | None:
-        entry = self.cache.load(key)
+    def _load(self, key: str, shape: ProblemShape) -> _Problem | None:
+        """The cached problem, its certificate's functions deserialized; its
+        solver when first used (or, if the entry is gone by then, built)."""
+        entry = self.cache.load(key, CERTIFICATE_FUNCTIONS)
         if entry is None:
             return None
         serialized, a = entry
-        return _Problem(ca.Function.deserialize(serialized), a["lbx"], a["ubx"], a["lbg"],
-                        a["ubg"], [str(b) for b in a["bodies"]], slice(*map(int, a["distance"])),
-                        slice(*map(int, a["step"])), slice(*map(int, a["slack"])), a["arms"])
+
+        def load_solver() -> ca.Function:
+            again = self.cache.load(key, ("solver",))
+            if again is not None:
+                return ca.Function.deserialize(again[0]["solver"])
+            built = self._build(shape)  # the entry was damaged or pruned since
+            self.builds += 1
+            self._store(key, built)
+            return built.solver
+
+        return _Problem({name: ca.Function.deserialize(text) for name, text in serialized.items()},
+                        a["lbx"], a["ubx"], a["lbg"], a["ubg"], [str(b) for b in a["bodies"]],
+                        slice(*map(int, a["distance"])), slice(*map(int, a["step"])),
+                        slice(*map(int, a["slack"])), a["arms"], load_solver)
+
+    def load_solver(self, shape: ProblemShape) -> None:
+        """Make sure ``shape``'s solver is in memory, not only its certificate."""
+        _ = self._problem(shape).solver
 
     def _store(self, key: str, problem: _Problem) -> None:
         if self.cache.directory is None:
             return
         index = problem.distance_index, problem.step_index, problem.slack_index
-        self.cache.store(key, problem.solver.serialize(), {
+        functions = {name: function.serialize() for name, function in problem.functions.items()}
+        self.cache.store(key, {"solver": problem.solver.serialize(), **functions}, {
             "lbx": problem.lbx, "ubx": problem.ubx, "lbg": problem.lbg, "ubg": problem.ubg,
             "bodies": np.array(problem.bodies), "arms": problem.arms,
             "distance": np.array([index[0].start, index[0].stop]),
@@ -531,9 +571,10 @@ class TrajectoryOptimizer:
         ubx = np.concatenate([np.tile(robot.upper, knots + 1),
                               np.full(nt + knots * len(bodies), np.inf)])
         return _Problem(
-            solver, lbx, ubx, np.array(lbg), np.array(ubg), bodies,
+            {name: solver.get_function(name) for name in CERTIFICATE_FUNCTIONS},
+            lbx, ubx, np.array(lbg), np.array(ubg), bodies,
             slice(distance_start, distance_stop), slice(0, knots * dof),
-            slice(slack_start, distance_start), arms,
+            slice(slack_start, distance_start), arms, _solver=solver,
         )
 
     def _initial(self, problem: _Problem, seed: np.ndarray) -> np.ndarray:
@@ -668,7 +709,7 @@ class TrajectoryOptimizer:
         with every inequality multiplier zero.
         """
         knots, dof = self.options.knots, self.robot.dof
-        g, jacobian = problem.solver.get_function("nlp_jac_g")(x0, p)
+        g, jacobian = problem.functions["nlp_jac_g"](x0, p)
         g = np.array(g).ravel()
         if np.any(g < lbg - 1e-7) or np.any(g > ubg + 1e-7):
             return None  # the seed is not feasible
@@ -683,7 +724,7 @@ class TrajectoryOptimizer:
         inside = (x0[moved] - lbx[moved] > 1e-9) & (ubx[moved] - x0[moved] > 1e-9)
         if np.any(free & ~inside):
             return None  # a knot at a joint limit
-        cost, gradient = problem.solver.get_function("nlp_grad_f")(x0, p)
+        cost, gradient = problem.functions["nlp_grad_f"](x0, p)
         gradient = np.array(gradient).ravel()[moved]
         goal_rows = np.array(jacobian[np.flatnonzero(goal).tolist(), :])[:, moved]
         if goal_rows.size:

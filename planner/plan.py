@@ -291,10 +291,12 @@ class Planner:
             f"place {place}: a totem held by a tilted grasp stands upright only at the tilt "
             "it was grasped at; move it through a cell both reach", 0)
 
-    def load_nlps(self, carrying: bool = True) -> None:
+    def load_nlps(self, carrying: bool = True, solvers: bool = True) -> None:
         """Build (or load) the NLPs a pick-and-place in this scene needs (with
         ``carrying`` False: the moves that carry nothing), once: their size
-        does not depend on how many totems stand on the table."""
+        does not depend on how many totems stand on the table. With
+        ``solvers`` False only what the seed's certificate evaluates is
+        loaded from the cache; a solver when IPOPT first has to run."""
         shapes = [ProblemShape(False, GoalKind.DOWN), ProblemShape(False, GoalKind.JOINTS)]
         sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
             (self.scene.totem_radius_m, self.scene.totem_height_m)}
@@ -303,6 +305,8 @@ class Planner:
                        for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
             self.optimizer.bodies(shape)
+            if solvers:
+                self.optimizer.load_solver(shape)
 
     def warm_up(self) -> None:
         """Load the NLPs (:meth:`load_nlps`), then plan one motion, so the

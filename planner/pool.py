@@ -54,7 +54,8 @@ PRELOAD_SCENE_ENV = "ARMPLAN_PRELOAD_SCENE"
 NLPs loaded, :mod:`planner.preload`): every worker forked from it starts
 with them."""
 PRELOAD_CARRYING_ENV = "ARMPLAN_PRELOAD_CARRYING"
-"""Set: the preloaded planner loads the carrying NLPs too."""
+"""Set: the preloaded planner loads the carrying NLPs too, and every
+solver (the service's first request that needs IPOPT does not wait)."""
 
 
 def start_forkserver(scene_file: str | os.PathLike[str] | None = None,

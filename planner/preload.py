@@ -6,8 +6,9 @@ its planners lazily: this module imports it).
 With ``$ARMPLAN_PRELOAD_SCENE`` set when the forkserver starts
 (:func:`planner.pool.start_forkserver`), importing this module there builds
 a :class:`~planner.plan.Planner` for that scene file: its IK map, and its
-NLPs loaded from the cache (those of moves that carry nothing, or with
-``$ARMPLAN_PRELOAD_CARRYING`` all a pick-and-place needs). Nothing is
+NLPs loaded from the cache (what the seed's certificate evaluates for the
+moves that carry nothing, or with ``$ARMPLAN_PRELOAD_CARRYING`` all a
+pick-and-place needs, solvers included). Nothing is
 solved here, so no solver's threads exist when the workers fork. A worker
 that plans in the same scene (the same file, contents and totems) starts
 with it (:func:`preloaded`) instead of loading the NLPs itself, 0.2 s per
@@ -57,7 +58,9 @@ def _preload(path: str, carrying: bool) -> None:
     try:
         ref, scene = scene_ref(path)
         planner = Planner(scene)
-        planner.load_nlps(carrying=carrying)
+        # The service (carrying) loads every solver now; the map, whose free
+        # moves are answered by the seed's certificate, when one is needed.
+        planner.load_nlps(carrying=carrying, solvers=carrying)
     except Exception as error:  # the workers load it again and say what is wrong
         log.warning("preloading %s failed: %s", path, error)
         return

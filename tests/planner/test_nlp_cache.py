@@ -61,13 +61,31 @@ def test_a_damaged_entry_is_rebuilt_never_trusted(scene, built, tmp_path, damage
     copy.write_bytes(bytes(data))
     optimizer = _optimizer(scene, tmp_path)
     solution = _solve(scene, optimizer)
-    assert (optimizer.builds, optimizer.loads, optimizer.cache.rejected) == (1, 0, 1)
+    # The certificate's functions are read first, the solver at its first use
+    # (a flipped byte in the middle of the file is in the solver's part).
+    optimizer.load_solver(SHAPE)
+    assert (optimizer.builds, optimizer.cache.rejected) == (1, 1)
+    assert optimizer.loads == (1 if damage == "flip" else 0)
     assert np.array_equal(solution.q, first.q)
     assert "unusable" in caplog.text
-    # ... and replaced by a good entry, which the next process loads
+    # ... and replaced by a good entry, which the next process loads, solver too
     again = _optimizer(scene, tmp_path)
     _solve(scene, again)
-    assert (again.builds, again.loads) == (0, 1)
+    again.load_solver(SHAPE)
+    assert (again.builds, again.loads, again.cache.rejected) == (0, 1, 0)
+
+
+def test_a_process_that_needs_no_solve_never_loads_the_solver(scene, built):
+    # The seed's certificate answers this move: only its two functions are
+    # read and deserialized; IPOPT's function is loaded at its first solve.
+    directory, first = built
+    optimizer = _optimizer(scene, directory)
+    problem = optimizer._problem(SHAPE)
+    assert _solve(scene, optimizer).status == "Seed_Is_Optimal"
+    assert problem._solver is None
+    solved = optimizer.solve(SHAPE, scene.robot.q_home, first.q[-1], first.q,
+                             optimizer.empty_obstacles(SHAPE, scene.clearance_m), certify=False)
+    assert solved.success and problem._solver is not None and optimizer.builds == 0
 
 
 def test_other_options_are_another_entry(scene, built):
@@ -96,12 +114,12 @@ def test_a_store_keeps_only_the_most_recently_used_entries(tmp_path):
     cache = NlpCache(tmp_path)
     keys = [cache.key(n=str(n)) for n in range(KEEP + 3)]
     for age, key in enumerate(keys[:KEEP]):
-        cache.store(key, f"solver {key}", {"x": np.arange(3)})
+        cache.store(key, {"solver": f"solver {key}"}, {"x": np.arange(3)})
         stamp = 1_000_000 + age  # stored in this order, a second apart, long ago
         os.utime(cache._path(key), (stamp, stamp))
-    assert cache.load(keys[0]) is not None  # the oldest, but used now
+    assert cache.load(keys[0], ("solver",)) is not None  # the oldest, but used now
     for key in keys[KEEP:]:
-        cache.store(key, f"solver {key}", {"x": np.arange(3)})
+        cache.store(key, {"solver": f"solver {key}"}, {"x": np.arange(3)})
     kept = {p.stem for p in tmp_path.glob("*.npz")}
     assert len(kept) == KEEP
     assert keys[0] in kept and set(keys[KEEP:]) <= kept
