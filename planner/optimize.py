@@ -367,7 +367,9 @@ class TrajectoryOptimizer:
             self._spheres[key] = spheres
         return list(spheres)
 
-    def _problem(self, shape: ProblemShape) -> _Problem:
+    def _problem(self, shape: ProblemShape, with_solver: bool = False) -> _Problem:
+        """The shape's problem, loaded or built once; loaded from the cache
+        with only the certificate's functions unless ``with_solver``."""
         problem = self._problems.get(shape)
         if problem is None:
             # Building is CasADi construction: one thread in the process at a time.
@@ -376,7 +378,7 @@ class TrajectoryOptimizer:
                 if problem is None:
                     start = time.perf_counter()
                     key = self._key(shape)
-                    problem = self._load(key, shape)
+                    problem = self._load(key, shape, with_solver)
                     if problem is None:
                         problem = self._build(shape)
                         self.builds += 1
@@ -396,10 +398,12 @@ class TrajectoryOptimizer:
                               table_z_m=repr(float(self.table_z_m)), options=repr(self.options),
                               shape=repr(shape), fold_clearance_m=repr(self.fold_clearance_m))
 
-    def _load(self, key: str, shape: ProblemShape) -> _Problem | None:
-        """The cached problem, its certificate's functions deserialized; its
-        solver when first used (or, if the entry is gone by then, built)."""
-        entry = self.cache.load(key, CERTIFICATE_FUNCTIONS)
+    def _load(self, key: str, shape: ProblemShape, with_solver: bool) -> _Problem | None:
+        """The cached problem: with its solver (the certificate's functions
+        taken from it), or with the certificate's functions alone and the
+        solver deserialized at its first use (built, if the entry is gone
+        by then)."""
+        entry = self.cache.load(key, ("solver",) if with_solver else CERTIFICATE_FUNCTIONS)
         if entry is None:
             return None
         serialized, a = entry
@@ -413,14 +417,19 @@ class TrajectoryOptimizer:
             self._store(key, built)
             return built.solver
 
-        return _Problem({name: ca.Function.deserialize(text) for name, text in serialized.items()},
-                        a["lbx"], a["ubx"], a["lbg"], a["ubg"], [str(b) for b in a["bodies"]],
-                        slice(*map(int, a["distance"])), slice(*map(int, a["step"])),
-                        slice(*map(int, a["slack"])), a["arms"], load_solver)
+        solver = ca.Function.deserialize(serialized["solver"]) if with_solver else None
+        functions = ({name: solver.get_function(name) for name in CERTIFICATE_FUNCTIONS}
+                     if solver is not None else
+                     {name: ca.Function.deserialize(text) for name, text in serialized.items()})
+        return _Problem(functions, a["lbx"], a["ubx"], a["lbg"], a["ubg"],
+                        [str(b) for b in a["bodies"]], slice(*map(int, a["distance"])),
+                        slice(*map(int, a["step"])), slice(*map(int, a["slack"])), a["arms"],
+                        load_solver, solver)
 
     def load_solver(self, shape: ProblemShape) -> None:
-        """Make sure ``shape``'s solver is in memory, not only its certificate."""
-        _ = self._problem(shape).solver
+        """Make sure ``shape``'s solver is in memory, not only its certificate
+        (loaded with it when the shape is not loaded yet)."""
+        _ = self._problem(shape, with_solver=True).solver
 
     def _store(self, key: str, problem: _Problem) -> None:
         if self.cache.directory is None:

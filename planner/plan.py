@@ -304,9 +304,10 @@ class Planner:
             shapes += [ProblemShape(True, goal, r, h) for r, h in sorted(sizes)
                        for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
-            self.optimizer.bodies(shape)
             if solvers:
                 self.optimizer.load_solver(shape)
+            else:
+                self.optimizer.bodies(shape)
 
     def warm_up(self) -> None:
         """Load the NLPs (:meth:`load_nlps`), then plan one motion, so the
