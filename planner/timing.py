@@ -790,4 +790,3 @@ def check_limits(robot: Robot, pieces: list[Piece], rate_hz: float = 1000.0) -> 
             dt = piece.duration_s / (count - 1)
             jerk = max(jerk, float(np.max(np.abs(np.diff(qdd, axis=0)) / dt / robot.jerk)))
     return LimitReport(position, velocity, acceleration, jerk)
-
