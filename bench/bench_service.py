@@ -7,8 +7,10 @@ from a fixed list), and reports p50 / p99 latency, busy replies, and
 lost or duplicated replies. ``--kind pick`` plans pick-and-place tasks
 instead (the lab totem from (2, 2) to those cells; planned, not executed,
 so the world stays as it is); ``--kind ik`` measures the IK queryable.
-``--in-process`` then plans the same cells in this process with a warm
-``Planner`` and reports its p50 beside the service's (the same run).
+``--in-process`` also plans the same cells in this process with a warm
+``Planner`` and reports its p50 beside the service's: with one client,
+each right after its query (both see the machine as it is then); else
+after the service has stopped.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +81,12 @@ def main() -> None:
         latencies: list[float] = []
         outcome = {"ok": 0, "busy": 0, "error": 0, "lost": 0, "duplicated": 0}
         lock = threading.Lock()
+        # One client: each query's cell is also planned in this process right
+        # after it, so both see the machine as it is then (a shared machine's
+        # speed drifts by more than the service's overhead between two phases).
+        local = _local_planner(args.kind == "pick") if args.in_process and args.clients == 1 \
+            else None
+        local_ms: list[float] = []
 
         def client(index: int) -> None:
             session = _session(endpoint)
@@ -92,6 +101,8 @@ def main() -> None:
                 replies = list(session.get(f"{PREFIX}/{key}", payload=json.dumps(body),
                                            timeout=60))
                 elapsed = time.perf_counter() - started
+                if local is not None:
+                    local_ms.append(local(tuple(cell)))
                 with lock:
                     latencies.append(elapsed)
                     if not replies:
@@ -120,26 +131,35 @@ def main() -> None:
         "kind": args.kind, "clients": args.clients, "queries_per_client": args.queries,
         "workers": args.workers, "ready_s": ready_s,
         "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-        "max_ms": float(ms.max()), "throughput_per_s": len(ms) / wall, **outcome,
+        "max_ms": float(ms.max()),
+        # (interleaved in-process plans take part of the wall time: no rate)
+        "throughput_per_s": None if local_ms else len(ms) / wall, **outcome,
     }
     print(f"{args.workers} workers, ready in {ready_s:.2f} s; "
           f"{args.clients} clients x {args.queries} {args.kind} queries: "
           f"p50 {report['p50_ms']:.0f} ms, p99 {report['p99_ms']:.0f} ms, "
-          f"{report['throughput_per_s']:.1f}/s; ok {outcome['ok']}, busy {outcome['busy']}, "
+          + ("" if local_ms else f"{report['throughput_per_s']:.1f}/s; ")
+          + f"ok {outcome['ok']}, busy {outcome['busy']}, "
           f"errors {outcome['error']}, lost {outcome['lost']}, duplicated {outcome['duplicated']}")
     if args.in_process and args.kind != "ik":
-        report["in_process_p50_ms"] = _in_process_p50_ms(args.clients * args.queries,
-                                                         args.kind == "pick")
-        print(f"in-process, the same cells: p50 {report['in_process_p50_ms']:.1f} ms; over "
-              f"Zenoh +{report['p50_ms'] - report['in_process_p50_ms']:.1f} ms")
+        if local_ms:
+            report["in_process_p50_ms"] = float(np.percentile(local_ms, 50))
+            how = "interleaved with the queries"
+        else:
+            report["in_process_p50_ms"] = _in_process_p50_ms(args.clients * args.queries,
+                                                             args.kind == "pick")
+            how = "after the service"
+        print(f"in-process, the same cells ({how}): p50 {report['in_process_p50_ms']:.1f} ms; "
+              f"over Zenoh +{report['p50_ms'] - report['in_process_p50_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
 
 
-def _in_process_p50_ms(count: int, pick: bool) -> float:
-    """p50 of the same plans in this process [ms]: ``Planner.plan_to_cell``
-    from home over CELLS, or with ``pick`` ``Planner.pick_and_place`` of the
-    lab totem from PICK to them."""
+def _local_planner(pick: bool) -> Callable[[tuple[int, int]], float]:
+    """A warm in-process ``Planner``, as a function of a cell that plans it
+    as a query would (``plan_to_cell`` from home, or with ``pick``
+    ``pick_and_place`` of the lab totem from PICK to it) and returns the
+    wall time [ms]."""
     from planner.plan import Planner
     from scenes import DEFAULT_SCENE
     from scenes.scene import load_scene
@@ -147,16 +167,22 @@ def _in_process_p50_ms(count: int, pick: bool) -> float:
     scene = load_scene(DEFAULT_SCENE)
     planner = Planner(scene)
     planner.warm_up()
-    ms = []
-    for n in range(count):
-        cell = tuple(CELLS[n % len(CELLS)])
+
+    def plan(cell: tuple[int, int]) -> float:
         started = time.perf_counter()
         if pick:
             planner.pick_and_place(scene.robot.q_home, PICK, cell)
         else:
             planner.plan_to_cell(scene.robot.q_home, cell)
-        ms.append(1e3 * (time.perf_counter() - started))
-    return float(np.percentile(ms, 50))
+        return 1e3 * (time.perf_counter() - started)
+
+    return plan
+
+
+def _in_process_p50_ms(count: int, pick: bool) -> float:
+    """p50 of the same plans in this process [ms], over CELLS in turn."""
+    plan = _local_planner(pick)
+    return float(np.percentile([plan(tuple(CELLS[n % len(CELLS)])) for n in range(count)], 50))
 
 
 if __name__ == "__main__":
