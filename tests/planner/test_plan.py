@@ -88,23 +88,33 @@ def test_regression_scene_quintic_hits_planner_does_not():
     assert np.allclose(result.trajectory.q[-1], q_to, atol=1e-7)
 
 
+def _totem_in_the_way(model_margin_m):
+    """The scene with a totem between (9, 3) and (9, 7), a planner whose
+    sphere model starts ``model_margin_m`` from it, and the move's ends."""
+    scene = load_scene(DATA / "totem_in_the_way.toml")
+    planner = Planner(scene, PlannerOptions(model_margin_m=model_margin_m))
+    q_from = solve_ik(scene.robot, scene.grasp_position((9, 3)))[0].q
+    q_to = solve_ik(scene.robot, scene.grasp_position((9, 7)))[0].q
+    return scene, planner, q_from, q_to
+
+
+def _assert_clear(scene, planner, trajectory):
+    world = WorldState(scene.totems, None, None)
+    check = planner.checker.check_path(_resampled(trajectory, 200.0), world)
+    assert check.collision_free, check.first_contact
+    assert check.min_clearance.distance_m >= scene.clearance_m
+
+
 def test_fcl_contact_the_model_missed_is_resolved_by_a_re_solve():
     # The sphere model starts 3 cm too permissive (its covering spheres and
     # sweep bound are conservative, so a zero margin no longer grazes): its
     # optimum cuts into the totem in the way, the checker finds the pair
     # under the clearance, and the re-solve raises that pair's margin until
     # the checker is satisfied.
-    scene = load_scene(DATA / "totem_in_the_way.toml")
-    planner = Planner(scene, PlannerOptions(model_margin_m=-0.03))
-    robot = scene.robot
-    q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
-    q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
+    scene, planner, q_from, q_to = _totem_in_the_way(-0.03)
     result = planner.plan_to_joints(q_from, q_to)
     assert result.rounds >= 1
-    world = WorldState(scene.totems, None, None)
-    check = planner.checker.check_path(_resampled(result.trajectory, 200.0), world)
-    assert check.collision_free, check.first_contact
-    assert check.min_clearance.distance_m >= scene.clearance_m
+    _assert_clear(scene, planner, result.trajectory)
     # With the scene's margin from the start, no re-solve is needed.
     assert Planner(scene).plan_to_joints(q_from, q_to).rounds == 0
 
@@ -115,22 +125,16 @@ def test_a_seed_answered_at_the_knots_is_solved_when_the_checker_refuses_it():
     # checker finds it under the clearance between them. The planner then
     # solves the same problem with the sweep bound (no re-solve round: the
     # margins were not wrong), and that motion passes.
-    scene = load_scene(DATA / "totem_in_the_way.toml")
-    planner = Planner(scene, PlannerOptions(model_margin_m=-0.02))
-    robot = scene.robot
-    q_from = solve_ik(robot, scene.grasp_position((9, 3)))[0].q
-    q_to = solve_ik(robot, scene.grasp_position((9, 7)))[0].q
-    world = WorldState(scene.totems, None, None)
+    scene, planner, q_from, q_to = _totem_in_the_way(-0.02)
     straight = np.linspace(q_from, q_to, planner.options.optimizer.knots + 1)
+    world = WorldState(scene.totems, None, None)
     assert not planner.checker.check_path(GeometricPath(straight).sample(200), world).collision_free
     solves, certified = planner.optimizer.solves, planner.optimizer.certified
     result = planner.plan_to_joints(q_from, q_to)
     assert planner.optimizer.certified > certified  # the seed, answered at the knots
     assert planner.optimizer.solves > solves and result.rounds == 0  # then IPOPT's
     assert np.abs(result.waypoints[0] - straight).max() > 1e-3
-    check = planner.checker.check_path(_resampled(result.trajectory, 200.0), world)
-    assert check.collision_free, check.first_contact
-    assert check.min_clearance.distance_m >= scene.clearance_m
+    _assert_clear(scene, planner, result.trajectory)
 
 
 @pytest.mark.parametrize(("scene_file", "pick", "place"),
