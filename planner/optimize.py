@@ -208,7 +208,7 @@ class _Problem:
     step_index: slice
     slack_index: slice  # the rows t >= |dq| and u >= S: active by construction
     arms: np.ndarray  # lever arms per body, shape (bodies, dof) [m]
-    load_solver: Callable[[], ca.Function] | None = None
+    solver_loader: Callable[[], ca.Function] | None = None
     _solver: ca.Function | None = None
 
     @property
@@ -218,9 +218,9 @@ class _Problem:
         if self._solver is None:
             with CASADI_LOCK:
                 if self._solver is None:
-                    assert self.load_solver is not None
+                    assert self.solver_loader is not None
                     started = time.perf_counter()
-                    self._solver = self.load_solver()
+                    self._solver = self.solver_loader()
                     log.info("loaded the solver in %.0f ms",
                              1e3 * (time.perf_counter() - started))
         return self._solver
@@ -666,7 +666,7 @@ class TrajectoryOptimizer:
             certified = self._seed_optimum(problem, x0, p, lbx, ubx, lbg, ubg)
             if certified is None and obstacles.sweep_scale > 0.0:
                 at_knots = p.copy()
-                at_knots[-2] = 0.0  # sweep_scale
+                at_knots[-2] = 0.0  # p ends with (sweep_scale, held_tilt_rad)
                 certified = self._seed_optimum(problem, x0, at_knots, lbx, ubx, lbg, ubg)
                 if certified is not None:
                     certified = replace(certified, swept=False, status=SEED_AT_KNOTS)
