@@ -84,8 +84,8 @@ def main() -> None:
         # One client: each query's cell is also planned in this process right
         # after it, so both see the machine as it is then (a shared machine's
         # speed drifts by more than the service's overhead between two phases).
-        local = _local_planner(args.kind == "pick") if args.in_process and args.clients == 1 \
-            else None
+        local = (_local_planner(args.kind == "pick")
+                 if args.in_process and args.clients == 1 and args.kind != "ik" else None)
         local_ms: list[float] = []
 
         def client(index: int) -> None:

@@ -70,7 +70,7 @@ class NlpCache:
 
     def __init__(self, directory: Path | str | None) -> None:
         self.directory = None if directory is None else Path(directory)
-        self.loads = 0
+        self.loads = 0  # entries read (a solver read after its certificate is a second)
         self.stores = 0
         self.rejected = 0
 

@@ -414,6 +414,7 @@ class TrajectoryOptimizer:
                 return ca.Function.deserialize(again[0]["solver"])
             built = self._build(shape)  # the entry was damaged or pruned since
             self.builds += 1
+            self.loads -= 1  # the shape counts as built, not loaded
             self._store(key, built)
             return built.solver
 
@@ -671,7 +672,8 @@ class TrajectoryOptimizer:
                 if certified is not None:
                     certified = replace(certified, swept=False, status=SEED_AT_KNOTS)
             if certified is not None:
-                return replace(certified, solve_ms=1e3 * (time.perf_counter() - started))
+                return replace(certified, solve_ms=1e3 * (time.perf_counter() - started),
+                               swept=certified.swept and obstacles.sweep_scale > 0.0)
         duals = {}
         if warm is not None and warm.multipliers is not None:
             duals = {"lam_x0": warm.multipliers[0], "lam_g0": warm.multipliers[1]}

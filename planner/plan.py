@@ -853,7 +853,8 @@ class Planner:
                         # between them.
                         solution = self.optimizer.solve(
                             shape, q_start, goal_vector, seed,
-                            replace(obstacles, sweep_scale=0.0), held_tilt_rad=held)
+                            replace(obstacles, sweep_scale=0.0), held_tilt_rad=held,
+                            certify=certify)
                     clock.add("optimize", started)
                     if not solution.success:
                         break
@@ -961,7 +962,9 @@ class Planner:
                 if blended and part is flow[-1]:
                     exact.append((part, len(points), True))
             elif before.straight == "start" and not part.path.is_point:
-                tail, head, blended = self._blend(points[::-1], _reverse(part.path),
+                # The whole transfer, as its path has it (the point it shares
+                # with the lift goes with the knots the blend replaces).
+                tail, head, blended = self._blend(part.path.waypoints[::-1], _reverse(part.path),
                                                   waypoints[-1][::-1], before)
                 waypoints[-1], points = head[::-1], tail[::-1]
                 if blended and before is flow[0]:

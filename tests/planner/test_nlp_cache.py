@@ -64,8 +64,9 @@ def test_a_damaged_entry_is_rebuilt_never_trusted(scene, built, tmp_path, damage
     # The certificate's functions are read first, the solver at its first use
     # (a flipped byte in the middle of the file is in the solver's part).
     optimizer.load_solver(SHAPE)
-    assert (optimizer.builds, optimizer.cache.rejected) == (1, 1)
-    assert optimizer.loads == (1 if damage == "flip" else 0)
+    # Built once, and then not counted as loaded too (a damaged solver is
+    # found after its certificate's functions were read).
+    assert (optimizer.builds, optimizer.loads, optimizer.cache.rejected) == (1, 0, 1)
     assert np.array_equal(solution.q, first.q)
     assert "unusable" in caplog.text
     # ... and replaced by a good entry, which the next process loads, solver too

@@ -173,6 +173,9 @@ def test_a_seed_short_of_the_sweep_bound_alone_is_answered_at_the_knots(scene, o
     free = optimizer.solve(shape, scene.robot.q_home, goal, seed, knots_only, certify=False)
     assert free.success and not free.swept
     assert np.abs(free.q - seed).max() < 1e-2
+    # ... and the certificate there says so too: at the knots only.
+    certified = optimizer.solve(shape, scene.robot.q_home, goal, seed, knots_only)
+    assert certified.iterations == 0 and not certified.swept
 
 
 def test_the_certificate_refuses_a_seed_that_is_not_optimal(scene, optimizer):
