@@ -115,6 +115,26 @@ FOLD_STEP_RAD = 0.02
 """Grid step of :func:`fold_window`'s certificate [rad]."""
 
 
+def _grid_frames(robot: Robot, g3: np.ndarray, g4: np.ndarray, j3: int, j4: int
+                 ) -> np.ndarray:
+    """``chain_frames`` of every (q3, q4) of the grid g3 x g4 (the other
+    joints at 0), flattened q3-major: the frames up to joint j3's depend on
+    q3 alone, and each later one is joint j3's frame times its own pose in
+    that frame, which depends on q4 alone, so the chain is computed on each
+    axis once and the grid's frames are one product per later frame (0.08
+    instead of 0.13 s for the chain on all of the grid's 67,000 points; the
+    same frames to 2e-16)."""
+    along3, along4 = np.zeros((len(g3), robot.dof)), np.zeros((len(g4), robot.dof))
+    along3[:, j3], along4[:, j4] = g3, g4
+    first, second = chain_frames(robot, along3), chain_frames(robot, along4)
+    joint3 = j3 + 1  # frame index of joint j3 (0 is the base plate)
+    out = np.empty((len(g3), len(g4), robot.dof + 2, 4, 4))
+    out[:, :, : joint3 + 1] = first[:, None, : joint3 + 1]
+    relative = np.linalg.inv(second[:, joint3])[:, None] @ second[:, joint3 + 1:]
+    out[:, :, joint3 + 1:] = first[:, None, None, joint3] @ relative[None]
+    return out.reshape(-1, robot.dof + 2, 4, 4)
+
+
 @functools.lru_cache(maxsize=32)
 def fold_window(
     robot: Robot, clearance_m: float, carried_m: tuple[float, float] | None = None
@@ -144,7 +164,8 @@ def fold_window(
         ValueError: Even the home fold is not certified (a robot file whose
             bodies overlap the upper arm).
 
-    Computed once per robot, clearance and carried size (a quarter second).
+    Computed once per robot, clearance and carried size (0.18 s; 0.25 s
+    with a carried totem).
     """
     names = {b.name: b for b in arm_bodies(robot)}
     upper = names["upper_arm"]
@@ -155,7 +176,7 @@ def fold_window(
     q = np.zeros((len(g3), len(g4), robot.dof))
     q[..., j3], q[..., j4] = g3[:, None], g4[None, :]
     q = q.reshape(-1, robot.dof)
-    chain = chain_frames(robot, q)  # (N, dof + 2, 4, 4)
+    chain = _grid_frames(robot, g3, g4, j3, j4)  # (N, dof + 2, 4, 4), as chain_frames(robot, q)
 
     def at(frame: int, point: tuple[float, float, float] | np.ndarray) -> np.ndarray:
         return chain[:, frame, :3, :3] @ np.asarray(point, float) + chain[:, frame, :3, 3]

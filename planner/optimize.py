@@ -509,8 +509,19 @@ class TrajectoryOptimizer:
                 if k < knots:
                     add(u[k - 1][b] - ca.dot(ca.DM(arms[b]), t[k]), 0.0, ca.inf)
         distance_start, curved_rows = sum(e.numel() for e in g), len(g)
+        # The distance as one SX function, called for every (knot, sphere,
+        # slot), and the sphere centres as one, called for every knot: CasADi
+        # writes their expressions out in C++ (0.28 and 0.11 s of Python
+        # arithmetic per build otherwise).
+        symbols = [ca.SX.sym("centre", 3), ca.SX.sym("radius"), ca.SX.sym("base_xy", 2),
+                   ca.SX.sym("cyl_radius"), ca.SX.sym("cyl_height")]
+        distance = ca.Function("cylinder_distance", symbols, [cylinder_distance(*symbols)])
+        q_symbol, tilt_symbol = ca.SX.sym("q", dof), ca.SX.sym("tilt")
+        centres_of = ca.Function("sphere_centres", [q_symbol, tilt_symbol], [ca.horzcat(
+            *sphere_centres(robot, q_symbol, spheres, tilt_symbol))])  # likewise
         for k in range(1, knots + 1):
-            centres = sphere_centres(robot, q[k], spheres, held_tilt)
+            at_knot = centres_of(q[k], held_tilt)
+            centres = [at_knot[:, n] for n in range(len(spheres))]
             for n, (sphere, centre) in enumerate(zip(spheres, centres, strict=True)):
                 if sphere.frame == 0:
                     continue  # fixed to the base plate: nothing moves it
@@ -522,10 +533,8 @@ class TrajectoryOptimizer:
                 for m in range(slots):
                     slot = (k * len(spheres) + n) * slots + m
                     at = 4 * slot
-                    d = cylinder_distance(
-                        centre, sphere.radius_m, slot_xyrh[at : at + 2], slot_xyrh[at + 2],
-                        slot_xyrh[at + 3] + self.table_z_m,
-                    )
+                    d = distance(centre, sphere.radius_m, slot_xyrh[at : at + 2],
+                                 slot_xyrh[at + 2], slot_xyrh[at + 3] + self.table_z_m)
                     add(d - slot_margin[slot] - 0.5 * sweep, 0.0, ca.inf)
         distance_stop = sum(e.numel() for e in g)
 
