@@ -63,6 +63,7 @@ from planner.timing import (
     assemble,
     check_limits,
     hold,
+    jet,
     quintic_hermite,
     smoothed_optimal,
     toppra_path,
@@ -957,10 +958,14 @@ class Planner:
             if np.allclose(points[0], waypoints[-1][-1], atol=1e-9):
                 points = points[1:]
             if part.straight == "end" and not before.path.is_point:
-                waypoints[-1], points, blended = self._blend(waypoints[-1], before.path, points,
-                                                             part)
-                if blended and part is flow[-1]:
-                    exact.append((part, len(points), True))
+                # The whole line, as its path has it: the blend meets that
+                # curve, the one the splice keeps below it.
+                waypoints[-1], kept, blended = self._blend(waypoints[-1], before.path,
+                                                           part.path.waypoints, part)
+                if blended:
+                    points = kept
+                    if part is flow[-1]:
+                        exact.append((part, len(points), True))
             elif before.straight == "start" and not part.path.is_point:
                 # The whole transfer, as its path has it (the point it shares
                 # with the lift goes with the knots the blend replaces).
@@ -1019,8 +1024,9 @@ class Planner:
         def ends(curve: PiecewisePolynomial, s: float) -> tuple[np.ndarray, ...]:
             # q, q', q'' at s for a blend parameter u in [0, 1] whose speed
             # there is the chord: q_u = q_s s_u, q_uu = q_ss s_u^2 (s_uu = 0).
-            s_u = chord / max(float(np.linalg.norm(curve(s, 1))), 1e-12)
-            return curve(s), curve(s, 1) * s_u, curve(s, 2) * s_u**2
+            q, q_s, q_ss = jet(curve, s)
+            s_u = chord / max(float(np.linalg.norm(q_s)), 1e-12)
+            return q, q_s * s_u, q_ss * s_u**2
 
         curve = quintic_hermite(0.0, 1.0, ends(transfer_path.spline, transfer_path.s[-1 - back]),
                                 ends(line_path.spline, line_path.s[m]))

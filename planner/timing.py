@@ -33,6 +33,7 @@ __all__ = [
     "assemble",
     "check_limits",
     "hold",
+    "jet",
     "joined",
     "quintic_hermite",
     "ruckig_move",
@@ -168,7 +169,7 @@ def quintic_hermite(x0: float, x1: float, start: tuple[np.ndarray, ...],
     return PiecewisePolynomial(np.array([x0, x1]), c)
 
 
-def _jet(curve: PiecewisePolynomial, x: float) -> tuple[np.ndarray, ...]:
+def jet(curve: PiecewisePolynomial, x: float) -> tuple[np.ndarray, ...]:
     """The value and first two derivatives of ``curve`` at x."""
     return tuple(np.asarray(curve(x, order)) for order in range(3))
 
@@ -280,7 +281,7 @@ class GeometricPath:
             exact = line.spline.between(first, first + count - 1).mapped(x[j], x[-1])
         else:
             exact = line.spline.between(0, count - 1).mapped(0.0, x[j])
-        step = tuple(e - c for e, c in zip(_jet(exact, x[j]), _jet(curve, x[j]), strict=True))
+        step = tuple(e - c for e, c in zip(jet(exact, x[j]), jet(curve, x[j]), strict=True))
         zero = (np.zeros_like(step[0]),) * 3
         if at_end:
             pieces = [curve.between(0, kk)] if kk > 0 else []
