@@ -20,12 +20,14 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import pickle
 import select
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing.connection import Connection
 from typing import Any
 
 from scenes.exceptions import ReasonError
@@ -65,8 +67,7 @@ def start_forkserver(scene_file: str | os.PathLike[str] | None = None,
     ``scene_file`` it also builds that scene's planner once, for every
     worker (the NLP loads, 0.2 s per shape, otherwise run in each): the
     NLPs of moves that carry nothing, and with ``carrying`` the rest."""
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(PRELOAD)
+    _context()
     from multiprocessing import forkserver
 
     settings = {} if scene_file is None else {PRELOAD_SCENE_ENV: str(scene_file)}
@@ -80,14 +81,19 @@ def start_forkserver(scene_file: str | os.PathLike[str] | None = None,
             os.environ.pop(name, None)
 
 
+def _context() -> Any:
+    """The forkserver context, its server importing the planner once."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(PRELOAD)
+    return context
+
+
 def process_pool(workers: int, initializer: Callable[..., None],
                  initargs: Sequence[Any]) -> ProcessPoolExecutor:
     """A process pool whose workers fork from a forkserver that has the
     planner imported: safe when the caller has threads, and quick to start.
     Each worker ends when the calling process does, however it ends."""
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(PRELOAD)
-    return ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+    return ProcessPoolExecutor(workers, mp_context=_context(), initializer=_start_worker,
                                initargs=(os.getpid(), initializer, tuple(initargs)))
 
 
@@ -135,9 +141,8 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(scene: Scene, factory: Callable[[Scene], Any], warm: bool,
                  log_level: int, turn: Any) -> None:
-    """Pool initializer: this worker's planner, warmed up if asked. A failure
-    is kept and raised by every call, so the caller sees what went wrong
-    (an initializer that raises only breaks the pool, without a reason).
+    """This worker's planner, warmed up if asked. A failure is kept and
+    raised by every call, so the caller sees what went wrong.
 
     Workers warm up one at a time (``turn``, a lock they share): the first
     is ready sooner than if all loaded at once (4 NLP loads in 1.5 s alone,
@@ -164,21 +169,85 @@ def _worker_planner() -> Any:
     return _WORKER["planner"]
 
 
-def _ready() -> int:
-    """Nothing but the worker's start-up; its process id."""
-    _worker_planner()
-    return os.getpid()
+def _serve(conn: Connection, owner: int, initargs: tuple[Any, ...]) -> None:
+    """A worker process: start its planner, say how that went, then answer
+    ``(method, args, kwargs)`` requests on ``conn`` until the caller closes
+    it. Each answer is ``(True, result)`` or ``(False, exception)``."""
+    # Ctrl-C reaches the whole process group; the owner decides when a
+    # worker ends (it closes the pipe), so a plan is never cut in half.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with(owner)
+    _init_worker(*initargs)
+    failed = _WORKER.get("failed")
+    conn.send_bytes(_answer(True, os.getpid()) if failed is None else _answer(False, failed))
+    while True:
+        try:
+            request = conn.recv_bytes()
+        except (EOFError, OSError):  # the caller closed the pool
+            return
+        try:
+            method, args, kwargs = pickle.loads(request)
+            answer = _answer(True, getattr(_worker_planner(), method)(*args, **kwargs))
+        except BaseException as error:
+            answer = _answer(False, error)
+        conn.send_bytes(answer)
 
 
-def _call(method: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
-    return getattr(_worker_planner(), method)(*args, **kwargs)
+def _answer(ok: bool, value: Any) -> bytes:
+    """A worker's answer, pickled; one that cannot be is answered with why."""
+    try:
+        return pickle.dumps((ok, value), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as error:
+        return pickle.dumps((False, RuntimeError(
+            f"the planner's {'result' if ok else 'error'} could not be sent back: "
+            f"{type(error).__name__}: {error} ({type(value).__name__})")))
 
 
 # --- the caller side ----------------------------------------------------------
 
 
+class _Worker:
+    """One worker process and this side of its pipe."""
+
+    STARTING, IDLE, BUSY = "starting", "idle", "busy"
+
+    def __init__(self, index: int, initargs: tuple[Any, ...]) -> None:
+        context = _context()
+        self.conn, there = context.Pipe(duplex=True)
+        self.process = context.Process(target=_serve, args=(there, os.getpid(), initargs),
+                                       name=f"armplan-planner-{index}", daemon=True)
+        self.process.start()
+        there.close()
+        self.state = _Worker.STARTING
+
+    def died(self) -> str:
+        """Why the process ended (it has, or is about to: its pipe closed)."""
+        self.process.join(1.0)
+        code = self.process.exitcode
+        if code is None:
+            return "its pipe closed"
+        return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+
+    def end(self) -> None:
+        """Close the pipe (an idle worker then exits) and reap the process."""
+        if self.state != _Worker.IDLE:
+            self.process.terminate()
+        self.conn.close()
+        self.process.join(5.0)
+        if self.process.exitcode is None:
+            self.process.kill()
+            self.process.join(5.0)
+
+
 class PlannerPool:
     """Worker processes, each with its own planner for ``scene``.
+
+    Each worker has a pipe of its own. A call takes a free worker, writes
+    its request to the pipe and waits on the answer in the calling thread:
+    no thread in between, so a request costs this process about a pickle
+    each way (a :class:`~concurrent.futures.ProcessPoolExecutor` hands every
+    call through two more threads, measured at over 1 ms of this process's
+    CPU a call under load).
 
     Args:
         scene: The scene every worker plans in (pickled to each).
@@ -200,52 +269,107 @@ class PlannerPool:
 
             factory = Planner
         self.scene, self.workers = scene, workers
-        turn = multiprocessing.get_context("forkserver").Lock()
+        turn = _context().Lock()
         self._initargs = (scene, factory, warm_up, logging.getLogger().getEffectiveLevel(), turn)
-        self._lock = threading.Lock()
-        self._executor = self._new_executor()
+        self._changed = threading.Condition()
+        self._closed = False
+        self._started: list[tuple[bool, Any]] = []
+        """Each worker's start-up as it reported it: (True, pid) or (False, error)."""
+        self._start_failures = 0
+        self._failure = ""
         self.restarts = 0
-        """Times the pool started afresh after a worker died."""
+        """Times a worker was started again after one died."""
+        self._slots: list[_Worker | None] = [self._spawn(i) for i in range(workers)]
 
-    def _new_executor(self) -> ProcessPoolExecutor:
-        return process_pool(self.workers, _init_worker, self._initargs)
+    def _spawn(self, index: int) -> _Worker:
+        worker = _Worker(index, self._initargs)
+        threading.Thread(target=self._await_start, args=(index, worker),
+                         name=f"planner-start-{index}", daemon=True).start()
+        return worker
+
+    def _await_start(self, index: int, worker: _Worker) -> None:
+        """Wait for a new worker's start-up (its first message), then make it free."""
+        try:
+            outcome = pickle.loads(worker.conn.recv_bytes())
+        except (EOFError, OSError):
+            with self._changed:
+                if self._closed:
+                    return
+                self._failure = f"a planner worker died while starting ({worker.died()})"
+                log.error("%s", self._failure)
+                self._start_failures += 1
+                if self._slots[index] is worker:
+                    self._slots[index] = None  # started again by the next call
+                self._changed.notify_all()
+            return
+        if not outcome[0]:
+            log.error("a planner worker failed to start: %s", outcome[1])
+        with self._changed:
+            self._started.append(outcome)
+            if worker.state == _Worker.STARTING:
+                worker.state = _Worker.IDLE
+            self._changed.notify_all()
 
     def start(self, timeout_s: float = 180.0) -> None:
-        """Start every worker; return once one is ready (the others finish
-        starting in the background, their failures logged).
+        """Return once a worker is ready (the others finish starting in the
+        background, their failures logged).
 
         Raises:
-            ArmplanError or Exception: The first worker's start-up failed.
+            ArmplanError or Exception: The first worker to finish starting failed.
+            PlannerCrashed: A worker died while starting.
+            TimeoutError: None was ready in ``timeout_s``.
         """
-        futures = [self._submit(_ready)[1] for _ in range(self.workers)]
+        with self._changed:
+            failures = self._start_failures
+            if not self._changed.wait_for(
+                    lambda: self._started or self._start_failures != failures, timeout_s):
+                raise TimeoutError(f"no planner worker was ready in {timeout_s:.0f} s")
+            if not self._started:
+                raise PlannerCrashed(self._failure)
+            ok, value = self._started[0]
+        if not ok:
+            raise value
 
-        def report(future: Future[int]) -> None:
-            if not future.cancelled() and future.exception() is not None:
-                log.error("a planner worker failed to start: %s", future.exception())
+    def _checkout(self) -> _Worker:
+        """A free worker, now busy (waits for one; starts any that died)."""
+        with self._changed:
+            failures = self._start_failures
+            while True:
+                if self._closed:
+                    raise PlannerCrashed("the planner pool is closed")
+                for worker in self._slots:
+                    if worker is not None and worker.state == _Worker.IDLE:
+                        worker.state = _Worker.BUSY
+                        return worker
+                if self._start_failures != failures:
+                    raise PlannerCrashed(self._failure)
+                for index, worker in enumerate(self._slots):
+                    if worker is None:
+                        self._slots[index] = self._spawn(index)
+                        self.restarts += 1
+                self._changed.wait()
 
-        for future in futures[1:]:
-            future.add_done_callback(report)
-        futures[0].result(timeout=timeout_s)
+    def _checkin(self, worker: _Worker) -> None:
+        with self._changed:
+            worker.state = _Worker.IDLE
+            closed = self._closed
+            self._changed.notify()
+        if closed:
+            worker.end()
 
-    def _submit(self, function: Callable[..., Any], *args: Any
-                ) -> tuple[ProcessPoolExecutor, Future[Any]]:
-        with self._lock:
-            executor = self._executor
-            try:
-                return executor, executor.submit(function, *args)
-            except BrokenProcessPool:
-                executor = self._restart(executor)
-                return executor, executor.submit(function, *args)
-
-    def _restart(self, broken: ProcessPoolExecutor) -> ProcessPoolExecutor:
-        """A new executor in place of ``broken`` (under ``_lock``), unless
-        another call replaced it already."""
-        if self._executor is broken:
-            broken.shutdown(wait=False, cancel_futures=True)
-            self._executor = self._new_executor()
-            self.restarts += 1
-            log.error("a planner worker died: the worker pool started again")
-        return self._executor
+    def _replace(self, worker: _Worker) -> str:
+        """A worker died (or its pipe can no longer be trusted): end it and
+        start another in its place. Why it ended."""
+        why = worker.died()
+        worker.state = _Worker.BUSY
+        worker.end()
+        with self._changed:
+            if not self._closed:
+                index = self._slots.index(worker)
+                self._slots[index] = self._spawn(index)
+                self.restarts += 1
+                log.error("a planner worker died (%s): another one started", why)
+        return why
 
     def call(self, method: str, *args: Any, **kwargs: Any) -> Any:
         """``Planner.<method>(*args, **kwargs)`` in a free worker; its result.
@@ -255,18 +379,27 @@ class PlannerPool:
         """
         if method not in METHODS:
             raise AttributeError(f"a planner pool does not forward {method!r}")
-        executor, future = self._submit(_call, method, args, kwargs)
+        request = pickle.dumps((method, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+        worker = self._checkout()
         try:
-            return future.result()
-        except BrokenProcessPool as error:
-            with self._lock:
-                self._restart(executor)
-            raise PlannerCrashed(str(error) or "killed") from None
+            worker.conn.send_bytes(request)
+            answer = worker.conn.recv_bytes()
+        except (EOFError, OSError):
+            raise PlannerCrashed(self._replace(worker)) from None
+        except BaseException:  # interrupted mid-message: the pipe is out of step
+            self._replace(worker)
+            raise
+        self._checkin(worker)
+        ok, value = pickle.loads(answer)
+        if ok:
+            return value
+        try:
+            raise value
         finally:
-            # The planner's error is the future's, and its traceback holds
-            # this frame: without this, error, frame and future form a cycle
-            # that keeps the caller's objects (a Zenoh query) until the GC.
-            del future
+            # The error's traceback holds this frame: without this, error and
+            # frame form a cycle that keeps the caller's objects (a Zenoh
+            # query) until the garbage collector runs.
+            del value
 
     # The planner's motions, as Planner has them.
     def plan_to_cell(self, *args: Any, **kwargs: Any) -> Any:
@@ -282,11 +415,15 @@ class PlannerPool:
         return self.call("place", *args, **kwargs)
 
     def pids(self) -> list[int]:
-        """The worker processes' ids (those started so far)."""
-        processes = getattr(self._executor, "_processes", None) or {}
-        return sorted(processes)
+        """The worker processes' ids."""
+        with self._changed:
+            return sorted(w.process.pid for w in self._slots if w is not None)
 
     def close(self) -> None:
-        with self._lock:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-
+        """End every worker: a free one at once, a busy one when its call ends."""
+        with self._changed:
+            self._closed = True
+            idle = [w for w in self._slots if w is not None and w.state != _Worker.BUSY]
+            self._changed.notify_all()
+        for worker in idle:
+            worker.end()

@@ -173,7 +173,11 @@ class PlannerService:
         self.options = options or ServiceOptions()
         self.world = world or WorldStore(scene)
         self.executions = ExecutionTracker(self.world)
-        self._pool = ThreadPoolExecutor(self.options.workers, thread_name_prefix="plan")
+        # With worker processes, one thread more than workers: it hands the
+        # next request to a worker as soon as one is free, while the thread
+        # that worker served sends its reply.
+        self._pool = ThreadPoolExecutor(
+            self.options.workers + (1 if self.options.processes else 0), thread_name_prefix="plan")
         self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
         self._local = threading.local()
         self._processes: Any = None  # the PlannerPool, with options.processes

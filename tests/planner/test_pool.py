@@ -74,6 +74,67 @@ def test_a_killed_worker_fails_its_call_and_the_pool_serves_on(scene):
         pool.close()
 
 
+class DyingPlanner:
+    """A planner whose process ends while it starts (a segfault, the OOM killer)."""
+
+    def __init__(self, scene) -> None:  # type: ignore[no-untyped-def]
+        os._exit(3)
+
+
+def test_a_worker_that_dies_while_starting_fails_start_and_calls_without_hanging(scene):
+    pool = PlannerPool(scene, 1, warm_up=False, factory=DyingPlanner)
+    try:
+        with pytest.raises(PlannerCrashed) as raised:
+            pool.start(timeout_s=60.0)
+        assert "while starting (exit code 3)" in str(raised.value)
+        # Each call starts a worker again, and fails when that one dies too.
+        for attempt in (1, 2):
+            with pytest.raises(PlannerCrashed, match="exit code 3"):
+                pool.plan_to_cell(scene.robot.q_home, (9, 9))
+            assert pool.restarts == attempt
+    finally:
+        pool.close()
+    assert pool.pids() == [] or all(not _running(pid) for pid in pool.pids())
+
+
+def test_two_workers_plan_two_calls_at_once(scene):
+    # Each call holds a worker of its own: two concurrent calls run at the
+    # same time in two processes, and a third waits until one is free.
+    pool = PlannerPool(scene, 2, warm_up=False, factory=SlowPlanner)
+
+    def calls(count: int) -> list[tuple[int, float, float]]:
+        done: list[tuple[int, float, float]] = []
+        callers = [threading.Thread(target=lambda: done.append(pool.plan_to_cell()))
+                   for _ in range(count)]
+        for caller in callers:
+            caller.start()
+        for caller in callers:
+            caller.join(60.0)
+        return sorted(done, key=lambda call: call[1])
+
+    try:
+        pool.start(timeout_s=60.0)
+        calls(2)  # both workers have started
+        first, second, third = calls(3)
+        assert first[0] != second[0] and {first[0], second[0]} == set(pool.pids())
+        assert second[1] < first[2]  # they overlap
+        assert third[1] >= min(first[2], second[2])  # it waited for a free worker
+    finally:
+        pool.close()
+
+
+class SlowPlanner:
+    """A planner whose every plan takes 0.5 s: (process id, start, end) [s]."""
+
+    def __init__(self, scene) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+    def plan_to_cell(self):  # type: ignore[no-untyped-def]
+        started = time.time()
+        time.sleep(0.5)
+        return os.getpid(), started, time.time()
+
+
 OWNER = """
 import sys, time
 from planner.pool import PlannerPool

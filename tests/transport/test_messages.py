@@ -178,3 +178,31 @@ def test_dumps_writes_finite_json_from_numpy_and_python_values():
                                           "q": [0.5, -1.25], "x": 0.1, "n": 3, "pair": [1, 2],
                                           "text": "é", "7": "seven"}
     assert b" " not in dumps({"a": [1, 2], "b": {"c": 1}})  # compact
+
+
+def test_the_fast_validators_accept_only_what_the_reference_accepts():
+    # parse_request trusts jsonschema-rs when it accepts a message and asks
+    # jsonschema otherwise: a message only the fast one accepts would get
+    # through unchecked. Thousands of structure-aware mutations of valid
+    # messages of every kind, both validators on each.
+    import random
+
+    from bench.fuzz import targets
+    from bench.fuzz.gen import mutate_json
+    from transport.messages import _VALIDATORS, _fast_accepts
+
+    rng = random.Random(14)
+    seeds = {"plan_request": targets.PLAN_SEEDS, "ik_request": targets.IK_SEEDS,
+             "map_request": targets.MAP_SEEDS, "world_request": targets.WORLD_SEEDS,
+             "trajectory": [targets.synthetic_trajectory((0.02, 0.0, -0.01, 0.0, 0.02),
+                                                         duration_s=0.3, dt_s=0.05)]}
+    seen = {kind: [0, 0] for kind in seeds}  # accepted by both, refused by both
+    for kind, kind_seeds in seeds.items():
+        for _ in range(1500):
+            message = mutate_json(rng, rng.choice(kind_seeds))
+            reference = _VALIDATORS[kind].is_valid(message)
+            if _fast_accepts(kind, message):
+                assert reference, (kind, message)
+            seen[kind][0 if reference else 1] += 1
+    # Both outcomes were exercised for every kind.
+    assert all(accepted > 50 and refused > 50 for accepted, refused in seen.values()), seen
