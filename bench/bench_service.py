@@ -18,7 +18,14 @@ starts one service per worker count, then loads them in turn for
 the same state (a shared machine's speed drifts by more than the effect).
 It reports each round's rate, the median ratio of each count's rate to the
 first's, and where the CPU went per query: the service's own process, its
-worker processes, and this process's clients.
+worker processes, and this process's clients. It also reports how much of
+the machine's CPU time the host stole during each load (a virtual machine
+whose host runs other guests on its cores); rounds with more than 5 %
+stolen are left out of the ratio, which then measures the host, and named.
+Beside the rate it reports the cores kept planning (the workers' CPU time
+over the wall time), whose ratio does not move with the machine's speed:
+that drifts between two loads a few seconds apart on a shared machine
+(the same plans' CPU time moved by 1.5x between rounds, measured).
 """
 
 from __future__ import annotations
@@ -46,6 +53,9 @@ CELLS = [[9, 9], [1, 1], [9, 1], [1, 9], [5, 9], [9, 5], [1, 5], [5, 1]]
 PICK = (2, 2)
 """The lab totem's cell (``--kind pick``): picked, placed in a cell, never executed."""
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+STEAL_LIMIT = 0.05
+"""--scaling: a round whose loads saw more of the machine's CPU time stolen
+by the host than this is left out of the ratio (and reported)."""
 
 
 def _session(endpoint: str) -> zenoh.Session:
@@ -127,6 +137,14 @@ def _descendants(root: int) -> list[int]:
     return found
 
 
+def _machine_ticks() -> dict[str, int]:
+    """The whole machine's CPU ticks so far, by state (/proc/stat's first line)."""
+    with open("/proc/stat") as stat:
+        values = [int(v) for v in stat.readline().split()[1:9]]
+    user, nice, system, idle, iowait, irq, softirq, steal = values
+    return {"busy": user + nice + system + irq + softirq, "idle": idle + iowait, "steal": steal}
+
+
 def _ticks(pid: int) -> int:
     """User + system CPU ticks of a process (0 once it is gone)."""
     try:
@@ -147,18 +165,27 @@ class Load:
     local_ms: list[float] = field(default_factory=list)
     wall_s: float = 0.0
     client_cpu_s: float = 0.0
+    probed: tuple[Any, Any] = (None, None)
+    """What ``probe`` read when the clock started and when it stopped."""
 
 
 def run_load(endpoint: str, clients: int, queries: int, kind: str,
-             local: Callable[[tuple[int, int]], float] | None = None) -> Load:
+             local: Callable[[tuple[int, int]], float] | None = None,
+             probe: Callable[[], Any] | None = None) -> Load:
     """``clients`` threads, each with its own Zenoh session, sending
     ``queries`` queries one after the other. With ``local``, each query's
-    cell is also planned in this process right after it."""
+    cell is also planned in this process right after it. The clock (wall
+    and CPU, and ``probe``'s readings) runs from when every session is open
+    to the last reply: opening and closing sessions is no part of the
+    service's rate."""
     load = Load()
     lock = threading.Lock()
+    sessions = [_session(endpoint) for _ in range(clients)]
+    start = threading.Barrier(clients + 1)
 
     def client(index: int) -> None:
-        session = _session(endpoint)
+        session = sessions[index]
+        start.wait()
         for n in range(queries):
             cell = CELLS[(index + n) % len(CELLS)]
             body = {"plan": {"version": 1, "to_cell": cell, "id": f"{index}-{n}"},
@@ -182,16 +209,22 @@ def run_load(endpoint: str, clients: int, queries: int, kind: str,
                 else:
                     code = json.loads(replies[0].err.payload.to_bytes())["error"]["code"]
                     load.outcome["busy" if code == "busy" else "error"] += 1
-        session.close()
 
-    started, cpu = time.perf_counter(), time.process_time()
     threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    load.wall_s = time.perf_counter() - started
-    load.client_cpu_s = time.process_time() - cpu
+    try:
+        for thread in threads:
+            thread.start()
+        start.wait()
+        first = probe() if probe is not None else None
+        started, cpu = time.perf_counter(), time.process_time()
+        for thread in threads:
+            thread.join()
+        load.wall_s = time.perf_counter() - started
+        load.client_cpu_s = time.process_time() - cpu
+        load.probed = (first, probe() if probe is not None else None)
+    finally:
+        for session in sessions:
+            session.close()
     return load
 
 
@@ -274,9 +307,10 @@ def _scaling(args: argparse.Namespace, counts: list[int]) -> dict[str, Any]:
         for round_ in range(args.rounds):
             order = servers if round_ % 2 == 0 else servers[::-1]
             for server in order:
-                before = server.cpu_ticks()
-                load = run_load(server.endpoint, args.clients, args.queries, args.kind)
-                after = server.cpu_ticks()
+                load = run_load(server.endpoint, args.clients, args.queries, args.kind,
+                                probe=lambda s=server: (s.cpu_ticks(), _machine_ticks()))
+                (before, machine), (after, machine_after) = load.probed
+                machine = {k: v - machine[k] for k, v in machine_after.items()}
                 n = len(load.latencies_s)
                 rows.append({
                     "round": round_, "workers": server.workers, "queries": n,
@@ -284,11 +318,22 @@ def _scaling(args: argparse.Namespace, counts: list[int]) -> dict[str, Any]:
                     "cpu_ms_per_query": {
                         **{k: 1e3 * TICK_S * (after[k] - before[k]) / n for k in after},
                         "clients": 1e3 * load.client_cpu_s / n},
+                    # Cores kept planning: the workers' CPU time over the wall
+                    # time. Unlike the rate, it does not move with the
+                    # machine's speed, which drifts between two loads.
+                    "planning_cores": TICK_S * (after["workers"] - before["workers"])
+                    / load.wall_s,
+                    # Of the machine's CPU time during the load: stolen by the
+                    # host (another guest ran on our cores), and idle.
+                    "steal": machine["steal"] / max(1, sum(machine.values())),
+                    "idle": machine["idle"] / max(1, sum(machine.values())),
                 })
                 print(f"round {round_}: {server.workers} workers {rows[-1]['rate_per_s']:.1f}/s "
                       f"(ok {load.outcome['ok']} of {n}); CPU per query "
                       + ", ".join(f"{k} {v:.2f}" for k, v in rows[-1]['cpu_ms_per_query'].items())
-                      + " ms", flush=True)
+                      + f" ms; {rows[-1]['planning_cores']:.2f} cores planning; machine idle "
+                      f"{rows[-1]['idle']:.0%}, stolen {rows[-1]['steal']:.0%}",
+                      flush=True)
     finally:
         for server in servers:
             server.stop()
@@ -296,19 +341,34 @@ def _scaling(args: argparse.Namespace, counts: list[int]) -> dict[str, Any]:
     summary: dict[str, Any] = {"kind": args.kind, "clients": args.clients,
                                "queries_per_load": args.clients * args.queries,
                                "rounds": rows, "ratio_to": base, "ratios": {}, "cpu": {}}
+    # A round where the host took more than STEAL_LIMIT of the CPU time in
+    # either load measures the host, not the service: counted apart.
+    stolen = {r["round"] for r in rows if r["steal"] > STEAL_LIMIT}
+    summary["rounds_with_steal"] = sorted(stolen)
     for workers in counts:
         mine = [r for r in rows if r["workers"] == workers]
-        ratios = [r["rate_per_s"] / b["rate_per_s"] for r in mine for b in rows
-                  if b["workers"] == base and b["round"] == r["round"]]
-        summary["ratios"][workers] = {"median": float(np.median(ratios)),
-                                      "min": float(min(ratios)), "max": float(max(ratios))}
+        pairs = [(r["round"], r["rate_per_s"] / b["rate_per_s"]) for r in mine for b in rows
+                 if b["workers"] == base and b["round"] == r["round"]]
+        clean = [ratio for round_, ratio in pairs if round_ not in stolen]
+        ratios = clean or [ratio for _, ratio in pairs]
+        cores = [r["planning_cores"] / b["planning_cores"] for r in mine for b in rows
+                 if b["workers"] == base and b["round"] == r["round"]
+                 and r["round"] not in stolen]
+        summary["ratios"][workers] = {
+            "median": float(np.median(ratios)), "min": float(min(ratios)),
+            "max": float(max(ratios)), "rounds": len(clean),
+            "median_all_rounds": float(np.median([ratio for _, ratio in pairs])),
+            "planning_cores_median": float(np.median(cores)) if cores else None}
         summary["cpu"][workers] = {k: float(np.median([r["cpu_ms_per_query"][k] for r in mine]))
                                    for k in mine[0]["cpu_ms_per_query"]}
         rates = [r["rate_per_s"] for r in mine]
+        ratio = summary["ratios"][workers]
         print(f"{workers} workers: rate median {np.median(rates):.1f}/s, "
-              f"x{summary['ratios'][workers]['median']:.2f} the {base}-worker rate in the same "
-              f"round (min {summary['ratios'][workers]['min']:.2f}, max "
-              f"{summary['ratios'][workers]['max']:.2f}); CPU per query (median) "
+              f"x{ratio['median']:.2f} the {base}-worker rate in the same round "
+              f"(min {ratio['min']:.2f}, max {ratio['max']:.2f}, {ratio['rounds']} rounds "
+              f"without steal; all rounds x{ratio['median_all_rounds']:.2f}); cores planning "
+              f"x{ratio['planning_cores_median'] or float('nan'):.2f} the {base}-worker's; "
+              "CPU per query (median) "
               + ", ".join(f"{k} {v:.2f}" for k, v in summary["cpu"][workers].items()) + " ms")
     return summary
 

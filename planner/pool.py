@@ -171,8 +171,10 @@ def _worker_planner() -> Any:
 
 def _serve(conn: Connection, owner: int, initargs: tuple[Any, ...]) -> None:
     """A worker process: start its planner, say how that went, then answer
-    ``(method, args, kwargs)`` requests on ``conn`` until the caller closes
-    it. Each answer is ``(True, result)`` or ``(False, exception)``."""
+    ``(method, args, kwargs, then)`` requests on ``conn`` until the caller
+    closes it: ``then(planner.method(*args, **kwargs))``, or the method's
+    result alone when ``then`` is None. Each answer is ``(True, result)``
+    or ``(False, exception)``."""
     # Ctrl-C reaches the whole process group; the owner decides when a
     # worker ends (it closes the pipe), so a plan is never cut in half.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -186,8 +188,9 @@ def _serve(conn: Connection, owner: int, initargs: tuple[Any, ...]) -> None:
         except (EOFError, OSError):  # the caller closed the pool
             return
         try:
-            method, args, kwargs = pickle.loads(request)
-            answer = _answer(True, getattr(_worker_planner(), method)(*args, **kwargs))
+            method, args, kwargs, then = pickle.loads(request)
+            result = getattr(_worker_planner(), method)(*args, **kwargs)
+            answer = _answer(True, result if then is None else then(result))
         except BaseException as error:
             answer = _answer(False, error)
         conn.send_bytes(answer)
@@ -377,9 +380,22 @@ class PlannerPool:
         Raises:
             ArmplanError: What the planner raised, or :class:`PlannerCrashed`.
         """
+        return self.call_then(None, method, *args, **kwargs)
+
+    def call_then(self, then: Callable[[Any], Any] | None, method: str, *args: Any,
+                  **kwargs: Any) -> Any:
+        """``then(Planner.<method>(*args, **kwargs))``, both in a free worker
+        (``then`` is a module-level callable: it is pickled by name). What
+        the caller would do with the result at once runs in the worker's
+        process, not under this process's GIL.
+
+        Raises:
+            ArmplanError: What the planner or ``then`` raised, or
+                :class:`PlannerCrashed`.
+        """
         if method not in METHODS:
             raise AttributeError(f"a planner pool does not forward {method!r}")
-        request = pickle.dumps((method, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+        request = pickle.dumps((method, args, kwargs, then), protocol=pickle.HIGHEST_PROTOCOL)
         worker = self._checkout()
         try:
             worker.conn.send_bytes(request)

@@ -2,7 +2,8 @@
 
 Every message is a JSON object with ``"version": 1``, sent with the
 ``application/json`` encoding. The schemas below are the single source of
-truth: requests are validated against them (jsonschema), and
+truth: requests are validated against them (jsonschema-rs, and jsonschema
+for every request that fails: it words the error), and
 ``armplan schemas`` exports them to ``docs/schemas/`` for clients in any
 language. Errors travel as Zenoh error replies whose payload is
 ``{"version": 1, "error": {"code", "message", "detail"}}``.
@@ -15,10 +16,10 @@ from typing import Any
 
 import jsonschema
 import jsonschema_rs
-import orjson
 
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.trajectory import trajectory_object
+from transport.encoding import dumps
 
 __all__ = [
     "MAX_REQUEST_BYTES",
@@ -349,14 +350,13 @@ _VALIDATORS = {
 """The reference validators: they decide every message the fast ones refuse,
 and name what is wrong."""
 _FAST_VALIDATORS = {name: jsonschema_rs.Draft202012Validator(SCHEMAS[name]) for name in _VALIDATORS}
-"""The same schemas compiled by jsonschema-rs: a valid plan request in 1 µs
-against 0.15-0.3 ms (measured), on the service's thread that takes every
-query. A message they accept is accepted; one they refuse goes to the
-reference validator, which has the last word (they refuse infinities,
-which JSON cannot carry but Python's parser makes of 1e400, and the
-reference accepts as numbers for the later checks to refuse, and raise on
-strings that are not Unicode, which Python's parser makes of a lone
-surrogate's escape)."""
+"""The same schemas compiled by jsonschema-rs. A valid plan request takes
+1 µs there, against 0.15-0.3 ms in jsonschema (measured), and this runs on
+the service's one thread that takes every query. A message they accept is
+accepted. One they refuse goes to the reference validator, which has the
+last word: the fast ones also refuse an infinity (Python's parser makes one
+of 1e400; the reference takes it as a number, for the later checks to
+refuse), and raise on a string that is not Unicode (a lone surrogate)."""
 
 
 def _fast_accepts(kind: str, message: Any) -> bool:
@@ -448,14 +448,6 @@ _ONE_GOAL = {
                      ("to_cell", "to_joints", "pick", "place", "tasks")),
 }
 """For a request whose goal fields do not make exactly one goal: what it needs."""
-
-
-def dumps(message: dict[str, Any]) -> bytes:
-    """Encode a message as compact JSON, finite numbers only (NaN and
-    infinity become null), numpy arrays and scalars as numbers. orjson:
-    a pick-and-place reply (211 kB) in 0.24 ms, against 7.8 ms with the
-    standard library's encoder."""
-    return orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
 
 
 def error_payload(error: BaseException) -> bytes:

@@ -37,6 +37,7 @@ from scenes.exceptions import ArmplanError, InvalidInput, ReasonError
 from scenes.model import validate_configuration
 from scenes.scene import Scene
 from scenes.world import World, WorldTotem
+from transport.encoding import EncodedPlan, encode_plan
 from transport.executions import ExecutionTracker, Pending
 from transport.keys import Keys
 from transport.messages import (
@@ -360,6 +361,14 @@ class PlannerService:
         except Exception:
             log.debug("could not send the error reply", exc_info=True)
 
+    def _planned(self, method: str, *args: Any, **kwargs: Any) -> EncodedPlan:
+        """The planner's ``method``, its result encoded for a reply where it
+        was planned: in a worker process (its trajectory's JSON costs this
+        process, which serves every request, nothing), or in this thread."""
+        if self._processes is not None:
+            return self._processes.call_then(encode_plan, method, *args, **kwargs)
+        return encode_plan(getattr(self._planner(), method)(*args, **kwargs))
+
     def _planner(self):  # type: ignore[no-untyped-def]
         """What plans for this thread: the worker processes, or this thread's planner."""
         if self._processes is not None:
@@ -398,7 +407,6 @@ class PlannerService:
     def _plan(self, request: dict[str, Any]) -> dict[str, Any]:
         if "tasks" in request:
             return self._tasks(request)
-        planner = self._planner()
         world = self.world.get()
         q_start = self._start(request)
         held = world.held()
@@ -409,14 +417,15 @@ class PlannerService:
             if held is not None:
                 raise InvalidInput("to_cell", f"the gripper holds totem {held.id!r}: a descent "
                                    "into a cell is a place (a task with only place)")
-            result = planner.plan_to_cell(q_start, tuple(request["to_cell"]), obstacles)
+            result = self._planned("plan_to_cell", q_start, tuple(request["to_cell"]),
+                                   obstacles)
         elif "to_joints" in request:
             q_goal = validate_configuration(self.scene.robot, request["to_joints"], "to_joints")
-            result = planner.plan_to_joints(q_start, q_goal, obstacles)
+            result = self._planned("plan_to_joints", q_start, q_goal, obstacles)
         else:
-            totem, place, result = self._pick_and_place(planner, world, q_start, request)
+            totem, place, result = self._pick_and_place(world, q_start, request)
             moves = (totem, place)
-        reply: dict[str, Any] = {"trajectory": result.trajectory.to_json(),
+        reply: dict[str, Any] = {"trajectory": result.trajectory,
                                  "grasps": list(result.grasps),
                                  "world_revision": world.revision}
         if "id" in request:
@@ -430,7 +439,6 @@ class PlannerService:
     def _tasks(self, request: dict[str, Any]) -> dict[str, Any]:
         """A chain of pick-and-place tasks, in order, each against the world the
         previous one left; the first failure ends it (the world stays true)."""
-        planner = self._planner()
         execute = bool(request.get("execute"))
         world = self.world.get()
         q_start = self._start(request)
@@ -444,9 +452,9 @@ class PlannerService:
             try:
                 if execute and index > 0:
                     world, q_start = self.world.get(), self.current_q()
-                totem, place, result = self._pick_and_place(planner, world, q_start, task)
+                totem, place, result = self._pick_and_place(world, q_start, task)
                 entry["world_revision"] = world.revision
-                entry["trajectory"] = result.trajectory.to_json()
+                entry["trajectory"] = result.trajectory
                 entry["grasps"] = list(result.grasps)
                 if execute:
                     execution, pending = self._execute(entry["trajectory"], (totem, place))
@@ -464,7 +472,7 @@ class PlannerService:
                     entry["status"] = "planned"
                     # The next task plans against this one's outcome, at the same revision.
                     world = World(world.revision, world.moved(totem.id, place).totems)
-                    q_start = result.trajectory.q[-1]
+                    q_start = result.q_end
             except ArmplanError as error:
                 entry["status"] = "failed"
                 entry["error"] = json.loads(error_payload(error))["error"]
@@ -479,8 +487,8 @@ class PlannerService:
         return reply
 
     def _pick_and_place(
-        self, planner: Any, world: World, q_start: np.ndarray, task: dict[str, Any]
-    ) -> tuple[WorldTotem, tuple[int, int], Any]:
+        self, world: World, q_start: np.ndarray, task: dict[str, Any]
+    ) -> tuple[WorldTotem, tuple[int, int], EncodedPlan]:
         """Plan one pick-and-place of a request or a chain against ``world``:
         without ``pick``, the put-down of the totem the gripper holds.
 
@@ -493,12 +501,14 @@ class PlannerService:
             if "pick" in task:
                 raise InvalidInput("pick", f"the gripper holds totem {held.id!r}: put it "
                                    "down first (a task with only place)")
-            result = planner.place(q_start, held.as_totem(), place, totems=world.standing())
+            result = self._planned("place", q_start, held.as_totem(), place,
+                                   totems=world.standing())
             return held, place, result
         if "pick" not in task:
             raise InvalidInput("pick", "missing: the gripper holds no totem to place")
         totem = _pick(world, task["pick"])
-        result = planner.pick_and_place(q_start, totem.cell, place, totems=world.standing())
+        result = self._planned("pick_and_place", q_start, totem.cell, place,
+                               totems=world.standing())
         return totem, place, result
 
     def _finished(self, execution: dict[str, Any], pending: Pending | None) -> str:
@@ -510,7 +520,7 @@ class PlannerService:
         return pending.wait(wait_s) or "timed out"
 
     def _execute(
-        self, trajectory: dict[str, Any], moves: tuple[WorldTotem, tuple[int, int]] | None
+        self, trajectory: Any, moves: tuple[WorldTotem, tuple[int, int]] | None
     ) -> tuple[dict[str, Any], Pending | None]:
         """Send a trajectory to the driver: its answer, and for one that moves
         a totem and was accepted, the pending change of the world."""
@@ -520,8 +530,9 @@ class PlannerService:
         totem, place = moves
         return answer, self.executions.started(int(answer["trajectory_id"]), totem.id, place)
 
-    def _send_execute(self, trajectory: dict[str, Any]) -> dict[str, Any]:
-        """Send a trajectory to the driver; its answer, or why there is none."""
+    def _send_execute(self, trajectory: Any) -> dict[str, Any]:
+        """Send a trajectory (its message, or that encoded as a Fragment) to
+        the driver; its answer, or why there is none."""
         try:
             replies = self.session.get(
                 self.keys.execute,
