@@ -5,7 +5,9 @@ when malformed; valid ones take a slot of a bounded pool (``busy`` beyond
 it, never an unbounded queue) and are served by worker threads, which plan
 in worker processes (:class:`~planner.pool.PlannerPool`: one
 :class:`~planner.plan.Planner` per process, its NLPs loaded once), so two
-cores plan two requests at once. A request may start ``"from": "current"``,
+cores plan two requests at once. A worker also encodes its plan's
+trajectory (:func:`~transport.encoding.encode_plan`): this process, one GIL
+for every request, only puts the bytes into the reply. A request may start ``"from": "current"``,
 the driver's latest published state; with ``"execute": true`` the planner
 sends the trajectory to the driver's ``execute`` queryable and reports its
 answer (an error reply, ``execution_refused``, when the driver refuses it).
