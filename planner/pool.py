@@ -223,6 +223,10 @@ class _Worker:
         there.close()
         self.state = _Worker.STARTING
 
+    def exited(self) -> bool:
+        """The process has ended (one system call: its sentinel is readable)."""
+        return bool(select.select([self.process.sentinel], [], [], 0)[0])
+
     def died(self) -> str:
         """Why the process ended (it has, or is about to: its pipe closed)."""
         self.process.join(1.0)
@@ -248,9 +252,10 @@ class PlannerPool:
     Each worker has a pipe of its own. A call takes a free worker, writes
     its request to the pipe and waits on the answer in the calling thread:
     no thread in between, so a request costs this process about a pickle
-    each way (a :class:`~concurrent.futures.ProcessPoolExecutor` hands every
-    call through two more threads, measured at over 1 ms of this process's
-    CPU a call under load).
+    each way. (A :class:`~concurrent.futures.ProcessPoolExecutor` hands
+    every call through two more threads: the planner service's process
+    spent 2.7 ms of CPU a request with one under load, 1.9-2.2 ms with
+    this, measured.)
 
     Args:
         scene: The scene every worker plans in (pickled to each).
@@ -340,10 +345,18 @@ class PlannerPool:
             while True:
                 if self._closed:
                     raise PlannerCrashed("the planner pool is closed")
-                for worker in self._slots:
-                    if worker is not None and worker.state == _Worker.IDLE:
-                        worker.state = _Worker.BUSY
-                        return worker
+                for index, worker in enumerate(self._slots):
+                    if worker is None or worker.state != _Worker.IDLE:
+                        continue
+                    if worker.exited():  # died while free: no call of ours was in it
+                        log.error("a free planner worker died (%s): another one started",
+                                  worker.died())
+                        worker.end()
+                        self._slots[index] = self._spawn(index)
+                        self.restarts += 1
+                        continue
+                    worker.state = _Worker.BUSY
+                    return worker
                 if self._start_failures != failures:
                     raise PlannerCrashed(self._failure)
                 for index, worker in enumerate(self._slots):

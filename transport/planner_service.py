@@ -7,10 +7,11 @@ in worker processes (:class:`~planner.pool.PlannerPool`: one
 :class:`~planner.plan.Planner` per process, its NLPs loaded once), so two
 cores plan two requests at once. A worker also encodes its plan's
 trajectory (:func:`~transport.encoding.encode_plan`): this process, one GIL
-for every request, only puts the bytes into the reply. A request may start ``"from": "current"``,
-the driver's latest published state; with ``"execute": true`` the planner
-sends the trajectory to the driver's ``execute`` queryable and reports its
-answer (an error reply, ``execution_refused``, when the driver refuses it).
+for every request, only puts the bytes into the reply. A request may start
+``"from": "current"``, the driver's latest published state; with
+``"execute": true`` the planner sends the trajectory to the driver's
+``execute`` queryable and reports its answer (an error reply,
+``execution_refused``, when the driver refuses it).
 
 The service owns the world (:mod:`transport.world_store`): every plan is
 made against its current revision and names it, picks may name a totem by

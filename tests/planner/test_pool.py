@@ -74,6 +74,22 @@ def test_a_killed_worker_fails_its_call_and_the_pool_serves_on(scene):
         pool.close()
 
 
+def test_a_free_worker_that_died_is_replaced_before_a_call_reaches_it(scene):
+    pool = PlannerPool(scene, 1, warm_up=False)
+    try:
+        pool.start(timeout_s=60.0)
+        pid, = pool.pids()
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10.0
+        while _running(pid) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        # No call was in it: the next call plans, on a new worker.
+        assert pool.plan_to_cell(scene.robot.q_home, (9, 9)).trajectory.duration_s > 0.0
+        assert pool.restarts == 1 and pool.pids() != [pid]
+    finally:
+        pool.close()
+
+
 class DyingPlanner:
     """A planner whose process ends while it starts (a segfault, the OOM killer)."""
 
