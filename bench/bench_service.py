@@ -241,7 +241,7 @@ def main() -> None:
                         help="also plan the same cells in-process, for the service's overhead")
     parser.add_argument("--scaling", default=None, metavar="N,M,...",
                         help="compare services with these worker counts, loaded in turn")
-    parser.add_argument("--rounds", type=int, default=6, help="--scaling: rounds of loads")
+    parser.add_argument("--rounds", type=int, default=16, help="--scaling: rounds of loads")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     if args.scaling:
