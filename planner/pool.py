@@ -281,8 +281,8 @@ class PlannerPool:
         self._initargs = (scene, factory, warm_up, logging.getLogger().getEffectiveLevel(), turn)
         self._changed = threading.Condition()
         self._closed = False
-        self._started: list[tuple[bool, Any]] = []
-        """Each worker's start-up as it reported it: (True, pid) or (False, error)."""
+        self._first_start: tuple[bool, Any] | None = None
+        """The first start-up a worker reported: (True, pid) or (False, error)."""
         self._start_failures = 0
         self._failure = ""
         self.restarts = 0
@@ -294,6 +294,11 @@ class PlannerPool:
         threading.Thread(target=self._await_start, args=(index, worker),
                          name=f"planner-start-{index}", daemon=True).start()
         return worker
+
+    def _start_again(self, index: int) -> None:
+        """A new worker in slot ``index``, in place of one that died (under ``_changed``)."""
+        self._slots[index] = self._spawn(index)
+        self.restarts += 1
 
     def _await_start(self, index: int, worker: _Worker) -> None:
         """Wait for a new worker's start-up (its first message), then make it free."""
@@ -313,7 +318,8 @@ class PlannerPool:
         if not outcome[0]:
             log.error("a planner worker failed to start: %s", outcome[1])
         with self._changed:
-            self._started.append(outcome)
+            if self._first_start is None:
+                self._first_start = outcome
             if worker.state == _Worker.STARTING:
                 worker.state = _Worker.IDLE
             self._changed.notify_all()
@@ -330,11 +336,12 @@ class PlannerPool:
         with self._changed:
             failures = self._start_failures
             if not self._changed.wait_for(
-                    lambda: self._started or self._start_failures != failures, timeout_s):
+                    lambda: self._first_start is not None or self._start_failures != failures,
+                    timeout_s):
                 raise TimeoutError(f"no planner worker was ready in {timeout_s:.0f} s")
-            if not self._started:
+            if self._first_start is None:
                 raise PlannerCrashed(self._failure)
-            ok, value = self._started[0]
+            ok, value = self._first_start
         if not ok:
             raise value
 
@@ -352,8 +359,7 @@ class PlannerPool:
                         log.error("a free planner worker died (%s): another one started",
                                   worker.died())
                         worker.end()
-                        self._slots[index] = self._spawn(index)
-                        self.restarts += 1
+                        self._start_again(index)
                         continue
                     worker.state = _Worker.BUSY
                     return worker
@@ -361,8 +367,7 @@ class PlannerPool:
                     raise PlannerCrashed(self._failure)
                 for index, worker in enumerate(self._slots):
                     if worker is None:
-                        self._slots[index] = self._spawn(index)
-                        self.restarts += 1
+                        self._start_again(index)
                 self._changed.wait()
 
     def _checkin(self, worker: _Worker) -> None:
@@ -381,9 +386,7 @@ class PlannerPool:
         worker.end()
         with self._changed:
             if not self._closed:
-                index = self._slots.index(worker)
-                self._slots[index] = self._spawn(index)
-                self.restarts += 1
+                self._start_again(self._slots.index(worker))
                 log.error("a planner worker died (%s): another one started", why)
         return why
 
