@@ -222,10 +222,17 @@ class _Worker:
         self.process.start()
         there.close()
         self.state = _Worker.STARTING
+        # Readable once the process has exited, zombie or not. The sentinel
+        # only becomes readable once the forkserver has reaped it.
+        try:
+            self._pidfd: int | None = os.pidfd_open(self.process.pid)
+        except (AttributeError, OSError):  # no pidfd (not Linux 5.3+): the sentinel alone
+            self._pidfd = None
 
     def exited(self) -> bool:
-        """The process has ended (one system call: its sentinel is readable)."""
-        return bool(select.select([self.process.sentinel], [], [], 0)[0])
+        """The process has ended (one system call)."""
+        handles = [self.process.sentinel] + ([] if self._pidfd is None else [self._pidfd])
+        return bool(select.select(handles, [], [], 0)[0])
 
     def died(self) -> str:
         """Why the process ended (it has, or is about to: its pipe closed)."""
@@ -244,6 +251,9 @@ class _Worker:
         if self.process.exitcode is None:
             self.process.kill()
             self.process.join(5.0)
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
 
 
 class PlannerPool:

@@ -80,8 +80,10 @@ def test_a_free_worker_that_died_is_replaced_before_a_call_reaches_it(scene):
         pool.start(timeout_s=60.0)
         pid, = pool.pids()
         os.kill(pid, signal.SIGKILL)
+        # Until the forkserver has reaped it: a zombie's other threads may
+        # still be ending, and until they have, nothing says it has exited.
         deadline = time.monotonic() + 10.0
-        while _running(pid) and time.monotonic() < deadline:
+        while os.path.exists(f"/proc/{pid}") and time.monotonic() < deadline:
             time.sleep(0.02)
         # No call was in it: the next call plans, on a new worker.
         assert pool.plan_to_cell(scene.robot.q_home, (9, 9)).trajectory.duration_s > 0.0
