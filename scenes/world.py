@@ -187,10 +187,10 @@ class World:
                 cells[t.cell] = t.id
             for name, value, top in (("radius_m", t.radius_m, totem_radius_limit_m(scene.pitch_m)),
                                      ("height_m", t.height_m, 1.0)):
-                if not (math.isfinite(value) and 0.0 < value <= top):
+                if not (_finite(value) and 0.0 < value <= top):
                     raise InvalidWorld(f"{where}.{name}", f"{value!r} is not in (0, {top}] m")
             half = scene.pitch_m / 2.0
-            if not all(math.isfinite(v) and -half <= v < half for v in t.offset_m):
+            if not all(_finite(v) and -half <= v < half for v in t.offset_m):
                 raise InvalidWorld(f"{where}.offset_m", f"{list(t.offset_m)} leaves the cell "
                                    f"(each in [-{half}, {half}) m)")
         table = [(k, t) for k, t in enumerate(self.totems) if t.status is not TotemStatus.HELD]
@@ -213,9 +213,15 @@ class World:
         """Totems from their JSON form (a client's put, or the state file).
 
         Sizes default to the scene's; ids to ``t1``, ``t2``, ... by position.
+        Every length (``xy_m``, ``offset_m``, ``radius_m``, ``height_m``) is
+        made a float here and must be finite (a NaN, an infinity, an integer
+        too large for a float is refused), and a point too far to count its
+        cell is off the grid, so nothing computed from the totems afterwards
+        overflows. Cells stay integers of any size; :meth:`validate` holds
+        them to the grid before they are used.
 
         Raises:
-            InvalidWorld: A malformed entry, named by its index.
+            InvalidWorld: A malformed entry, named by its index and key.
         """
         if not isinstance(items, list):
             raise InvalidWorld("totems", "must be a list")
@@ -229,13 +235,9 @@ class World:
             if unknown:
                 raise InvalidWorld(where, f"unknown keys {sorted(unknown)}")
             cell, offset = _place(item, where, scene)
-            sizes = []
-            for name, default in (("radius_m", scene.totem_radius_m),
-                                  ("height_m", scene.totem_height_m)):
-                value = item.get(name, default)
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise InvalidWorld(f"{where}.{name}", "must be a number")
-                sizes.append(float(value))
+            sizes = [_number(item.get(name, default), f"{where}.{name}")
+                     for name, default in (("radius_m", scene.totem_radius_m),
+                                           ("height_m", scene.totem_height_m))]
             totem_id = item.get("id", f"t{k + 1}")
             if not isinstance(totem_id, str):
                 raise InvalidWorld(f"{where}.id", "must be a string")
@@ -248,15 +250,48 @@ class World:
         return tuple(out)
 
 
+def _finite(value: Any) -> bool:
+    """``value`` is a finite number (a bool is not; an integer too large for
+    a float is not)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _number(value: Any, where: str) -> float:
+    """``value`` as a finite float.
+
+    Raises:
+        InvalidWorld: Naming ``where``: not a number, or not finite.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidWorld(where, "must be a number")
+    if not _finite(value):
+        raise InvalidWorld(where, f"must be finite, got {_short(value)}")
+    return float(value)
+
+
+def _short(value: Any) -> str:
+    """A number for an error message, an integer too large for a float cut short."""
+    if isinstance(value, int) and value.bit_length() > 1024:
+        return f"an integer too large for a float ({value.bit_length()} bits)"
+    return repr(value)
+
+
 def _pair(value: Any, where: str, integers: bool) -> tuple[Any, Any]:
     kinds = (int,) if integers else (int, float)
     if (not isinstance(value, list) or len(value) != 2
             or not all(isinstance(v, kinds) and not isinstance(v, bool) for v in value)):
         raise InvalidWorld(where, "must be [i, j] with integers" if integers
                            else "must be [x, y] with numbers [m]")
-    if not integers and not all(math.isfinite(v) for v in value):
-        raise InvalidWorld(where, f"must be finite, got {value}")
-    return value[0], value[1]
+    if integers:
+        return value[0], value[1]
+    if not all(_finite(v) for v in value):
+        raise InvalidWorld(where, f"must be finite, got [{', '.join(map(_short, value))}]")
+    return float(value[0]), float(value[1])
 
 
 def _place(item: Mapping[str, Any], where: str, scene: Scene) -> tuple[Cell, tuple[float, float]]:
@@ -267,7 +302,7 @@ def _place(item: Mapping[str, Any], where: str, scene: Scene) -> tuple[Cell, tup
         x, y = _pair(item["xy_m"], f"{where}.xy_m", integers=False)
         try:
             cell = scene.cell_of(x, y)
-        except CellOutOfGrid:
+        except (CellOutOfGrid, OverflowError):  # finite, yet too far to count its cells
             raise InvalidWorld(f"{where}.xy_m", f"{[x, y]} is off the grid") from None
         centre = scene.cell_center(cell)
         return cell, (float(x - centre[0]), float(y - centre[1]))

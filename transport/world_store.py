@@ -8,6 +8,21 @@ file that cannot be read, is not of this format, or does not fit the
 scene's grid stops the service with :class:`WorldFileError` naming the file:
 never a silently empty table. With no file yet, the world starts from the
 scene's totems and is written at once.
+
+The path is checked when the store starts, and the service refuses to start
+on anything but a regular file or nothing: a FIFO, socket or device (whose
+read could block or never end), a directory, a dangling symlink (which a
+write would silently replace by a regular file), or a symlink of another
+user or to another user's file. A symlink of this user to this user's
+regular file is accepted and followed, once, at start: a state file kept
+elsewhere (another disk, a synced directory) is a normal setup, and the
+store then writes beside its target and renames over it, so the link stays
+and the write stays atomic. The file is opened without following a link and
+without blocking, and must still be a regular file once open, so a swap
+after the check cannot make the read block either. A write killed between
+its temporary file and the rename leaves that file behind: the store
+removes this world file's leftovers when it starts (one world file is one
+service's).
 """
 
 from __future__ import annotations
@@ -15,6 +30,8 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
+import stat
 import tempfile
 import threading
 from collections.abc import Callable, Iterable
@@ -30,6 +47,12 @@ __all__ = ["WorldFileError", "WorldStore", "default_world_file"]
 log = logging.getLogger(__name__)
 
 FILE_VERSION = 1
+MAX_FILE_BYTES = 1 << 20
+"""Largest world file read [bytes]: one of 80 totems, as written, is 22 kB."""
+TEMPORARY_SUFFIX = ".tmp"
+_TEMPORARY_NAME = "[a-z0-9_]{8}"
+"""What ``tempfile.mkstemp`` puts between the prefix (the world file's name)
+and :data:`TEMPORARY_SUFFIX` in :meth:`WorldStore._save`."""
 
 
 class WorldFileError(ArmplanError):
@@ -61,13 +84,22 @@ class WorldStore:
     Args:
         scene: The grid the world must fit, and its starting totems.
         path: The state file; None keeps the world in memory only.
+
+    Raises:
+        WorldFileError: ``path`` is not a regular file or absent (see the
+            module's docstring), cannot be read, or does not hold a world
+            of ``scene``.
     """
 
     def __init__(self, scene: Scene, path: Path | None = None) -> None:
         self.scene, self.path = scene, path
         self._lock = threading.Lock()
         self._listeners: list[Listener] = []
-        if path is not None and path.exists():
+        self._file = _state_file(path) if path is not None else None
+        """Where the world is read and written: ``path``, or its symlink's target."""
+        if self._file is not None:
+            _remove_leftovers(self._file)
+        if self._file is not None and self._file.exists():
             self._world = self._load()
         else:
             self._world = World.from_scene(scene).validate(scene)
@@ -120,10 +152,10 @@ class WorldStore:
 
     def _load(self) -> World:
         path = self.path
-        assert path is not None  # called only with a file
+        assert path is not None and self._file is not None  # called only with a file
         try:
-            data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, ValueError) as error:
+            data = json.loads(_read_regular(self._file, path))
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
             raise WorldFileError(path, f"cannot be read as JSON: {error}") from None
         if not isinstance(data, dict) or data.get("version") != FILE_VERSION:
             raise WorldFileError(path, f"not a version {FILE_VERSION} armplan world file")
@@ -144,14 +176,15 @@ class WorldStore:
         return world
 
     def _save(self, world: World) -> None:
-        if self.path is None:
+        if self.path is None or self._file is None:
             return
-        path = self.path
+        path = self._file
         text = json.dumps({"version": FILE_VERSION, "scene": self.scene.name,
                            "world": world.to_json()}, indent=1)
         try:
             path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-            handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+            handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=TEMPORARY_SUFFIX,
+                                                 dir=path.parent)
             try:
                 with os.fdopen(handle, "w") as stream:
                     stream.write(text)
@@ -162,4 +195,98 @@ class WorldStore:
                 Path(temporary).unlink(missing_ok=True)
                 raise
         except OSError as error:
-            raise WorldFileError(path, f"cannot be written: {error}") from None
+            raise WorldFileError(self.path, f"cannot be written: {error}") from None
+
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def _not_regular(mode: int) -> str:
+    """What a file of ``mode`` is, when it is not a regular file."""
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def _state_file(path: Path) -> Path:
+    """The file a world store at ``path`` reads and writes: ``path`` itself,
+    or the target of a symlink of this user's to a regular file of this
+    user's; absent or not, never anything but a regular file.
+
+    Raises:
+        WorldFileError: Any other kind of file, a dangling symlink, or a
+            symlink of or to another user.
+    """
+    try:
+        link = os.lstat(path)
+    except FileNotFoundError:
+        return path
+    except OSError as error:
+        raise WorldFileError(path, f"cannot be examined: {error.strerror}") from None
+    if not stat.S_ISLNK(link.st_mode):
+        if not stat.S_ISREG(link.st_mode):
+            raise WorldFileError(path, f"is {_not_regular(link.st_mode)}, not a regular file")
+        return path
+    me = os.geteuid()
+    target = Path(os.path.realpath(path))
+    if link.st_uid != me:
+        raise WorldFileError(path, f"is a symlink of user {link.st_uid}, not this user's ({me})")
+    try:
+        info = os.stat(target)
+    except FileNotFoundError:
+        raise WorldFileError(path, f"is a dangling symlink (to {target}): a write would "
+                             "replace the link by a file") from None
+    except OSError as error:
+        raise WorldFileError(path, f"is a symlink to {target}, which cannot be examined: "
+                             f"{error.strerror}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise WorldFileError(path, f"is a symlink to {target}, which is "
+                             f"{_not_regular(info.st_mode)}, not a regular file")
+    if info.st_uid != me:
+        raise WorldFileError(path, f"is a symlink to {target}, a file of user {info.st_uid}, "
+                             f"not this user's ({me})")
+    return target
+
+
+def _read_regular(file: Path, path: Path) -> str:
+    """The text of ``file``, opened without following a link and without
+    blocking, read only if it is still a regular file of at most
+    :data:`MAX_FILE_BYTES`.
+
+    Raises:
+        WorldFileError: Named after ``path``: no longer a regular file, or too large.
+        OSError, UnicodeDecodeError: Unreadable.
+    """
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    handle = os.open(file, flags)
+    with os.fdopen(handle, "rb") as stream:
+        mode = os.fstat(handle).st_mode
+        if not stat.S_ISREG(mode):
+            raise WorldFileError(path, f"is {_not_regular(mode)}, not a regular file")
+        data = stream.read(MAX_FILE_BYTES + 1)
+    if len(data) > MAX_FILE_BYTES:
+        raise WorldFileError(path, f"is over {MAX_FILE_BYTES} bytes: not a world file")
+    return data.decode("utf-8")
+
+
+def _remove_leftovers(file: Path) -> None:
+    """Remove the temporary files that writes of ``file`` killed before
+    their rename left beside it: the regular files of this user named as
+    :meth:`WorldStore._save` names them, nothing else."""
+    pattern = re.compile(re.escape(file.name) + _TEMPORARY_NAME + re.escape(TEMPORARY_SUFFIX))
+    try:
+        names = os.listdir(file.parent)
+    except OSError:  # no directory yet: nothing left over
+        return
+    me = os.geteuid()
+    for name in names:
+        if not pattern.fullmatch(name):
+            continue
+        leftover = file.parent / name
+        try:
+            info = os.lstat(leftover)
+            if stat.S_ISREG(info.st_mode) and info.st_uid == me:
+                leftover.unlink()
+                log.warning("removed %s, left by a write of %s that was killed",
+                            leftover, file.name)
+        except OSError as error:
+            log.warning("could not remove %s: %s", leftover, error.strerror)
