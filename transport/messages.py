@@ -7,24 +7,42 @@ for every request that fails: it words the error), and
 ``armplan schemas`` exports them to ``docs/schemas/`` for clients in any
 language. Errors travel as Zenoh error replies whose payload is
 ``{"version": 1, "error": {"code", "message", "detail"}}``.
+
+Hostile input is cheap to refuse. Before a payload is parsed, its size, its
+nesting depth, its arrays, objects and strings and (for the small kinds) its values
+are held to its kind's :class:`Limits`, measured on the bytes at C speed
+(bytes methods and numpy, no recursion); orjson parses it (in C: NaN,
+infinities, numbers that overflow to one and lone surrogates are not JSON
+to it). A schema validator therefore only ever walks a bounded message: at
+most ``max_values`` values, ``max_depth`` deep. The trajectory's bulk arrays
+(t, q, qd, qdd), which may hold millions of numbers, are checked in linear
+plain Python instead, and the first bad entry is named without a schema
+walk over the array.
 """
 
 from __future__ import annotations
 
-import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import jsonschema
 import jsonschema_rs
+import numpy as np
+import orjson
 
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.trajectory import trajectory_object
 from transport.encoding import dumps
 
 __all__ = [
+    "LIMITS",
     "MAX_REQUEST_BYTES",
     "SCHEMAS",
+    "SMALL_REQUEST_BYTES",
     "VERSION",
+    "Limits",
     "MalformedRequest",
     "RequestTooLarge",
     "ServiceBusy",
@@ -36,7 +54,14 @@ __all__ = [
 
 VERSION = 1
 MAX_REQUEST_BYTES = 16 << 20
-"""Largest accepted request [bytes]: a 5-minute trajectory at 100 Hz fits."""
+"""Largest accepted request of any kind [bytes], the trajectory's limit: a
+5-minute trajectory of this arm at 100 Hz (30,000 samples of 5 joints' q, qd
+and qdd at 17 digits, 10 MB) fits."""
+SMALL_REQUEST_BYTES = 64 << 10
+"""Largest plan, IK, map or world request [bytes]. The largest valid one, a
+world of 80 totems each with a 32-character id, an offset and both sizes at
+17 digits, is 16 kB written compactly (a plan of 64 tasks and a 16-joint
+start, 4 kB): four times that leaves room for indentation."""
 
 
 class MalformedRequest(InvalidInput):
@@ -45,15 +70,32 @@ class MalformedRequest(InvalidInput):
     code = "malformed_request"
 
 
+_MEASURES = {"bytes": "bytes", "depth": "levels of nesting",
+             "nodes": "arrays, objects and strings", "values": "JSON values"}
+"""The limits a request is held to, and their unit in an error message."""
+
+
 class RequestTooLarge(InvalidInput):
+    """A request over one of its kind's :class:`Limits`.
+
+    Attributes:
+        measure: Which limit: ``bytes``, ``depth`` (of nesting),
+            ``nodes`` or ``values`` (see :class:`Limits`).
+        size: The request's measure (a trajectory's values: counted until
+            over the limit, so at least ``limit + 1``).
+        limit: The kind's limit of that measure.
+    """
+
     code = "request_too_large"
 
-    def __init__(self, size: int) -> None:
-        self.size = size
-        super().__init__("payload", f"{size} bytes is over the {MAX_REQUEST_BYTES} byte limit")
+    def __init__(self, size: int, limit: int = MAX_REQUEST_BYTES,
+                 measure: str = "bytes") -> None:
+        self.size, self.limit, self.measure = size, limit, measure
+        super().__init__("payload", f"{size} {_MEASURES[measure]} is over the limit "
+                         f"of {limit}")
 
     def detail(self) -> dict[str, Any]:
-        return {"size": self.size, "limit": MAX_REQUEST_BYTES}
+        return {"measure": self.measure, "size": self.size, "limit": self.limit}
 
 
 class UnsupportedVersion(InvalidInput):
@@ -350,13 +392,64 @@ _VALIDATORS = {
 """The reference validators: they decide every message the fast ones refuse,
 and name what is wrong."""
 _FAST_VALIDATORS = {name: jsonschema_rs.Draft202012Validator(SCHEMAS[name]) for name in _VALIDATORS}
-"""The same schemas compiled by jsonschema-rs. A valid plan request takes
-1 µs there, against 0.15-0.3 ms in jsonschema (measured), and this runs on
-the service's one thread that takes every query. A message they accept is
+"""The same schemas compiled by jsonschema-rs, which is far faster on the
+service's one thread that takes every query. A message they accept is
 accepted. One they refuse goes to the reference validator, which has the
-last word: the fast ones also refuse an infinity (Python's parser makes one
-of 1e400; the reference takes it as a number, for the later checks to
-refuse), and raise on a string that is not Unicode (a lone surrogate)."""
+last word (the fast ones raise on values a parser other than orjson could
+make: an infinity, a string that is not Unicode)."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a request of one kind may be, checked before a schema sees it.
+
+    Attributes:
+        max_bytes: Its size [bytes], checked first.
+        max_depth: Its nesting: ``{"a": [1]}`` is 2 deep. Checked on the
+            bytes before parsing, so no parser or validator recurses deeper.
+        max_nodes: Its arrays, objects and strings (keys too), counted on
+            the bytes before parsing. Beyond its linear pass over the bytes,
+            they are the parser's work: each is a Python object to make and
+            free, and each array and object one that the garbage collector,
+            which runs as they pile up, walks again and again.
+        max_values: Its JSON values (array entries and object members, at
+            every level), which bound a schema walk over it. For the small
+            kinds, an upper bound counted on the bytes before parsing; for
+            the trajectory, counted after parsing on what the schemas see:
+            the message with its bulk arrays cut to their first two entries
+            (the bulk arrays' entries are checked in linear plain Python).
+    """
+
+    max_bytes: int
+    max_depth: int
+    max_nodes: int
+    max_values: int
+
+
+MAX_DEPTH = 32
+"""Nesting limit of every kind: the deepest valid message, a plan reply given
+as a trajectory (reply, trajectory, clearance, its entry) or a world request
+(request, totems, totem, cell), is 4 or 5 deep."""
+SMALL_REQUEST_VALUES = 1024
+"""Values limit of the small kinds: the largest valid one, a world request of
+80 totems with every field, counts 884 on the bytes (a plan of 64 tasks, 340)."""
+SMALL_REQUEST_NODES = 2 * SMALL_REQUEST_VALUES
+"""Nodes limit of the small kinds: a value and its key, each a string, at most."""
+TRAJECTORY_NODES = 1 << 17
+"""Arrays, objects and strings limit of a trajectory: one of 5 minutes at
+100 Hz has 90,000 rows (q, qd and qdd of 30,000 samples) and a few hundred
+other nodes."""
+TRAJECTORY_VALUES = 4096
+"""Values limit of a trajectory outside its bulk arrays: 5 minutes of
+pick-and-place motions (10 segments and 2 gripper events every 8 s) have
+1,800."""
+
+_SMALL = Limits(SMALL_REQUEST_BYTES, MAX_DEPTH, SMALL_REQUEST_NODES, SMALL_REQUEST_VALUES)
+LIMITS: dict[str, Limits] = {
+    **{name: _SMALL for name in _VALIDATORS},
+    "trajectory": Limits(MAX_REQUEST_BYTES, MAX_DEPTH, TRAJECTORY_NODES, TRAJECTORY_VALUES),
+}
+"""Per message kind, its limits."""
 
 
 def _fast_accepts(kind: str, message: Any) -> bool:
@@ -367,66 +460,252 @@ def _fast_accepts(kind: str, message: Any) -> bool:
         return False
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a JSON number")
-
-
 MAX_JSON_INTEGER = 2**53
 """Integers beyond what every JSON implementation represents exactly."""
 
+# --- the bytes, before parsing -------------------------------------------------------
 
-def _parse_int(text: str) -> int:
-    if len(text) > 20 or abs(int(text)) > MAX_JSON_INTEGER:
-        raise ValueError(f"integer {text[:24]}... is out of range")
-    return int(text)
+_QUOTE = 0x22
+_TOKENS = bytes.maketrans(b"[{]},\"", b"\x01\x01\xff\xff\x02\x03")
+"""Openings to 1 (+1 as int8), closings to 0xff (-1), commas to 2, quotes to
+3, with :data:`_NOT_TOKEN` deleted."""
+_NOT_TOKEN = bytes(sorted(set(range(256)) - set(b'[]{},"')))
+_FLOAT_BEFORE = np.zeros(256, dtype=bool)
+_FLOAT_BEFORE[list(b".eE+-")] = True
+_FLOAT_AFTER = np.zeros(256, dtype=bool)
+_FLOAT_AFTER[list(b".eE")] = True
+_LONG_DIGITS = len(str(MAX_JSON_INTEGER))
+"""An integer literal of fewer digits is within ±2**53."""
+_SHAPES = bytes(b"0"[0] if 0x30 <= c <= 0x39 else c if c in b".eE+-" else b"d"[0]
+                for c in range(256))
+"""Digits to 0, a float's marks kept, anything else to d: an integer literal
+of :data:`_LONG_DIGITS` digits is then ``d0000...`` or ``d-0000...``, which
+no float's fraction or exponent is (``.0000...``, ``e0000...``)."""
+_LONG_INTEGER = (b"d" + b"0" * _LONG_DIGITS, b"d-" + b"0" * _LONG_DIGITS)
 
+
+def _unescaped(data: bytes) -> bytes:
+    """``data`` without its escaped backslashes and then its escaped quotes:
+    what is left of a run of backslashes before a quote escapes it if the
+    run was odd, so every quote left opens or closes a string."""
+    if b"\\" not in data:  # a byte search: far quicker than replace's
+        return data
+    return data.replace(b"\\\\", b"").replace(b'\\"', b"")
+
+
+def _structure(text: bytes) -> tuple[bytes, int]:
+    """The brackets and commas of ``text`` (unescaped JSON) outside its
+    strings, as :data:`_TOKENS`, and how many strings it holds (an
+    unterminated string runs to the end)."""
+    tokens = np.frombuffer(text.translate(_TOKENS, _NOT_TOKEN), dtype=np.uint8)
+    quote = tokens == 3
+    quotes = int(np.count_nonzero(quote))
+    if not quotes:
+        return tokens.tobytes(), 0
+    # odd from an opening quote to its closing one; uint8 wraps, parity holds
+    inside = np.cumsum(quote, dtype=np.uint8) & 1
+    return tokens[(inside == 0) & ~quote].tobytes(), (quotes + 1) // 2
+
+
+def _big_integer(text: bytes) -> str | None:
+    """The first integer literal of ``text`` (unescaped JSON) beyond ±2**53,
+    if any: a run of digits outside the strings that is not a float's
+    fraction or exponent, of more digits than 2**53, or as many and larger."""
+    shapes = b"d" + text.translate(_SHAPES)
+    if not any(long in shapes for long in _LONG_INTEGER):
+        return None  # the common case, found at C speed
+    raw = np.frombuffer(b"\0\0" + text + b"\0", dtype=np.uint8)  # every run has
+    digit = (raw - np.uint8(0x30)) < 10  # two bytes before it and one after; uint8 wraps
+    change = np.flatnonzero(digit[1:] != digit[:-1]) + 1
+    starts, ends = change[0::2], change[1::2]  # the padding is not a digit
+    keep = ends - starts >= _LONG_DIGITS
+    # not a float's fraction or exponent: 1.234..., 1e234..., 1e-234..., 1234...e5
+    before = raw[starts - 1]
+    keep &= ~_FLOAT_BEFORE[before] | ((before == ord("-")) & ~_FLOAT_BEFORE[raw[starts - 2]])
+    keep &= ~_FLOAT_AFTER[raw[ends]]
+    keep &= np.searchsorted(np.flatnonzero(raw == _QUOTE), starts) % 2 == 0  # not in a string
+    starts, ends = starts[keep], ends[keep]
+    if not starts.size:
+        return None
+    bound = np.frombuffer(str(MAX_JSON_INTEGER).encode(), dtype=np.uint8)
+    digits = raw[starts[:, None] + np.arange(_LONG_DIGITS)]
+    differ = digits != bound
+    first = np.argmax(differ, axis=1)  # the first digit that differs from 2**53's
+    larger = differ.any(axis=1) & (digits[np.arange(starts.size), first] > bound[first])
+    beyond = np.flatnonzero((ends - starts > _LONG_DIGITS) | larger)
+    if not beyond.size:
+        return None
+    return raw[starts[beyond[0]]:ends[beyond[0]]].tobytes().decode("ascii")
+
+
+def _check_bytes(data: bytes, limits: Limits, count_values: bool) -> None:
+    """Hold ``data`` to ``limits`` (values only with ``count_values``), and
+    refuse integers beyond ±2**53, without parsing it.
+
+    Raises:
+        RequestTooLarge: Over a limit, naming it.
+        MalformedRequest: An integer out of range.
+    """
+    if len(data) > limits.max_bytes:
+        raise RequestTooLarge(len(data), limits.max_bytes, "bytes")
+    text = _unescaped(data)
+    structure, strings = _structure(text)
+    openings = structure.count(1)
+    if openings > limits.max_depth:  # else it cannot be deeper
+        steps = np.frombuffer(structure.translate(None, b"\x02"), dtype=np.int8)
+        deepest = int(np.cumsum(steps, dtype=np.int32).max())
+        if deepest > limits.max_depth:
+            raise RequestTooLarge(deepest, limits.max_depth, "depth")
+    if openings + strings > limits.max_nodes:
+        raise RequestTooLarge(openings + strings, limits.max_nodes, "nodes")
+    if count_values:
+        # every value is its container's first or follows a comma
+        values = structure.count(2) + openings + 1
+        if values > limits.max_values:
+            raise RequestTooLarge(values, limits.max_values, "values")
+    big = _big_integer(text)
+    if big is not None:
+        raise MalformedRequest("payload", f"not JSON: integer {big[:24]}... is out of range")
+
+
+def _count_values(message: Any, limit: int) -> int:
+    """The JSON values of a parsed ``message`` (array entries and object
+    members at every level), counted without recursion and stopping once
+    over ``limit``: the work is bounded by ``limit``, not by the message."""
+    if not isinstance(message, list | dict):
+        return 0
+    count, stack = 0, [message]
+    while stack:
+        node = stack.pop()
+        items = node.values() if isinstance(node, dict) else node
+        count += len(items)
+        if count > limit:
+            return count
+        stack.extend(v for v in items if isinstance(v, list | dict))
+    return count
+
+
+# --- the trajectory's bulk arrays ------------------------------------------------------
 
 _BULK_ARRAYS: dict[str, dict[str, int]] = {"trajectory": {"t": 1, "q": 2, "qd": 2, "qdd": 2}}
 """Per message kind, its numeric arrays (and their rank) checked in plain
-Python first: jsonschema spends about 5 µs a number (80 ms on a 240 kB
-trajectory). When they pass, the schema sees only their first two entries;
-when they do not, it sees the whole message and names the first bad entry."""
+Python instead of by the schemas, whose walk costs microseconds a number:
+when they pass, the schemas see only their first two entries; when they do
+not, the first bad entry is named here."""
+_NUMBER_TYPES = frozenset({int, float})  # bool is neither
+_BULK_CHUNK = 4096
+"""Entries checked at a time at C speed; a bad chunk is looked into one by one."""
 
 
-def _numbers(row: Any) -> bool:
-    return isinstance(row, list) and all(type(v) is float or type(v) is int for v in row)
+def _numbers(row: Iterable[Any]) -> bool:
+    """Every entry of ``row`` is a JSON number (C-speed iteration)."""
+    return set(map(type, row)) <= _NUMBER_TYPES
 
 
-def _bulk_ok(message: dict[str, Any], arrays: dict[str, int]) -> bool:
+def _rows(rows: list[Any]) -> bool:
+    """Every entry of ``rows`` is a list of 1 to 16 numbers (the joints)."""
+    if not set(map(type, rows)) <= {list}:
+        return False
+    lengths = list(map(len, rows))
+    return (not lengths or (_JOINTS["minItems"] <= min(lengths)
+                            and max(lengths) <= _JOINTS["maxItems"])) and _numbers(
+        chain.from_iterable(rows))
+
+
+def _number_error(where: str, value: Any) -> MalformedRequest:
+    return MalformedRequest(where, f"{_brief(value)} is not of type 'number'")
+
+
+def _brief(value: Any, nested: bool = False) -> str:
+    """``repr(value)`` cut short: of a list its first three entries, one
+    level deep; of a string its first 40 characters."""
+    if isinstance(value, list):
+        if nested:
+            return "[...]"
+        inner = ", ".join(_brief(v, nested=True) for v in value[:3])
+        return f"[{inner}{', ...' if len(value) > 3 else ''}]"
+    if isinstance(value, dict):
+        return "{...}"
+    return repr(value[:40] if isinstance(value, str) else value)[:48]
+
+
+def _bad_row(where: str, row: Any) -> MalformedRequest:
+    """The error of a row that is not a list of 1 to 16 numbers."""
     low, high = _JOINTS["minItems"], _JOINTS["maxItems"]
+    if type(row) is not list:
+        return MalformedRequest(where, f"{_brief(row)} is not of type 'array'")
+    if not low <= len(row) <= high:
+        return MalformedRequest(where, f"{_brief(row)} has {len(row)} entries, not "
+                                f"{low} to {high}")
+    k = next(k for k, v in enumerate(row) if type(v) not in _NUMBER_TYPES)
+    return _number_error(f"{where}/{k}", row[k])
+
+
+def _check_bulk(message: dict[str, Any], arrays: dict[str, int]) -> None:
+    """Check the bulk arrays of ``message`` that are lists, in linear time.
+
+    Raises:
+        MalformedRequest: Naming the first bad entry (``q/500/1``).
+    """
     for key, rank in arrays.items():
         value = message.get(key)
-        if rank == 1 and not _numbers(value):
-            return False
-        if rank == 2 and not (isinstance(value, list)
-                              and all(_numbers(r) and low <= len(r) <= high for r in value)):
-            return False
-    return True
+        if type(value) is not list:
+            continue  # the schemas name a missing or mistyped array
+        ok = _numbers if rank == 1 else _rows
+        if ok(value):
+            continue
+        for start in range(0, len(value), _BULK_CHUNK):
+            chunk = value[start:start + _BULK_CHUNK]
+            if ok(chunk):
+                continue
+            k = next(k for k, v in enumerate(chunk) if not ok([v]))
+            where = f"{key}/{start + k}"
+            raise (_number_error(where, chunk[k]) if rank == 1 else _bad_row(where, chunk[k]))
+
+
+# --- parsing -------------------------------------------------------------------------------
 
 
 def parse_request(kind: str, payload: bytes | None) -> dict[str, Any]:
     """Decode and validate a request of ``kind`` (a key of SCHEMAS).
 
+    The work is bounded by the kind's :data:`LIMITS`, whatever the payload:
+    the bytes are measured in linear time at C speed, the parser is orjson,
+    a schema walks at most ``max_values`` values ``max_depth`` deep, and the
+    trajectory's bulk arrays are checked in one linear pass (two on error).
+
     Raises:
-        RequestTooLarge, MalformedRequest, UnsupportedVersion.
+        RequestTooLarge: Over a limit of its kind (bytes, depth, nodes,
+            values).
+        MalformedRequest: Not UTF-8 JSON (NaN, infinities, numbers that
+            overflow to one, integers beyond ±2**53 and lone surrogates are
+            not), or not of the kind's schema; naming where.
+        UnsupportedVersion: ``version`` is not 1.
     """
     data = payload or b""
-    if len(data) > MAX_REQUEST_BYTES:
-        raise RequestTooLarge(len(data))
+    limits = LIMITS[kind]
+    bulk = _BULK_ARRAYS.get(kind)
+    _check_bytes(data, limits, count_values=bulk is None)
     try:
-        message = json.loads(
-            data.decode("utf-8"), parse_constant=_reject_constant, parse_int=_parse_int
-        )
-    except (UnicodeDecodeError, ValueError) as error:
+        message = orjson.loads(data)
+    except orjson.JSONDecodeError as error:
         raise MalformedRequest("payload", f"not JSON: {error}") from None
     if isinstance(message, dict) and "version" in message and message["version"] != VERSION:
-        raise UnsupportedVersion(message["version"])
+        version = message["version"]
+        short = isinstance(version, int | float | None) or (
+            isinstance(version, str) and len(version) <= 40)
+        raise UnsupportedVersion(version if short else _brief(version))  # echoed in the reply
     if kind == "trajectory":
         message = trajectory_object(message)  # a whole plan reply: its trajectory
     checked = message
-    bulk = _BULK_ARRAYS.get(kind)
-    if bulk and isinstance(message, dict) and _bulk_ok(message, bulk):
-        checked = {**message, **{key: message[key][:2] for key in bulk}}
+    if bulk:
+        if isinstance(message, dict):
+            _check_bulk(message, bulk)
+            checked = {**message, **{key: message[key][:2] for key in bulk
+                                     if type(message.get(key)) is list}}
+        values = _count_values(checked, limits.max_values)
+        if values > limits.max_values:
+            raise RequestTooLarge(values, limits.max_values, "values")
     if _fast_accepts(kind, checked):
         return message
     error = jsonschema.exceptions.best_match(_VALIDATORS[kind].iter_errors(checked))
