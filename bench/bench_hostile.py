@@ -7,6 +7,13 @@ kind's limits and just over it, deep nesting, a 10.8 MB ``to_joints``, a
 (``time.process_time``) of ``parse_request`` and the error code it gave.
 The largest valid requests are measured beside them, for scale.
 
+``--service`` measures, end to end, what a hostile client costs the
+others: an ``armplan serve`` on a Unix socket of its own, a small plan's
+reply time alone (sequential queries, median and max), then the same
+while two more clients send every hostile planner request of ``CASES``
+over and over; the difference is the delay a hostile request adds to
+another client's plan.
+
 ``--messages FILE`` measures another copy of ``transport/messages.py``
 (``git show REV:transport/messages.py > FILE``) on the same payloads,
 which are always built to the current module's limits. The payloads are
@@ -219,9 +226,64 @@ def load(path: str) -> ModuleType:
     return module
 
 
+def service_figures(plans: int) -> dict[str, float]:
+    """A small plan's reply time [ms] alone and beside hostile clients."""
+    import threading
+
+    from bench.bench_service import PREFIX, Server, _session
+
+    hostile = [case.build() for case in CASES if case.kind == "plan_request" and case.code]
+    server = Server.start(2)
+    try:
+        server.wait_ready()
+        client = _session(server.endpoint)
+        plan = json.dumps({"version": 1, "to_cell": [9, 9]})
+
+        def replies_ms(count: int) -> list[float]:
+            times = []
+            for _ in range(count):
+                started = time.perf_counter()
+                replies = list(client.get(f"{PREFIX}/plan", payload=plan, timeout=60))
+                times.append(1e3 * (time.perf_counter() - started))
+                assert len(replies) == 1 and replies[0].ok is not None
+            return times
+
+        replies_ms(3)  # warm
+        alone = replies_ms(plans)
+        stop, sent = threading.Event(), [0]
+
+        def flood() -> None:
+            session = _session(server.endpoint)
+            try:
+                while not stop.is_set():
+                    for payload in hostile:
+                        list(session.get(f"{PREFIX}/plan", payload=payload, timeout=60))
+                        sent[0] += 1
+            finally:
+                session.close()
+
+        floods = [threading.Thread(target=flood) for _ in range(2)]
+        for thread in floods:
+            thread.start()
+        time.sleep(0.5)
+        beside = replies_ms(plans)
+        stop.set()
+        for thread in floods:
+            thread.join()
+        client.close()
+    finally:
+        server.stop()
+    return {"alone_median_ms": statistics.median(alone), "alone_max_ms": max(alone),
+            "beside_median_ms": statistics.median(beside), "beside_max_ms": max(beside),
+            "hostile_requests": sent[0], "plans": plans}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--service", action="store_true",
+                        help="also the small plan's reply time beside hostile clients")
+    parser.add_argument("--plans", type=int, default=40, help="small plans timed (--service)")
     parser.add_argument("--messages", default=None,
                         help="another transport/messages.py to measure")
     parser.add_argument("--only", default=None, help="cases whose name holds this text")
@@ -239,10 +301,17 @@ def main() -> None:
         print(f"{case.name:48s} {len(payload):9d} {ms:9.3f}  {code}", flush=True)
         results.append({"name": case.name, "kind": case.kind, "bytes": len(payload),
                         "cpu_ms": ms, "code": code})
+    service = service_figures(args.plans) if args.service else None
+    if service is not None:
+        print(f"small plan alone: median {service['alone_median_ms']:.1f} ms, max "
+              f"{service['alone_max_ms']:.1f} ms; beside {service['hostile_requests']} hostile "
+              f"requests: median {service['beside_median_ms']:.1f} ms, max "
+              f"{service['beside_max_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps({"unit": "cpu_ms_median", "repeats": args.repeats,
                                                "messages": args.messages or "current",
-                                               "cases": results}, indent=1) + "\n")
+                                               "cases": results, "service": service},
+                                              indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -77,13 +77,16 @@ class Server:
     ready_s: float = float("nan")
 
     @classmethod
-    def start(cls, port: int, workers: int) -> Server:
-        endpoint = f"tcp/127.0.0.1:{port}"
-        world_file = Path(tempfile.mkdtemp(prefix="armplan-bench-")) / "world.json"
+    def start(cls, workers: int) -> Server:
+        # A private directory of its own: a Unix socket, and no driver behind it.
+        directory = Path(tempfile.mkdtemp(prefix="ap-bench-"))
+        endpoint = f"unixsock-stream/{directory / 'planner.sock'}"
+        world_file = directory / "world.json"
         launched = time.perf_counter()
         process = subprocess.Popen(
             [sys.executable, "-m", "transport.cli", "serve", "--listen", endpoint,
-             "--connect", "tcp/127.0.0.1:1", "--world-file", str(world_file),
+             "--connect", f"unixsock-stream/{directory / 'driver.sock'}",
+             "--world-file", str(world_file),
              "--workers", str(workers)],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             env={**os.environ, "PYTHONPATH": str(REPO)},
@@ -235,7 +238,6 @@ def main() -> None:
     parser.add_argument("--kind", choices=["plan", "pick", "ik"], default="plan",
                         help="plan: home -> a cell; pick: the lab totem from (2, 2) to a "
                         "cell and home; ik: the IK queryable")
-    parser.add_argument("--port", type=int, default=17747)
     parser.add_argument("--workers", type=int, default=2, help="the service's worker processes")
     parser.add_argument("--in-process", action="store_true",
                         help="also plan the same cells in-process, for the service's overhead")
@@ -253,7 +255,7 @@ def main() -> None:
 
 
 def _latency(args: argparse.Namespace) -> dict[str, Any]:
-    server = Server.start(args.port, args.workers)
+    server = Server.start(args.workers)
     try:
         server.wait_ready()
         time.sleep(2.0)  # the other workers finish warming up
@@ -296,7 +298,7 @@ def _latency(args: argparse.Namespace) -> dict[str, Any]:
 
 def _scaling(args: argparse.Namespace, counts: list[int]) -> dict[str, Any]:
     """Rates of services with ``counts`` workers, loaded in turn (ABBA)."""
-    servers = [Server.start(args.port + n, workers) for n, workers in enumerate(counts)]
+    servers = [Server.start(workers) for workers in counts]
     rows: list[dict[str, Any]] = []
     try:
         for server in servers:

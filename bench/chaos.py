@@ -187,7 +187,7 @@ def probe(client: Any, monitor: Monitor, round_no: int) -> dict[str, Any]:
     state = wait_idle(monitor, 90.0)
     goal = PROBE if abs(state["q_rad"][0] - PROBE[0]) > 0.1 else HOME
     monitor.sent_execute()
-    elapsed, replies = timed_query(client, f"{PREFIX}/plan", {
+    elapsed, replies = timed_query(client, f"{PREFIX}/command/plan", {
         "version": 1, "from": "current", "to_joints": goal, "execute": True,
         "id": f"probe-{round_no}"})
     out: dict[str, Any] = {"probe_s": round(elapsed, 2)}
@@ -219,11 +219,11 @@ def one_round(stack: Any, client: Any, monitor: Monitor, rng: random.Random,
         def task() -> None:
             # The planner tracks the world; the emulator has no physical totem:
             # every round starts with t1 back in (2, 2), as the scene has it.
-            query(client, f"{PREFIX}/world", {"version": 1, "totems": [
+            query(client, f"{PREFIX}/command/world", {"version": 1, "totems": [
                 {"id": "t1", "cell": [2, 2]}]})
             monitor.sent_execute()
             task_result["elapsed_s"], task_result["replies"] = timed_query(
-                client, f"{PREFIX}/plan", {**TASK, "id": f"chaos-{round_no}"})
+                client, f"{PREFIX}/command/plan", {**TASK, "id": f"chaos-{round_no}"})
 
         thread = threading.Thread(target=task, daemon=True)
         thread.start()
@@ -267,7 +267,7 @@ def one_round(stack: Any, client: Any, monitor: Monitor, rng: random.Random,
             if record["orphan_emulator"]:
                 os.kill(emulator, signal.SIGKILL)  # a descendant of the driver we started
         # an execute request while the driver is gone
-        elapsed, replies = timed_query(client, f"{PREFIX}/plan", {
+        elapsed, replies = timed_query(client, f"{PREFIX}/command/plan", {
             "version": 1, "to_joints": PROBE, "execute": True})
         code = (replies[0][1].get("execution", {}).get("error", {}).get("code")
                 if replies and replies[0][0] == "ok" else replies)
@@ -277,7 +277,7 @@ def one_round(stack: Any, client: Any, monitor: Monitor, rng: random.Random,
                          and monitor.latest, 10.0, "the driver to report the fault")
         record["fault_cause"] = (state.get("fault") or {}).get("cause")
         record["driver_alive_after_emulator_kill"] = stack.processes["driver"].poll() is None
-        elapsed, replies = timed_query(client, f"{PREFIX}/plan", {
+        elapsed, replies = timed_query(client, f"{PREFIX}/command/plan", {
             "version": 1, "to_joints": PROBE, "execute": True})
         code = (replies[0][1].get("execution", {}).get("error", {}).get("code")
                 if replies and replies[0][0] == "ok" else replies)

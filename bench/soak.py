@@ -166,7 +166,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
         t_tasks = time.monotonic()
         for index in range(tasks):
             t0 = time.monotonic()
-            replies = query(client, f"{PREFIX}/plan", task(index),
+            replies = query(client, f"{PREFIX}/command/plan", task(index),
                             timeout=60.0)
             t1 = time.monotonic()
             if len(replies) != 1:
@@ -182,7 +182,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
                 not_ready.append({"task": index, "detail": execution["error"].get("detail")})
                 retries += 1
                 wait_driver_idle(client, 60.0)
-                replies = query(client, f"{PREFIX}/plan", task(index),
+                replies = query(client, f"{PREFIX}/command/plan", task(index),
                                 timeout=60.0)
                 if len(replies) != 1:
                     break
@@ -202,7 +202,7 @@ def run(tasks: int, workdir: Path, rss_bound_mib: float) -> dict[str, Any]:
                 # a bus fault stopped the motion (never resumed, by design); the next
                 # task starts from where the arm is ("from": "current")
                 interrupted.append({"task": index, "causes": dict(watch.causes)})
-                query(client, f"{PREFIX}/world", {"version": 1, "totems": [
+                query(client, f"{PREFIX}/command/world", {"version": 1, "totems": [
                     {"id": "t1", "cell": PLACES[(index + 1) % 2]}]})
             plan_s.append(t1 - t0)
             motion_s.append(t2 - t1)

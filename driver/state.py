@@ -127,7 +127,7 @@ class Fault:
             "cause": self.cause,
             "needs_reset": self.needs_reset,
             "to_clear": ("torque stays off on that servo: check the arm, then `armplan driver "
-                         "reset` (or a query on <prefix>/reset)") if self.needs_reset
+                         "reset` (or a query on <prefix>/command/reset)") if self.needs_reset
             else "clears by itself once every servo answers cleanly",
             "message": self.message,
             "servo_id": self.servo_id,

@@ -21,9 +21,13 @@ def free_port() -> int:
 
 
 def client_session(connect: list[str], user: str | None = None,
-                   password: str | None = None) -> zenoh.Session:
+                   password: str | None = None, pinned: bool = False) -> zenoh.Session:
+    """A peer session to ``connect``; ``pinned``: a Zenoh *client* session,
+    which links to the first of those endpoints that answers and to nothing
+    else, so that everything it sends to the others passes through the one
+    it reached (as the role configs of `armplan credentials` connect)."""
     config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
+    config.insert_json5("mode", '"client"' if pinned else '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(connect))
     if user is not None:

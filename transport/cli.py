@@ -25,7 +25,7 @@ import numpy as np
 from scenes import DEFAULT_SCENE
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.scene import Scene, load_scene, parse_cell
-from transport.cli_parser import PRIVATE_HELP, StrictParser, UsageError
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["main"]
 
@@ -304,18 +304,11 @@ def _cmd_schemas(args: argparse.Namespace, scene: Scene) -> int:
 
 def _session_settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     """The planner service's session: it listens as the planner, connects to the driver."""
-    from transport.config import (
-        DEFAULT_DRIVER_ENDPOINT,
-        DEFAULT_PLANNER_ENDPOINT,
-        SessionSettings,
-        endpoints,
-    )
+    from transport.config import SessionSettings, endpoints
 
     return SessionSettings(
-        listen=endpoints(args.listen, args.zenoh_config, args.private, DEFAULT_PLANNER_ENDPOINT,
-                         "planner"),
-        connect=endpoints(args.connect, args.zenoh_config, args.private,
-                          DEFAULT_DRIVER_ENDPOINT, "driver"),
+        listen=endpoints(args.listen, args.zenoh_config, "planner"),
+        connect=endpoints(args.connect, args.zenoh_config, "driver"),
         config_file=args.zenoh_config,
     )
 
@@ -323,17 +316,21 @@ def _session_settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 def _cmd_credentials(args: argparse.Namespace, scene: Scene) -> int:
     from transport.credentials import write_credentials
 
-    written = write_credentials(args.out)
+    written = write_credentials(args.out, args.runtime_dir)
     print(f"armplan credentials: wrote {', '.join(sorted(written))} in {args.out} "
           "(each readable by you only). Copy them where the services read them:")
     print("  planner.json5, credentials.txt -> /etc/armplan/zenoh/ on the planner's machine "
           "(armplan serve --zenoh-config)")
     print("  driver.json5, credentials.txt  -> /etc/armplan/zenoh/ on the lab PC "
           "(armplan driver --zenoh-config)")
-    print("  client.json5 (observer: reads)  -> whoever watches (armplan view --zenoh-config)")
-    print("  operator.json5 (resets faults)  -> the person at the arm "
+    print("  observer.json5  (reads)                      -> whoever watches "
+          "(armplan view --zenoh-config)")
+    print("  operator.json5  (reads, resets, stops)       -> the person at the arm "
           "(armplan driver reset --zenoh-config)")
-    print("  planner-remote-tls.json5        -> the planner on another machine (docs/ops.md, TLS)")
+    print("  commander.json5 (reads, stops, executes, puts the world) -> the programs that "
+          "run tasks")
+    print("  planner-remote-tls.json5                     -> the planner on another machine "
+          "(docs/ops.md, TLS)")
     return 0
 
 
@@ -342,7 +339,7 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import signal
     import threading
 
-    from transport.config import open_session, warn_if_open
+    from transport.config import announce_private, open_session, warn_if_open
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
     from transport.world_store import WorldStore, default_world_file
@@ -362,6 +359,7 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         logging.getLogger("toppra").setLevel(logging.WARNING)
     settings = _session_settings(args)
+    keys = Keys.for_robot(scene.robot.name, args.prefix)
     warn_if_open("armplan serve", settings)
     session = open_session(settings)
     try:
@@ -369,13 +367,15 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
         world = WorldStore(scene, world_file)
         print(f"armplan serve: world revision {world.get().revision} ({world_file})", flush=True)
         service = PlannerService(
-            scene, session, Keys.for_robot(scene.robot.name, args.prefix),
+            scene, session, keys,
             ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight), world,
         ).start()
         done = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: done.set())
-        print(f"armplan serve: {service.keys.prefix}/{{plan,ik,map}} ready", flush=True)
+        print(f"armplan serve: {keys.prefix}/{{plan,ik,map,world}} and "
+              f"{keys.prefix}/command/{{plan,world}} ready", flush=True)
+        announce_private("armplan serve", settings)
         done.wait()
         service.close()
     finally:
@@ -387,7 +387,6 @@ def _zenoh_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
-    p.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     p.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
 
 
@@ -470,6 +469,9 @@ def _parser() -> StrictParser:
 
     p = command("credentials", "random Zenoh passwords and the access-controlled configs")
     p.add_argument("out", metavar="DIR", help="where to write them (created, mode 0700)")
+    p.add_argument("--runtime-dir", default="/run/armplan", metavar="DIR",
+                   help="the services' runtime directory (mode 0700), where the driver's Unix "
+                   "socket for the planner is (default /run/armplan, systemd's RuntimeDirectory)")
     p.set_defaults(run=_cmd_credentials)
 
     p = command("schemas", "export the message JSON Schemas")

@@ -7,10 +7,7 @@ import argparse
 import re
 from typing import Any
 
-__all__ = ["PRIVATE_HELP", "StrictParser", "UsageError"]
-
-PRIVATE_HELP = ("listen and connect on Unix sockets in $XDG_RUNTIME_DIR/armplan (mode 0700): "
-                "only your account's processes reach them")
+__all__ = ["StrictParser", "UsageError"]
 
 
 class UsageError(Exception):

@@ -1,10 +1,15 @@
-"""Zenoh session configuration: loopback-only defaults, or the user's file.
+"""Zenoh session configuration: private defaults, or the user's file.
 
-Defaults never leave the machine: explicit ``tcp/127.0.0.1`` endpoints and
-multicast scouting off. A user's Zenoh config file (JSON5, Zenoh's own
-format: endpoints, mode, TLS, access control) replaces the defaults; if it
-does not mention multicast, multicast stays off, so multicast is only ever
-on by the file's explicit choice.
+By default every process listens and connects only on Unix sockets in
+:func:`private_dir`, a directory of mode 0700: only the processes of the
+account that started them reach them, and multicast scouting is off. TCP
+is used only when asked (``--listen tcp/...``, ``--connect``, or a config
+file), and a TCP listener without a config file (which may hold access
+control) is announced on start as open to every local account. A user's
+Zenoh config file (JSON5, Zenoh's own format: endpoints, mode, TLS, access
+control) replaces the defaults; if it does not mention multicast,
+multicast stays off, so multicast is only ever on by the file's explicit
+choice.
 """
 
 from __future__ import annotations
@@ -20,22 +25,25 @@ from pathlib import Path
 
 import zenoh
 
-from scenes.exceptions import ConfigError, InvalidInput
+from scenes.exceptions import ConfigError
 
 __all__ = [
-    "DEFAULT_DRIVER_ENDPOINT",
-    "DEFAULT_PLANNER_ENDPOINT",
     "SessionSettings",
+    "announce_private",
     "endpoints",
     "open_session",
     "open_to_local_accounts",
+    "private_dir",
     "private_endpoint",
     "warn_if_open",
+    "write_client_config",
     "zenoh_config",
 ]
 
-DEFAULT_PLANNER_ENDPOINT = "tcp/127.0.0.1:7447"
-DEFAULT_DRIVER_ENDPOINT = "tcp/127.0.0.1:7448"
+CONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
+"""How often a session tries an endpoint again that did not answer."""
+UNIX_PATH_MAX = 107
+"""The longest socket path Linux binds (``sun_path`` less its NUL) [bytes]."""
 
 
 def private_dir() -> Path:
@@ -63,28 +71,50 @@ def private_dir() -> Path:
 
 
 def private_endpoint(name: str) -> str:
-    """A Unix-socket endpoint (``unixsock-stream``) in :func:`private_dir`:
-    only this user's processes can reach it."""
-    return f"unixsock-stream/{private_dir() / (name + '.sock')}"
-
-
-def endpoints(given: Sequence[str], config_file: str | None, private: bool, default: str,
-              name: str) -> list[str]:
-    """The endpoints a command listens on or connects to: the ones given;
-    none with a config file (it says); with ``private`` the Unix socket
-    ``name`` (:func:`private_endpoint`); else ``default`` (TCP loopback).
+    """The Unix-socket endpoint (``unixsock-stream``) ``<name>.sock`` in
+    :func:`private_dir`: only this user's processes can reach it. The
+    planner listens on ``planner.sock``, the driver on ``driver.sock``.
 
     Raises:
-        InvalidInput: ``private`` with endpoints or a config file.
+        ConfigError: The directory is not private, or the path is longer
+            than a Unix socket's (set XDG_RUNTIME_DIR to a shorter one).
     """
-    if private and (given or config_file):
-        raise InvalidInput("private", "takes no --listen, --connect or --zenoh-config "
-                           "(it chooses the endpoints)")
+    path = private_dir() / f"{name}.sock"
+    if len(str(path).encode()) > UNIX_PATH_MAX:
+        raise ConfigError(str(path), "<socket>", f"longer than the {UNIX_PATH_MAX} bytes a "
+                          "Unix socket path may have: set XDG_RUNTIME_DIR to a shorter directory")
+    return f"unixsock-stream/{path}"
+
+
+def endpoints(given: Sequence[str], config_file: str | None, *names: str) -> list[str]:
+    """The endpoints a command listens on or connects to: the ones given;
+    none with a config file (it says); else the private Unix sockets of
+    ``names`` (:func:`private_endpoint`)."""
     if given:
         return list(given)
     if config_file:
         return []
-    return [private_endpoint(name)] if private else [default]
+    return [private_endpoint(name) for name in names]
+
+
+def write_client_config(directory: Path | None = None) -> Path:
+    """A Zenoh config for a client of this account's private planner and
+    driver (``client.json5`` in :func:`private_dir`, mode 0600): what any
+    Zenoh program, in any language, opens to reach them."""
+    directory = directory or private_dir()
+    text = json.dumps({
+        "mode": "peer",
+        "connect": {"endpoints": [f"unixsock-stream/{directory / 'planner.sock'}",
+                                  f"unixsock-stream/{directory / 'driver.sock'}"]},
+        "scouting": {"multicast": {"enabled": False}},
+    }, indent=1)
+    path = directory / "client.json5"
+    temporary = directory / f".client.json5.{os.getpid()}"
+    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    with os.fdopen(descriptor, "w") as stream:
+        stream.write(text + "\n")
+    os.replace(temporary, path)
+    return path
 
 
 def open_to_local_accounts(settings: SessionSettings) -> list[str]:
@@ -131,6 +161,10 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
         config.insert_json5("scouting/multicast/enabled", "false")
         config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
         config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.config_file is None or "retry" not in text:
+        # A service started before the one it connects to finds it within
+        # 0.2-1 s of its start (Zenoh's default retries every 1-4 s).
+        config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     if settings.config_file is not None and settings.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.config_file is not None and settings.connect:
@@ -144,12 +178,26 @@ def warn_if_open(program: str, settings: SessionSettings) -> None:
     """Say once, on start, when any local account can reach what listens."""
     for endpoint in open_to_local_accounts(settings):
         print(f"{program}: listening on {endpoint}: any local account can connect; "
-              "--private listens on a Unix socket only you can reach, and a config with "
-              "access control keeps others out (docs/ops.md)", file=sys.stderr, flush=True)
+              "without --listen it listens on a Unix socket only you can reach, and a config "
+              "with access control keeps others out (docs/ops.md)", file=sys.stderr, flush=True)
+
+
+def announce_private(program: str, settings: SessionSettings) -> None:
+    """Say where this account's clients connect: the Unix sockets listened
+    on, and, on the default ones, a ready client config
+    (:func:`write_client_config`)."""
+    private = [e for e in settings.listen if e.startswith("unixsock-stream/")]
+    if not private:
+        return
+    defaults = {private_endpoint("planner"), private_endpoint("driver")}
+    config = (f" (a Zenoh config for them: {write_client_config()})"
+              if defaults & set(private) else "")
+    print(f"{program}: clients of this account connect to {', '.join(private)}{config}",
+          flush=True)
 
 
 def open_session(settings: SessionSettings) -> zenoh.Session:
-    """Open a Zenoh session (loopback defaults unless a file says otherwise).
+    """Open a Zenoh session (private defaults unless a file says otherwise).
 
     Raises:
         ConfigError: Bad file, or an endpoint that cannot be opened.

@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
-import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -38,12 +39,6 @@ PICK, PLACE = (2, 2), (9, 9)
 
 class DemoFailed(RuntimeError):
     pass
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 @dataclass
@@ -85,8 +80,12 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    planner_ep = f"tcp/127.0.0.1:{_free_port()}"
-    driver_ep = f"tcp/127.0.0.1:{_free_port()}"
+    # Private Unix sockets in a 0700 directory of the demo's own: only this
+    # account reaches them, and a planner or driver already serving this
+    # account's default sockets is left alone.
+    sockets = Path(tempfile.mkdtemp(prefix="armplan-demo-"))
+    planner_ep = f"unixsock-stream/{sockets / 'planner.sock'}"
+    driver_ep = f"unixsock-stream/{sockets / 'driver.sock'}"
     keys = Keys.for_robot("mx28_arm")
     launched = time.monotonic()
     processes = [
@@ -114,7 +113,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
         for attempt in range(3):
             _wait_idle(states, lock, time.monotonic() + 30.0)
             started = time.monotonic()
-            replies = list(session.get(keys.plan, payload=json.dumps(request),
+            replies = list(session.get(keys.command_plan, payload=json.dumps(request),
                                        timeout=timeout_s))
             plan_s = time.monotonic() - started
             if not replies or replies[0].ok is None:
@@ -140,6 +139,7 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
         subscriber.undeclare()
         session.close()
         codes = {p.name: p.stop() for p in processes}
+        shutil.rmtree(sockets, ignore_errors=True)
     tracking = _tracking_error(trajectory, samples, trajectory_id)
     q_final = np.array(final["q_rad"])
     summary = {

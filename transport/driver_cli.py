@@ -35,7 +35,7 @@ from scenes.exceptions import ArmplanError
 from scenes.model import Robot, load_robot
 from scenes.scene import load_scene
 from scenes.trajectory import Trajectory, load_trajectory
-from transport.cli_parser import PRIVATE_HELP, StrictParser, UsageError
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["main_driver", "main_emulator"]
 
@@ -118,7 +118,6 @@ def _driver_parser() -> StrictParser:
     parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect")
-    parser.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
     return parser
@@ -157,8 +156,8 @@ def _run_file(executor: Executor, trajectory: Trajectory, done: threading.Event)
 def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) -> int:
     # the transport edge, loaded only when serving
     from transport.config import (
-        DEFAULT_DRIVER_ENDPOINT,
         SessionSettings,
+        announce_private,
         endpoints,
         open_session,
         warn_if_open,
@@ -167,8 +166,7 @@ def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) 
     from transport.keys import Keys
 
     settings = SessionSettings(
-        listen=endpoints(args.listen, args.zenoh_config, args.private, DEFAULT_DRIVER_ENDPOINT,
-                         "driver"),
+        listen=endpoints(args.listen, args.zenoh_config, "driver"),
         connect=args.connect,
         config_file=args.zenoh_config,
     )
@@ -177,7 +175,8 @@ def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) 
     try:
         node = DriverNode(executor, session, Keys.for_robot(executor.robot.name, args.prefix))
         node.start()
-        print(f"armplan driver: {node.keys.prefix}/execute ready on {executor.port}", flush=True)
+        print(f"armplan driver: {node.keys.execute} ready on {executor.port}", flush=True)
+        announce_private("armplan driver", settings)
         last: DriverState | None = None
         while not done.wait(0.5):
             state = executor.state()
@@ -199,8 +198,7 @@ def _reset_parser() -> StrictParser:
     parser.add_argument("--zenoh-config", default=None,
                         help="Zenoh config file (JSON5; with access control: the operator's)")
     parser.add_argument("--connect", action="append", default=[],
-                        help="the driver's endpoint (default tcp/127.0.0.1:7448)")
-    parser.add_argument("--private", action="store_true", help=PRIVATE_HELP)
+                        help="the driver's endpoint (default: its private Unix socket)")
     parser.add_argument("--robot", default=str(DEFAULT_ROBOT), help="robot file (TOML)")
     parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
     parser.add_argument("--timeout-s", type=float, default=10.0, metavar="S")
@@ -212,7 +210,7 @@ def main_reset(argv: list[str]) -> int:
     it is idle, 1 while the fault stands (it says why), 2 if no driver answered."""
     import json
 
-    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, endpoints, open_session
+    from transport.config import SessionSettings, endpoints, open_session
     from transport.keys import Keys
 
     prog = "armplan driver reset"
@@ -220,8 +218,7 @@ def main_reset(argv: list[str]) -> int:
         args = _reset_parser().parse_args(argv)
         robot = load_robot(args.robot)
         session = open_session(SessionSettings(
-            connect=endpoints(args.connect, args.zenoh_config, args.private,
-                              DEFAULT_DRIVER_ENDPOINT, "driver"),
+            connect=endpoints(args.connect, args.zenoh_config, "driver"),
             config_file=args.zenoh_config))
     except UsageError as error:
         return _fail(prog, str(error), EXIT_USAGE)

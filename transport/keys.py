@@ -1,11 +1,19 @@
 """Key expressions of the armplan protocol, under one prefix.
 
-Default prefix ``armplan/<robot name>``. Queryables: ``plan``, ``ik``,
-``map``, ``world`` (planner), ``execute`` and ``reset`` (driver). Topics: ``stop`` (driver
-subscribes), ``state`` (driver publishes at 50 Hz), ``status`` (driver
-publishes on change and at 1 Hz), ``world/changes`` (planner publishes every
-new world revision), ``tasks/progress`` (planner publishes each task of a
-chain as it ends). Liveliness tokens: ``alive/planner`` and ``alive/driver``.
+Default prefix ``armplan/<robot name>``. What a key lets a client do is
+told by its place, so that Zenoh access control (which sees keys, message
+kinds and the authenticated user, never payloads) can grant reading and
+commanding apart:
+
+- **reads**, anywhere but under ``command/``: the planner's queryables
+  ``plan`` (planning only: ``execute`` is refused there), ``ik``, ``map``
+  and ``world`` (get only); the topics ``state`` and ``status`` (the driver
+  publishes), ``world/changes`` and ``tasks/progress`` (the planner
+  publishes); the liveliness tokens ``alive/planner`` and ``alive/driver``.
+- **commands**, under ``<prefix>/command/``: ``command/plan`` (a plan
+  request that may execute) and ``command/world`` (get or put the world) on
+  the planner; ``command/execute`` (a trajectory), ``command/reset`` and
+  ``command/stop`` (a topic) on the driver.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ class Keys:
 
     def _key(self, name: str) -> str:
         return f"{self.prefix}/{name}"
+
+    # --- reads ------------------------------------------------------------------
 
     @property
     def plan(self) -> str:
@@ -53,18 +63,6 @@ class Keys:
         return self._key("tasks/progress")
 
     @property
-    def execute(self) -> str:
-        return self._key("execute")
-
-    @property
-    def reset(self) -> str:
-        return self._key("reset")
-
-    @property
-    def stop(self) -> str:
-        return self._key("stop")
-
-    @property
     def state(self) -> str:
         return self._key("state")
 
@@ -83,3 +81,28 @@ class Keys:
     @property
     def alive_any(self) -> str:
         return self._key("alive/**")
+
+    # --- commands ---------------------------------------------------------------
+
+    @property
+    def command_plan(self) -> str:
+        """A plan request that may execute (``execute: true``)."""
+        return self._key("command/plan")
+
+    @property
+    def command_world(self) -> str:
+        """Get or put the world."""
+        return self._key("command/world")
+
+    @property
+    def execute(self) -> str:
+        """The driver's queryable that takes a trajectory to run."""
+        return self._key("command/execute")
+
+    @property
+    def reset(self) -> str:
+        return self._key("command/reset")
+
+    @property
+    def stop(self) -> str:
+        return self._key("command/stop")

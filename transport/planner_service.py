@@ -1,8 +1,16 @@
 """The planner service: ``plan``, ``ik``, ``map`` and ``world`` queryables over Zenoh.
 
-Requests are parsed and validated on Zenoh's thread and answered at once
-when malformed; valid ones take a slot of a bounded pool (``busy`` beyond
-it, never an unbounded queue) and are served by worker threads, which plan
+What a request may do is told by its key (:mod:`transport.keys`), so that
+access control can grant it: ``plan``, ``ik``, ``map`` and ``world`` only
+read (a plan request with ``execute`` there, or a world put, is refused
+with ``command_key_required``); ``command/plan`` may execute and
+``command/world`` may put the world.
+
+Zenoh's thread only takes a query: it is parsed and validated on the
+service's intake thread (bounded work per request, :func:`parse_request`),
+so a hostile request never holds the thread that takes every other one.
+Valid plan requests take a slot of a bounded pool (``busy`` beyond it,
+never an unbounded queue) and are served by worker threads, which plan
 in worker processes (:class:`~planner.pool.PlannerPool`: one
 :class:`~planner.plan.Planner` per process, its NLPs loaded once), so two
 cores plan two requests at once. A worker also encodes its plan's
@@ -10,7 +18,7 @@ trajectory (:func:`~transport.encoding.encode_plan`): this process, one GIL
 for every request, only puts the bytes into the reply. A request may start
 ``"from": "current"``, the driver's latest published state; with
 ``"execute": true`` the planner sends the trajectory to the driver's
-``execute`` queryable and reports its answer (an error reply,
+``command/execute`` queryable and reports its answer (an error reply,
 ``execution_refused``, when the driver refuses it).
 
 The service owns the world (:mod:`transport.world_store`): every plan is
@@ -53,6 +61,7 @@ from transport.messages import (
 from transport.world_store import WorldStore
 
 __all__ = [
+    "CommandKeyRequired",
     "DriverUnavailable",
     "ExecutionRefused",
     "PlannerService",
@@ -115,6 +124,20 @@ class ExecutionRefused(ArmplanError):
         return {"reason": self.reason, "execution": self.execution, **self.planned}
 
 
+class CommandKeyRequired(ArmplanError):
+    """A command (an execution, a world put) sent on a key that only reads."""
+
+    code = "command_key_required"
+
+    def __init__(self, what: str, key: str) -> None:
+        self.what, self.key = what, key
+        super().__init__(f"{what} is a command: send it to {key} (the read keys plan and "
+                         "world never move the arm or change the world)")
+
+    def detail(self) -> dict[str, Any]:
+        return {"what": self.what, "key": self.key}
+
+
 class ServiceStartFailed(ArmplanError):
     """The service could not get ready (its warm-up failed); nothing is declared."""
 
@@ -143,6 +166,8 @@ class ServiceOptions:
     :class:`~planner.plan.Planner`."""
     max_in_flight: int = 8
     """Requests planned or waiting at once; more are answered ``busy``."""
+    max_intake: int = 64
+    """Requests received and not yet parsed; more are answered ``busy``."""
     warm_up: bool = True
     """Build every worker's NLPs at start, so the first request is fast."""
     state_max_age_s: float = 0.5
@@ -161,6 +186,7 @@ class PlannerService:
         session: An open Zenoh session (see :mod:`transport.config`).
         keys: The key expressions (default prefix ``armplan/<robot>``).
         options: Settings.
+        world: The world it owns (default: the scene's, in memory).
     """
 
     def __init__(
@@ -183,6 +209,9 @@ class PlannerService:
         self._pool = ThreadPoolExecutor(
             self.options.workers + (1 if self.options.processes else 0), thread_name_prefix="plan")
         self._slots = threading.BoundedSemaphore(self.options.max_in_flight)
+        # One thread parses and validates every request, off Zenoh's thread.
+        self._intake = ThreadPoolExecutor(1, thread_name_prefix="intake")
+        self._intake_slots = threading.BoundedSemaphore(self.options.max_intake)
         self._local = threading.local()
         self._processes: Any = None  # the PlannerPool, with options.processes
         self._reach: Any = None  # the IK map by cell, for ik requests (made on the first)
@@ -197,23 +226,14 @@ class PlannerService:
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> PlannerService:
-        """Declare the queryables, warm up, then declare ``alive/planner``.
+        """Warm up, declare the queryables, then declare ``alive/planner``.
 
         Raises:
             ServiceStartFailed: The warm-up failed; everything declared so
                 far is undeclared again, so no client sees a half service.
         """
         keys, session = self.keys, self.session
-        world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
-        self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
-        self.world.listen(lambda world: world_changes.put(_world_message(world)))
         self._declared = [
-            world_changes,
-            self._progress,
-            session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
-            session.declare_queryable(keys.ik, self._on_query("ik_request", self._ik)),
-            session.declare_queryable(keys.map, self._on_query("map_request", self._map)),
-            session.declare_queryable(keys.world, self._on_world),
             session.declare_subscriber(keys.state, self._on_state),
             session.liveliness().declare_subscriber(
                 keys.alive_driver, self._on_driver_liveliness, history=True
@@ -234,6 +254,21 @@ class PlannerService:
                 log.exception("warm-up failed")
                 self.close()
                 raise ServiceStartFailed("warm-up", f"{type(error).__name__}: {error}") from error
+        world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
+        self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
+        self.world.listen(lambda world: world_changes.put(_world_message(world)))
+        self._declared += [
+            world_changes,
+            self._progress,
+            session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
+            session.declare_queryable(keys.command_plan,
+                                      self._on_query("plan_request", self._plan, command=True)),
+            session.declare_queryable(keys.ik, self._on_query("ik_request", self._ik)),
+            session.declare_queryable(keys.map, self._on_query("map_request", self._map)),
+            session.declare_queryable(keys.world, self._on_query("world_request", self._world)),
+            session.declare_queryable(keys.command_world,
+                                      self._on_query("world_request", self._world, command=True)),
+        ]
         # Alive means ready: the token comes after the warm-up.
         self._declared.append(session.liveliness().declare_token(keys.alive_planner))
         log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
@@ -280,6 +315,7 @@ class PlannerService:
             except Exception:  # already gone with the session
                 log.debug("undeclare failed", exc_info=True)
         self._declared = []
+        self._intake.shutdown(wait=True, cancel_futures=True)
         self._pool.shutdown(wait=True, cancel_futures=True)
         if self._processes is not None:
             self._processes.close()
@@ -291,25 +327,54 @@ class PlannerService:
         with self._counter_lock:
             self.counters[name] += 1
 
-    def _on_query(self, kind: str, handler):  # type: ignore[no-untyped-def]
+    def _on_query(self, kind: str, handler, command: bool = False):  # type: ignore[no-untyped-def]
+        """A Zenoh callback that hands the query to the intake thread."""
+
         def on_query(query: zenoh.Query) -> None:
             self._count("requests")
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                request = parse_request(kind, payload)
-                if not self._slots.acquire(blocking=False):
-                    self._count("busy")
-                    raise ServiceBusy(self.options.max_in_flight)
-            except Exception as error:
-                self._reply_error(query, error)
+            if not self._intake_slots.acquire(blocking=False):
+                self._count("busy")
+                self._reply_error(query, ServiceBusy(self.options.max_intake))
+                _finish(query)
                 return
             try:
-                self._pool.submit(self._run, query, handler, request)
-            except RuntimeError as error:  # pool shut down: the service is closing
-                self._slots.release()
+                self._intake.submit(self._take, query, kind, handler, command)
+            except RuntimeError as error:  # shut down: the service is closing
+                self._intake_slots.release()
                 self._reply_error(query, error)
 
         return on_query
+
+    def _take(self, query: zenoh.Query, kind: str, handler, command: bool) -> None:  # type: ignore[no-untyped-def]
+        """Parse and validate a query (intake thread), then answer a world
+        request here (a lock and a small file write) or hand a plan to the
+        pool."""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if not payload and kind == "world_request":
+                payload = b'{"version": 1}'  # a bare get of the world
+            request = parse_request(kind, payload)
+            if not command:
+                if request.get("execute"):
+                    raise CommandKeyRequired("execute", self.keys.command_plan)
+                if "totems" in request:
+                    raise CommandKeyRequired("a world put", self.keys.command_world)
+            if handler == self._world:
+                self._run(query, handler, request)
+                return
+            if not self._slots.acquire(blocking=False):
+                self._count("busy")
+                raise ServiceBusy(self.options.max_in_flight)
+            try:
+                self._pool.submit(self._run, query, handler, request, True)
+            except RuntimeError:  # pool shut down: the service is closing
+                self._slots.release()
+                raise
+        except Exception as error:
+            self._reply_error(query, error)
+            _finish(query)
+        finally:
+            self._intake_slots.release()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -327,24 +392,18 @@ class PlannerService:
         if not self.driver_alive:
             self.executions.on_driver_gone()
 
-    def _on_world(self, query: zenoh.Query) -> None:
-        """Get or put the world: a lock and a small file write, so answered here."""
-        self._count("requests")
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            request = parse_request("world_request", payload or b'{"version": 1}')
-            if "totems" in request:
-                world = self.world.put(request["totems"], request.get("expected_revision"))
-            else:
-                world = self.world.get()
-            query.reply(query.key_expr, _world_message(world), encoding=JSON)
-            self._count("replies")
-        except Exception as error:
-            self._reply_error(query, error)
+    def _world(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Get the world, or put its totems."""
+        if "totems" in request:
+            world = self.world.put(request["totems"], request.get("expected_revision"))
+        else:
+            world = self.world.get()
+        return world.to_json()
 
     # --- work (pool threads) ---------------------------------------------------------
 
-    def _run(self, query: zenoh.Query, handler, request: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
+    def _run(self, query: zenoh.Query, handler, request: dict[str, Any],  # type: ignore[no-untyped-def]
+             slot: bool = False) -> None:
         try:
             reply = handler(request)
             query.reply(query.key_expr, dumps({"version": VERSION, **reply}), encoding=JSON)
@@ -354,7 +413,8 @@ class PlannerService:
                 log.exception("request failed")
             self._reply_error(query, error)
         finally:
-            self._slots.release()
+            if slot:
+                self._slots.release()
             _finish(query)
 
     def _reply_error(self, query: zenoh.Query, error: BaseException) -> None:

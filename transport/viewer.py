@@ -46,7 +46,7 @@ from scenes.kinematics import fk, frames
 from scenes.scene import Scene, load_scene
 from scenes.trajectory import Trajectory, load_trajectory, trajectory_of
 from scenes.world import TotemStatus, World, WorldTotem
-from transport.cli_parser import PRIVATE_HELP, StrictParser, UsageError
+from transport.cli_parser import StrictParser, UsageError
 
 __all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
 
@@ -437,9 +437,9 @@ def _parser() -> StrictParser:
         "--connect",
         action="append",
         default=[],
-        help="Zenoh endpoint to connect (default: the driver's, tcp/127.0.0.1:7448)",
+        help="Zenoh endpoint to connect (default: the planner's and the driver's private "
+        "Unix sockets)",
     )
-    parser.add_argument("--private", action="store_true", help=PRIVATE_HELP)
     parser.add_argument("--prefix", default=None, help="key prefix (default armplan/<robot>)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
     return parser
@@ -469,7 +469,7 @@ def main(argv: list[str]) -> int:
     import viser
     import zenoh
 
-    from transport.config import DEFAULT_DRIVER_ENDPOINT, SessionSettings, endpoints, open_session
+    from transport.config import SessionSettings, endpoints, open_session
     from transport.keys import Keys
 
     options = ViewerOptions(port=args.port, show_map=not args.no_map)
@@ -484,8 +484,7 @@ def main(argv: list[str]) -> int:
         if trajectory is not None:
             view.set_tool_path(tool_path(scene, trajectory))
         settings = SessionSettings(
-            connect=endpoints(args.connect, args.zenoh_config, args.private,
-                              DEFAULT_DRIVER_ENDPOINT, "driver"),
+            connect=endpoints(args.connect, args.zenoh_config, "planner", "driver"),
             config_file=args.zenoh_config,
         )
         session = open_session(settings)

@@ -1,5 +1,7 @@
 """End-to-end fixtures: real OS processes (emulator + driver, planner) on
-loopback Zenoh, and a plain Zenoh client that knows only the documented JSON.
+private Unix sockets (or, for the access-controlled setup, TCP loopback
+with credentials, as docs/ops.md), and a plain Zenoh client that knows only
+the documented JSON.
 
 Nothing here imports armplan: the processes are started as a user would
 start them, and the client speaks the protocol of docs/protocol.md.
@@ -10,9 +12,11 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -38,6 +42,8 @@ class Stack:
     planner_ep: str
     driver_ep: str
     workdir: Path
+    sockets: Path | None = None
+    """The 0700 directory of its Unix sockets (removed with the stack)."""
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
     killed: set[str] = field(default_factory=set)
     """Processes a test killed on purpose (their exit is no failure)."""
@@ -73,6 +79,8 @@ class Stack:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait(5)
+        if self.sockets is not None:
+            shutil.rmtree(self.sockets, ignore_errors=True)
 
 
 def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None):  # type: ignore[no-untyped-def]
@@ -95,23 +103,63 @@ def wait_for(predicate, timeout_s: float, what: str, stack: Stack | None = None)
     raise AssertionError(f"{failure}\n{logs}")
 
 
-def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None) -> Stack:
-    stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir)
+def socket_dir() -> Path:
+    """A directory of mode 0700 with a short path (a Unix socket's path
+    has at most 107 bytes; pytest's tmp_path can be longer)."""
+    return Path(tempfile.mkdtemp(prefix="ap-"))
+
+
+def unix(directory: Path, name: str) -> str:
+    return f"unixsock-stream/{directory / name}.sock"
+
+
+def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None,
+                sockets: Path | None = None) -> Stack:
+    """The driver (on the emulator) and the planner. Without configs both
+    are on private Unix sockets; with the access-controlled configs of
+    :func:`copy_deploy_configs` (written for ``sockets``) the driver
+    listens on its Unix socket for the planner and on TCP for clients, and
+    the planner on TCP, as docs/ops.md sets them up."""
+    sockets = sockets or socket_dir()
     configs = zenoh_configs or {}
     # The SDK's default 16 ms reply timeout and 1 s before a silent bus is a fault:
     # the emulator shares two cores with everything else here.
-    # The driver only listens; the planner connects to it (see deploy/zenoh).
-    driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
-                   "--listen", stack.driver_ep]
-    planner_args = ["serve", "--listen", stack.planner_ep, "--connect", stack.driver_ep,
-                    "--world-file", str(workdir / "world.json")]
-    if "driver" in configs:
-        driver_args += ["--zenoh-config", configs["driver"]]
-    if "planner" in configs:
-        planner_args += ["--zenoh-config", configs["planner"]]
+    driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0"]
+    planner_args = ["serve", "--world-file", str(workdir / "world.json")]
+    if configs:
+        stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir,
+                      sockets)
+        driver_args += ["--zenoh-config", configs["driver"], "--listen", unix(sockets, "driver"),
+                        "--listen", stack.driver_ep]
+        planner_args += ["--zenoh-config", configs["planner"], "--listen", stack.planner_ep]
+    else:
+        stack = Stack(unix(sockets, "planner"), unix(sockets, "driver"), workdir, sockets)
+        # The driver only listens; the planner connects to it.
+        driver_args += ["--listen", stack.driver_ep]
+        planner_args += ["--listen", stack.planner_ep, "--connect", stack.driver_ep]
     stack.spawn("driver", *driver_args)
     stack.spawn("planner", *planner_args)
     return stack
+
+
+def wait_linked(stack: Stack, user: str | None = None, password: str | None = None) -> None:
+    """Wait until the planner sees the driver: a session on the planner's
+    endpoint alone sees both tokens only through the planner's link."""
+    sessions: list[zenoh.Session] = []
+
+    def linked() -> bool:
+        if not sessions:  # a client session opens only once the planner listens
+            try:
+                sessions.append(client_session([stack.planner_ep], user, password, pinned=True))
+            except zenoh.ZError:
+                return False
+        return {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(sessions[0])
+
+    try:
+        wait_for(linked, 90.0, "the planner linked to the driver", stack)
+    finally:
+        for session in sessions:
+            session.close()
 
 
 @contextlib.contextmanager
@@ -121,8 +169,7 @@ def live_stack(workdir: Path) -> Iterator[tuple[Stack, zenoh.Session]]:
     running = start_stack(workdir)
     client = client_session([running.planner_ep, running.driver_ep])
     try:
-        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
-                 90.0, "planner and driver liveliness", running)
+        wait_linked(running)
         yield running, client
     finally:
         client.close()
@@ -136,10 +183,11 @@ def stack(tmp_path_factory) -> Iterator[Stack]:
         yield running
 
 
-def copy_deploy_configs(workdir: Path) -> dict[str, Path]:
+def copy_deploy_configs(workdir: Path, sockets: Path) -> dict[str, Path]:
     """The access-controlled setup as docs/ops.md makes it: `armplan
-    credentials DIR` (random passwords in deploy/zenoh's configs)."""
-    result = subprocess.run([sys.executable, "-m", "transport.cli", "credentials", str(workdir)],
+    credentials DIR` (random passwords), its runtime directory ``sockets``."""
+    result = subprocess.run([sys.executable, "-m", "transport.cli", "credentials", str(workdir),
+                             "--runtime-dir", str(sockets)],
                             capture_output=True, text=True, timeout=60, check=False, cwd=REPO)
     assert result.returncode == 0, result.stderr
     return {"driver": workdir / "driver.json5", "planner": workdir / "planner.json5"}

@@ -45,7 +45,7 @@ def _wait_finished(session, trajectory_id: int, timeout_s: float) -> dict:
 def test_pick_and_place_runs_and_the_servos_end_where_the_plan_ends(stack):
     client = stack.client
     wait_driver_idle(client)
-    replies = query(client, f"{PREFIX}/plan", {"version": 1, "from": "home", "pick": [2, 2],
+    replies = query(client, f"{PREFIX}/command/plan", {"version": 1, "from": "home", "pick": [2, 2],
                                                 "place": [9, 9], "execute": True, "id": "e2e"})
     assert [kind for kind, _ in replies] == ["ok"], replies
     reply = replies[0][1]
@@ -80,7 +80,7 @@ def test_bad_requests_get_error_codes_and_the_service_keeps_answering(stack):
     # unauthenticated deployment would not even get here (see the ACL test).
     bad = {"version": 1, "joint_names": ["a"] * 5, "t": [0.0, 1.0],
            "q": [[2.0] * 5, [2.0] * 5], "qd": [[0.0] * 5] * 2, "qdd": [[0.0] * 5] * 2}
-    kind, body = query(client, f"{PREFIX}/execute", bad)[0]
+    kind, body = query(client, f"{PREFIX}/command/execute", bad)[0]
     assert kind == "err" and body["error"]["code"]
     kind, body = query(client, f"{PREFIX}/ik", {"version": 1, "cell": [9, 9]})[0]
     assert kind == "ok" and body["within_limits"][0] is True
@@ -126,7 +126,7 @@ def test_killing_the_planner_during_execution_lets_the_driver_finish(tmp_path):
         wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
                  90.0, "liveliness", stack)
         wait_driver_idle(client)
-        replies = query(client, f"{PREFIX}/plan", {"version": 1, "to_cell": [1, 1],
+        replies = query(client, f"{PREFIX}/command/plan", {"version": 1, "to_cell": [1, 1],
                                                     "execute": True})
         execution = replies[0][1]["execution"]
         assert execution["accepted"], execution
@@ -153,7 +153,7 @@ def test_killing_the_driver_makes_the_planner_report_it_gone(tmp_path):
                  "the driver's liveliness token to go", stack)
         wait_for(lambda: "driver gone" in stack.log("planner"), 15.0,
                  "the planner to log the driver gone", stack)
-        kind, body = query(client, f"{PREFIX}/plan", {"version": 1, "to_cell": [9, 9],
+        kind, body = query(client, f"{PREFIX}/command/plan", {"version": 1, "to_cell": [9, 9],
                                                       "execute": True})[0]
         # Not executed: an error reply (a client that checks reply.ok sees it),
         # with the plan and the driver's answer in its detail.

@@ -40,7 +40,9 @@ from tests.e2e.conftest import (
     alive,
     copy_deploy_configs,
     free_port,
+    socket_dir,
     start_stack,
+    unix,
     wait_for,
 )
 from tests.zenoh_client import client_session, query
@@ -190,7 +192,8 @@ def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, s
     if CHROMIUM is None:
         pytest.skip("Chromium is not installed (Debian: apt-get install -y chromium)")
     workdir = tmp_path_factory.mktemp("viewer")
-    stack = Stack("", f"tcp/127.0.0.1:{free_port()}", workdir)
+    sockets = socket_dir()
+    stack = Stack("", unix(sockets, "driver"), workdir, sockets)
     # as start_stack: 16 ms reply timeout, 1 s of silence before a fault (shared cores)
     stack.spawn(
         "driver",
@@ -317,7 +320,7 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     )
     try:
         trajectory = json.loads(Path(stack.trajectory_file).read_text())  # type: ignore[attr-defined]
-        replies = query(client, f"{PREFIX}/execute", {"version": 1, **trajectory})
+        replies = query(client, f"{PREFIX}/command/execute", {"version": 1, **trajectory})
         assert replies and replies[0][0] == "ok" and replies[0][1]["accepted"], replies
         wait_for(
             lambda: (
@@ -423,12 +426,14 @@ def _check_world(browser: Browser, stack: Stack, client: Any, before: dict) -> N
 
 
 def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Path) -> None:
-    """As docs/ops.md says: the viewer with deploy/zenoh/client.json5 (the
-    observer) sees the state of a driver that runs deploy/zenoh/driver.json5."""
+    """As docs/ops.md says: the viewer with the observer's config sees the
+    state of a driver that runs the access-controlled driver.json5, through
+    the planner (the observer's client session links to the planner)."""
     if CHROMIUM is None:
         pytest.skip("Chromium is not installed (Debian: apt-get install -y chromium)")
-    configs = copy_deploy_configs(tmp_path)
-    stack = start_stack(tmp_path, {k: str(v) for k, v in configs.items()})
+    sockets = socket_dir()
+    configs = copy_deploy_configs(tmp_path, sockets)
+    stack = start_stack(tmp_path, {k: str(v) for k, v in configs.items()}, sockets)
     port = free_port()
     log = (tmp_path / "viewer.log").open("ab")
     stack.processes["viewer"] = subprocess.Popen(
@@ -440,7 +445,7 @@ def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Pa
             str(port),
             "--no-map",
             "--zenoh-config",
-            str(tmp_path / "client.json5"),
+            str(tmp_path / "observer.json5"),
             "--connect",
             stack.planner_ep,
         ],

@@ -58,10 +58,10 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
         ]
         wait_for(lambda: states and states[-1]["status"] == "idle", 60.0, "an idle driver",
                  stack)
-        (kind, world), = query(client, f"{PREFIX}/world", {"version": 1, "totems": TABLE,
+        (kind, world), = query(client, f"{PREFIX}/command/world", {"version": 1, "totems": TABLE,
                                                            "expected_revision": 0})
         assert kind == "ok" and world["revision"] == 1, world
-        (kind, reply), = query(client, f"{PREFIX}/plan", {"version": 1, "tasks": TASKS,
+        (kind, reply), = query(client, f"{PREFIX}/command/plan", {"version": 1, "tasks": TASKS,
                                                            "execute": True}, timeout=240.0)
         assert kind == "ok", reply
         assert [t["status"] for t in reply["tasks"]] == ["done"] * len(TASKS), reply["tasks"]
@@ -105,7 +105,7 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
 
 def test_a_stopped_execution_leaves_its_totem_unknown_until_a_client_puts_it(tmp_path):
     with live_stack(tmp_path) as (stack, client):
-        (kind, reply), = query(client, f"{PREFIX}/plan", {"version": 1, "pick": "t1",
+        (kind, reply), = query(client, f"{PREFIX}/command/plan", {"version": 1, "pick": "t1",
                                                            "place": [9, 9], "execute": True})
         assert kind == "ok" and reply["execution"]["accepted"], reply
 
@@ -117,11 +117,11 @@ def test_a_stopped_execution_leaves_its_totem_unknown_until_a_client_puts_it(tmp
         (kind, body), = query(client, f"{PREFIX}/plan", {"version": 1, "pick": "t1",
                                                           "place": [8, 3]})
         assert body["error"]["detail"] == {"totem": "t1", "status": "moving"}
-        client.put(f"{PREFIX}/stop", json.dumps({"version": 1}))
+        client.put(f"{PREFIX}/command/stop", json.dumps({"version": 1}))
         wait_for(lambda: status_of_t1() == "unknown", 30.0, "t1 to become unknown", stack)
         (kind, body), = query(client, f"{PREFIX}/plan", {"version": 1, "pick": [2, 2],
                                                           "place": [8, 3]})
         assert (kind, body["error"]["code"]) == ("err", "totem_not_available")
-        (kind, world), = query(client, f"{PREFIX}/world", {"version": 1, "totems": [
+        (kind, world), = query(client, f"{PREFIX}/command/world", {"version": 1, "totems": [
             {"id": "t1", "cell": [2, 2]}]})
         assert kind == "ok" and world["totems"][0]["status"] == "known"

@@ -1,19 +1,24 @@
-"""Zenoh fixtures: real sessions on loopback, multicast off, free ports."""
+"""Zenoh fixtures: real sessions on private Unix sockets (a 0700 directory
+of the test's own), multicast off."""
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import zenoh
 
-from tests.zenoh_client import free_port
 from transport.config import SessionSettings, open_session
 
 
 @pytest.fixture
-def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+def endpoint() -> Iterator[str]:
+    directory = Path(tempfile.mkdtemp(prefix="ap-"))  # short: a socket path has <= 107 bytes
+    yield f"unixsock-stream/{directory / 'planner.sock'}"
+    shutil.rmtree(directory, ignore_errors=True)
 
 
 @pytest.fixture

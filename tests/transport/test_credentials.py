@@ -8,7 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from transport.credentials import PLACEHOLDER, USERS
+from transport.credentials import PLACEHOLDER, USERS, render_configs
+from transport.roles import access_control
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -25,8 +26,9 @@ def test_credentials_are_random_private_and_complete(tmp_path: Path) -> None:
     assert "operator.json5" in first.stdout and "driver.json5" in first.stdout
     assert stat.S_IMODE(out.stat().st_mode) == 0o700
     files = sorted(out.iterdir())
-    assert {f.name for f in files} >= {"credentials.txt", "planner.json5", "driver.json5",
-                                       "client.json5", "operator.json5"}
+    assert {f.name for f in files} == {"credentials.txt", "planner.json5", "driver.json5",
+                                       "observer.json5", "operator.json5", "commander.json5",
+                                       "planner-remote-tls.json5"}
     for file in files:
         assert stat.S_IMODE(file.stat().st_mode) == 0o600, file
         assert PLACEHOLDER not in file.read_text(), file
@@ -49,3 +51,21 @@ def test_the_service_and_the_driver_refuse_the_shipped_placeholders() -> None:
     driver = _run("driver", "--sim", "--zenoh-config", "driver.json5", cwd=deploy)
     assert driver.returncode == 2
     assert "driver.json5" in driver.stderr and "placeholder" in driver.stderr
+
+
+def test_the_shipped_configs_are_the_ones_credentials_writes() -> None:
+    """deploy/zenoh/ is render_configs with the placeholders: one source for
+    the roles (transport.roles), so the shipped files cannot drift."""
+    import json
+    import re
+
+    deploy = REPO / "deploy" / "zenoh"
+    rendered = render_configs({user: f"{PLACEHOLDER}-{user}" for user in USERS})
+    assert {p.name for p in deploy.glob("*.json5")} == set(rendered)
+    for name, text in rendered.items():
+        assert (deploy / name).read_text() == text, f"{name}: regenerate deploy/zenoh"
+    for side in ("driver", "planner"):
+        body = json.loads(re.sub(r"^//.*$", "", (deploy / f"{side}.json5").read_text(),
+                                 flags=re.M))
+        assert body["access_control"] == access_control(side)
+        assert body["access_control"]["default_permission"] == "deny"

@@ -162,7 +162,7 @@ def test_driver_serves_until_sigint() -> None:
     )
     try:
         line = process.stdout.readline()
-        assert "armplan/mx28_arm/execute ready on /dev/pts/" in line
+        assert "armplan/mx28_arm/command/execute ready on /dev/pts/" in line
         process.send_signal(signal.SIGINT)
         assert process.wait(15) == 0
         # Nothing on stderr but the one start-up line: TCP loopback is open

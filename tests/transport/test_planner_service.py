@@ -146,7 +146,8 @@ def test_world_get_put_and_a_plan_against_it(service):
     assert kind == "ok" and world["revision"] == 0
     assert world["totems"] == [{"id": "t1", "cell": [2, 2], "offset_m": [0.0, 0.0],
                                 "radius_m": 0.015, "height_m": 0.065, "status": "known"}]
-    (kind, world), = ask(client, KEYS.world, {"version": 1, "expected_revision": 0, "totems": [
+    (kind, world), = ask(client, KEYS.command_world, {
+        "version": 1, "expected_revision": 0, "totems": [
         {"id": "red", "cell": [2, 2]}, {"id": "blue", "cell": [2, 3]}]})
     assert kind == "ok" and world["revision"] == 1
     # A pick by id, planned against revision 1: the neighbour in (2, 3) is in the world.
@@ -175,7 +176,7 @@ def test_world_get_put_and_a_plan_against_it(service):
 def test_bad_world_input_is_refused_and_changes_nothing(service, request_body, code):
     _, client = service
     (_, before), = ask(client, KEYS.world, {"version": 1})
-    (kind, body), = ask(client, KEYS.world, request_body)
+    (kind, body), = ask(client, KEYS.command_world, request_body)
     assert (kind, body["error"]["code"]) == ("err", code), body
     (_, after), = ask(client, KEYS.world, {"version": 1})
     assert after == before
@@ -200,7 +201,7 @@ def test_a_held_totem_is_carried_and_put_down_by_a_place_task(service):
     """A client says the gripper holds t1: plans carry it, a pick or a descent
     is refused, a task with only place puts it down, then it can be picked."""
     _, client = service
-    (kind, world), = ask(client, KEYS.world, {"version": 1, "totems": [
+    (kind, world), = ask(client, KEYS.command_world, {"version": 1, "totems": [
         {"id": "t1", "cell": [2, 2], "status": "held"}, {"id": "t2", "cell": [2, 2]}]})
     assert kind == "ok", world  # held: not on the table, so (2, 2) is free for t2
     (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "t2", "place": [9, 9]})
@@ -221,7 +222,7 @@ def test_a_held_totem_is_carried_and_put_down_by_a_place_task(service):
     assert "holds no totem" in done[2]["error"]["message"]
     (kind, world), = ask(client, KEYS.world, {"version": 1})
     assert world["totems"][0]["status"] == "held"  # planned only: the world is unchanged
-    (kind, body), = ask(client, KEYS.world, {"version": 1, "totems": [
+    (kind, body), = ask(client, KEYS.command_world, {"version": 1, "totems": [
         {"id": "a", "cell": [2, 2], "status": "held"},
         {"id": "b", "cell": [9, 9], "status": "held"}]})
     assert (kind, body["error"]["code"]) == ("err", "invalid_world")

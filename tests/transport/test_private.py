@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
+import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -18,7 +21,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from scenes.exceptions import ConfigError, InvalidInput
+from scenes.exceptions import ConfigError
 from transport.config import (
     SessionSettings,
     endpoints,
@@ -175,7 +178,7 @@ def test_another_account_reaches_nothing_without_credentials_on_tcp_acl(
     passwords = dict(line.split(":", 1)
                      for line in written["credentials.txt"].read_text().split())
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    key = "armplan/test/execute"
+    key = "armplan/test/command/execute"
     server = open_session(SessionSettings(
         listen=[endpoint], config_file=str(written["driver.json5"]),
         extra={"transport/auth/usrpwd/dictionary_file": str(written["credentials.txt"])}))
@@ -207,15 +210,86 @@ def test_a_private_directory_someone_else_could_enter_is_refused(runtime):
 
 
 def test_endpoints_and_the_open_warning(runtime):
-    assert endpoints([], None, False, "tcp/127.0.0.1:7447", "planner") == ["tcp/127.0.0.1:7447"]
-    assert endpoints(["tcp/127.0.0.1:9"], None, False, "x", "planner") == ["tcp/127.0.0.1:9"]
-    assert endpoints([], "zenoh.json5", False, "x", "planner") == []
-    private = endpoints([], None, True, "x", "planner")
-    assert private == [f"unixsock-stream/{runtime / 'armplan' / 'planner.sock'}"]
-    with pytest.raises(InvalidInput):
-        endpoints(["tcp/127.0.0.1:9"], None, True, "x", "planner")
+    private = [f"unixsock-stream/{runtime / 'armplan' / 'planner.sock'}"]
+    assert endpoints([], None, "planner") == private  # the default: private
+    assert endpoints(["tcp/127.0.0.1:9"], None, "planner") == ["tcp/127.0.0.1:9"]
+    assert endpoints([], "zenoh.json5", "planner") == []  # the file says
+    assert endpoints([], None, "planner", "driver") == private + [
+        f"unixsock-stream/{runtime / 'armplan' / 'driver.sock'}"]
     assert open_to_local_accounts(SessionSettings(listen=["tcp/127.0.0.1:7447"])) == [
         "tcp/127.0.0.1:7447"]
     assert open_to_local_accounts(SessionSettings(listen=private)) == []
     assert open_to_local_accounts(SessionSettings(listen=["tcp/127.0.0.1:7447"],
                                                   config_file="acl.json5")) == []
+
+
+def _tree(root: int) -> set[int]:
+    """``root`` and every process descended from it."""
+    children: dict[int, list[int]] = {}
+    for line in subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True,
+                               text=True, check=True).stdout.splitlines():
+        pid, ppid = map(int, line.split())
+        children.setdefault(ppid, []).append(pid)
+    found, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        found.add(pid)
+        todo += children.get(pid, [])
+    return found
+
+
+def _tcp_listeners(pids: set[int]) -> list[str]:
+    """The TCP listening sockets any of ``pids`` holds (``ss -ltnp``)."""
+    lines = subprocess.run(["ss", "-Hltnp"], capture_output=True, text=True,
+                           check=True).stdout.splitlines()
+    return [line for line in lines
+            if any(int(pid) in pids for pid in re.findall(r"pid=(\d+)", line))]
+
+
+@needs_root
+@pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
+@pytest.mark.timeout(240)
+def test_serve_and_driver_with_no_flags_are_private(runtime, zenoh_for_others, tmp_path):
+    """`armplan driver --sim` and `armplan serve` as a user starts them, with
+    no Zenoh flag: no TCP listener in either process tree, and another
+    account's real Zenoh client reaches neither, while the owner's does."""
+    env = {**os.environ, "XDG_RUNTIME_DIR": str(runtime), "PYTHONUNBUFFERED": "1"}
+    logs = {name: (tmp_path / f"{name}.log").open("wb") for name in ("driver", "planner")}
+    processes = {
+        "driver": subprocess.Popen([sys.executable, "-m", "transport.cli", "driver", "--sim"],
+                                   env=env, stdout=logs["driver"], stderr=subprocess.STDOUT),
+        "planner": subprocess.Popen([sys.executable, "-m", "transport.cli", "serve",
+                                     "--workers", "1", "--world-file",
+                                     str(tmp_path / "world.json")],
+                                    env=env, stdout=logs["planner"], stderr=subprocess.STDOUT),
+    }
+    planner = f"unixsock-stream/{runtime / 'armplan' / 'planner.sock'}"
+    driver = f"unixsock-stream/{runtime / 'armplan' / 'driver.sock'}"
+    world = "armplan/mx28_arm/world"  # answered to a bare query
+    try:
+        deadline = time.monotonic() + 180.0
+        answered: list[str] = []
+        while not answered and time.monotonic() < deadline:
+            assert all(p.poll() is None for p in processes.values()), (
+                (tmp_path / "planner.log").read_text(), (tmp_path / "driver.log").read_text())
+            if (runtime / "armplan" / "planner.sock").exists():
+                answered = _owner_asks(planner, world)
+        assert answered, (tmp_path / "planner.log").read_text()
+        pids = set().union(*(_tree(p.pid) for p in processes.values()))
+        assert _tcp_listeners(pids) == []
+        assert all("listening on tcp" not in (tmp_path / f"{n}.log").read_text()
+                   for n in processes)
+        assert _ask_as_nobody(zenoh_for_others, [
+            Ask(planner, world), Ask(driver, "armplan/mx28_arm/command/execute"),
+            Ask(driver, "armplan/mx28_arm/command/reset")]) == [[], [], []]
+    finally:
+        for process in processes.values():
+            process.send_signal(signal.SIGINT)
+        for process in processes.values():
+            try:
+                process.wait(20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5)
+        for log in logs.values():
+            log.close()
