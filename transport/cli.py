@@ -337,11 +337,11 @@ def _cmd_credentials(args: argparse.Namespace, scene: Scene) -> int:
 def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import faulthandler
     import signal
-    import threading
 
-    from transport.config import announce_private, open_session, warn_if_open
+    from transport.config import announce_private, warn_if_open
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
+    from transport.single import PlannerClaim
     from transport.world_store import WorldStore, default_world_file
 
     if args.zenoh_config:
@@ -361,16 +361,20 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     settings = _session_settings(args)
     keys = Keys.for_robot(scene.robot.name, args.prefix)
     warn_if_open("armplan serve", settings)
-    session = open_session(settings)
+    session = _open_planner_session(settings, keys)
     try:
+        # The claim comes before the world file: a second planner must not
+        # touch the first one's file.
+        claim = PlannerClaim(session, keys, settings.listen).acquire()
         world_file = Path(args.world_file) if args.world_file else default_world_file(scene)
         world = WorldStore(scene, world_file)
         print(f"armplan serve: world revision {world.get().revision} ({world_file})", flush=True)
         service = PlannerService(
             scene, session, keys,
-            ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight), world,
+            ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
+            world, claim,
         ).start()
-        done = threading.Event()
+        done = service.ended
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: done.set())
         print(f"armplan serve: {keys.prefix}/{{plan,ik,map,world}} and "
@@ -378,9 +382,36 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
         announce_private("armplan serve", settings)
         done.wait()
         service.close()
+        if service.lost_to is not None:
+            raise service.lost_to
     finally:
         session.close()
     return 0
+
+
+def _open_planner_session(settings, keys):  # type: ignore[no-untyped-def]
+    """The planner's session; when its socket is taken, the error names the
+    planner that holds it.
+
+    Raises:
+        PlannerAlreadyServing: A live planner holds the socket.
+        ConfigError: The session cannot be opened for another reason.
+    """
+    from transport.config import SessionSettings, open_session
+    from transport.single import PlannerAlreadyServing, who_serves
+
+    try:
+        return open_session(settings)
+    except ArmplanError as error:
+        taken = [e for e in settings.listen if e.startswith("unixsock-stream/")]
+        if not taken or "lock" not in str(error):
+            raise
+        probe = open_session(SessionSettings(connect=taken))
+        try:
+            other = who_serves(probe, keys)
+        finally:
+            probe.close()
+        raise PlannerAlreadyServing(keys.prefix, other or {"listen": taken}) from None
 
 
 def _zenoh_options(p: argparse.ArgumentParser) -> None:

@@ -14,6 +14,10 @@ commanding apart:
   request that may execute) and ``command/world`` (get or put the world) on
   the planner; ``command/execute`` (a trajectory), ``command/reset`` and
   ``command/stop`` (a topic) on the driver.
+
+``claim/planner/*`` holds one liveliness token per planner that is starting
+or serving, so that a second planner on the same prefix can see the first
+(:mod:`transport.single`).
 """
 
 from __future__ import annotations
@@ -106,3 +110,12 @@ class Keys:
     @property
     def stop(self) -> str:
         return self._key("command/stop")
+
+    # --- one planner per prefix -------------------------------------------------
+
+    def claim_planner(self, claim: str) -> str:
+        return self._key(f"claim/planner/{claim}")
+
+    @property
+    def claims_planner(self) -> str:
+        return self._key("claim/planner/*")

@@ -28,6 +28,7 @@ reports the trajectory finished (:mod:`transport.executions`). A ``tasks``
 request runs a chain of pick-and-place tasks, each against the world the
 previous one left, publishing each task's end on ``tasks/progress``. No
 request can stop the service: every exception becomes an error reply.
+Only one planner serves a prefix (:mod:`transport.single`).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ from transport.messages import (
     error_payload,
     parse_request,
 )
+from transport.single import PlannerAlreadyServing, PlannerClaim
 from transport.world_store import WorldStore
 
 __all__ = [
@@ -176,6 +178,11 @@ class ServiceOptions:
     finish_slack_s: float = 30.0
     """A chained task waits for its execution's end this much beyond the
     driver's expected time before it gives up on the chain [s]."""
+    single: bool = True
+    """Refuse to serve a prefix another planner serves (:mod:`transport.single`)."""
+    listen: tuple[str, ...] = ()
+    """The endpoints the session listens on: how a second planner names this
+    one (with a claim :meth:`PlannerService.start` acquires)."""
 
 
 class PlannerService:
@@ -187,6 +194,8 @@ class PlannerService:
         keys: The key expressions (default prefix ``armplan/<robot>``).
         options: Settings.
         world: The world it owns (default: the scene's, in memory).
+        claim: Its acquired claim on the prefix; None: :meth:`start`
+            acquires one (with ``options.single``).
     """
 
     def __init__(
@@ -196,6 +205,7 @@ class PlannerService:
         keys: Keys | None = None,
         options: ServiceOptions | None = None,
         world: WorldStore | None = None,
+        claim: PlannerClaim | None = None,
     ) -> None:
         self.scene = scene
         self.session = session
@@ -222,17 +232,29 @@ class PlannerService:
         self._counter_lock = threading.Lock()
         self._declared: list[Any] = []
         self._progress: Any = None  # the tasks/progress publisher, once started
+        self._claim = claim
+        self.lost_to: PlannerAlreadyServing | None = None
+        """Set when an older planner turned up and this one stopped serving."""
+        self.ended = threading.Event()
+        """Set when the service stopped serving by itself (:attr:`lost_to`)."""
 
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> PlannerService:
-        """Warm up, declare the queryables, then declare ``alive/planner``.
+        """Claim the prefix, warm up, declare the queryables, then declare
+        ``alive/planner``.
 
         Raises:
+            PlannerAlreadyServing: Another planner serves this prefix;
+                nothing a client sees was declared.
             ServiceStartFailed: The warm-up failed; everything declared so
                 far is undeclared again, so no client sees a half service.
         """
         keys, session = self.keys, self.session
+        if self._claim is None and self.options.single:
+            self._claim = PlannerClaim(session, keys, self.options.listen).acquire()
+        if self._claim is not None:
+            self._claim.on_lost = self._lost
         self._declared = [
             session.declare_subscriber(keys.state, self._on_state),
             session.liveliness().declare_subscriber(
@@ -254,6 +276,12 @@ class PlannerService:
                 log.exception("warm-up failed")
                 self.close()
                 raise ServiceStartFailed("warm-up", f"{type(error).__name__}: {error}") from error
+        if self._claim is not None:
+            try:
+                self._claim.confirm()  # a claim that arrived during the warm-up
+            except PlannerAlreadyServing:
+                self.close()
+                raise
         world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
         self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
         self.world.listen(lambda world: world_changes.put(_world_message(world)))
@@ -273,6 +301,19 @@ class PlannerService:
         self._declared.append(session.liveliness().declare_token(keys.alive_planner))
         log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
         return self
+
+    def _lost(self, error: PlannerAlreadyServing) -> None:
+        """An older planner's claim turned up while serving: it serves, this
+        one stops answering at once and says why (:attr:`ended`)."""
+        log.error("%s", error)
+        self.lost_to = error
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._declared = []
+        self.ended.set()
 
     def _warm_up(self) -> None:
         """Warm every worker thread's planner, one after the other, and return
@@ -315,6 +356,8 @@ class PlannerService:
             except Exception:  # already gone with the session
                 log.debug("undeclare failed", exc_info=True)
         self._declared = []
+        if self._claim is not None:
+            self._claim.release()
         self._intake.shutdown(wait=True, cancel_futures=True)
         self._pool.shutdown(wait=True, cancel_futures=True)
         if self._processes is not None:
