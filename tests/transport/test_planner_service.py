@@ -253,3 +253,28 @@ def test_chained_tasks_without_execute_plan_against_the_world_each_leaves(servic
     assert [(p["index"], p["status"], p["id"]) for p in progress] == [
         (0, "planned", "chain"), (1, "planned", "chain"), (2, "planned", "chain"),
         (3, "failed", "chain")]
+
+
+def test_every_hostile_request_gets_its_code_and_the_next_plan_is_served(service):
+    """The hostile payloads of bench/bench_hostile.py (just under and over
+    every limit of a plan request, deep nesting, 10.8 MB of joints), a
+    world put with an overflowing position, and a world put nested as deep
+    as fits, each sent to the running service: each gets its typed code,
+    and a plan sent right after it is served."""
+    from bench.bench_hostile import CASES, nested
+
+    _, client = service
+    cases = [(KEYS.plan, case.build(), case.code) for case in CASES
+             if case.kind == "plan_request" and case.code]
+    cases += [
+        (KEYS.command_world, json.dumps({"version": 1, "totems": [
+            {"xy_m": [1e308, 1e308]}]}).encode(), "invalid_world"),
+        (KEYS.command_world, nested(32), "malformed_request"),
+        (KEYS.ik, nested(10_000), "request_too_large"),
+    ]
+    assert len(cases) >= 10
+    for key, payload, code in cases:
+        (kind, body), = ask(client, key, payload)
+        assert (kind, body["error"]["code"]) == ("err", code), (len(payload), body)
+        (kind, _), = ask(client, KEYS.plan, {"version": 1, "to_cell": [9, 9]})
+        assert kind == "ok"
