@@ -15,6 +15,7 @@ choice.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import stat
 import sys
@@ -22,6 +23,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -35,6 +37,7 @@ __all__ = [
     "open_to_local_accounts",
     "private_dir",
     "private_endpoint",
+    "undeclare_all",
     "warn_if_open",
     "write_client_config",
     "zenoh_config",
@@ -42,6 +45,8 @@ __all__ = [
 
 CONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
 """How often a session tries an endpoint again that did not answer."""
+log = logging.getLogger(__name__)
+
 UNIX_PATH_MAX = 107
 """The longest socket path Linux binds (``sun_path`` less its NUL) [bytes]."""
 
@@ -208,3 +213,15 @@ def open_session(settings: SessionSettings) -> zenoh.Session:
     except Exception as error:
         source = settings.config_file or "<defaults>"
         raise ConfigError(source, "listen/connect", f"cannot open the session: {error}") from None
+
+
+def undeclare_all(entities: list[Any]) -> None:
+    """Undeclare Zenoh entities (publishers, queryables, tokens...), the
+    last declared first, and empty the list; one already gone with its
+    session is skipped."""
+    for entity in reversed(entities):
+        try:
+            entity.undeclare()
+        except Exception:
+            log.debug("undeclare failed", exc_info=True)
+    entities.clear()

@@ -17,6 +17,7 @@ from typing import Any
 import zenoh
 
 from scenes.trajectory import Trajectory
+from transport.config import undeclare_all
 from transport.keys import Keys
 from transport.messages import VERSION, dumps, error_payload, parse_request
 
@@ -74,12 +75,7 @@ class DriverNode:
         self._closing.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for entity in reversed(self._declared):
-            try:
-                entity.undeclare()
-            except Exception:
-                log.debug("undeclare failed", exc_info=True)
-        self._declared = []
+        undeclare_all(self._declared)
 
     def _on_execute(self, query: zenoh.Query) -> None:
         self.counters["execute"] += 1

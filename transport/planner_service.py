@@ -49,6 +49,7 @@ from scenes.exceptions import ArmplanError, InvalidInput, ReasonError
 from scenes.model import validate_configuration
 from scenes.scene import Scene
 from scenes.world import World, WorldTotem
+from transport.config import undeclare_all
 from transport.encoding import EncodedPlan, encode_plan
 from transport.executions import ExecutionTracker, Pending
 from transport.keys import Keys
@@ -237,6 +238,7 @@ class PlannerService:
         """Set when an older planner turned up and this one stopped serving."""
         self.ended = threading.Event()
         """Set when the service stopped serving by itself (:attr:`lost_to`)."""
+        self._serving = threading.Lock()  # the last claim check and what clients see
 
     # --- lifecycle ------------------------------------------------------------
 
@@ -276,12 +278,20 @@ class PlannerService:
                 log.exception("warm-up failed")
                 self.close()
                 raise ServiceStartFailed("warm-up", f"{type(error).__name__}: {error}") from error
-        if self._claim is not None:
+        with self._serving:  # an older claim that turns up now waits for this block
             try:
-                self._claim.confirm()  # a claim that arrived during the warm-up
+                if self._claim is not None:
+                    self._claim.confirm()  # a claim that arrived during the warm-up
             except PlannerAlreadyServing:
                 self.close()
                 raise
+            self._declare_serving()
+        log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
+        return self
+
+    def _declare_serving(self) -> None:
+        """What clients see: the publishers, the queryables, ``alive/planner``."""
+        keys, session = self.keys, self.session
         world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
         self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
         self.world.listen(lambda world: world_changes.put(_world_message(world)))
@@ -299,20 +309,14 @@ class PlannerService:
         ]
         # Alive means ready: the token comes after the warm-up.
         self._declared.append(session.liveliness().declare_token(keys.alive_planner))
-        log.info("planner service on %s (%d workers)", keys.prefix, self.options.workers)
-        return self
 
     def _lost(self, error: PlannerAlreadyServing) -> None:
         """An older planner's claim turned up while serving: it serves, this
         one stops answering at once and says why (:attr:`ended`)."""
         log.error("%s", error)
-        self.lost_to = error
-        for entity in reversed(self._declared):
-            try:
-                entity.undeclare()
-            except Exception:
-                log.debug("undeclare failed", exc_info=True)
-        self._declared = []
+        with self._serving:
+            self.lost_to = error
+            undeclare_all(self._declared)
         self.ended.set()
 
     def _warm_up(self) -> None:
@@ -350,12 +354,7 @@ class PlannerService:
         futures[0].result(timeout=180.0)
 
     def close(self) -> None:
-        for entity in reversed(self._declared):
-            try:
-                entity.undeclare()
-            except Exception:  # already gone with the session
-                log.debug("undeclare failed", exc_info=True)
-        self._declared = []
+        undeclare_all(self._declared)
         if self._claim is not None:
             self._claim.release()
         self._intake.shutdown(wait=True, cancel_futures=True)

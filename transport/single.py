@@ -39,6 +39,7 @@ from typing import Any
 import zenoh
 
 from scenes.exceptions import ArmplanError
+from transport.config import undeclare_all
 from transport.encoding import dumps
 from transport.keys import Keys
 
@@ -141,12 +142,7 @@ class PlannerClaim:
                 raise PlannerAlreadyServing(self.keys.prefix, {"claim": name})
 
     def release(self) -> None:
-        for entity in reversed(self._declared):
-            try:
-                entity.undeclare()
-            except Exception:  # the session is closing
-                log.debug("undeclare failed", exc_info=True)
-        self._declared = []
+        undeclare_all(self._declared)
 
     def _older_claims(self) -> list[str]:
         names = []
