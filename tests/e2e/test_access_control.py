@@ -5,8 +5,9 @@ and on the driver's endpoint, with the configs `armplan credentials` writes
 A denied action must get nothing and change nothing. "Nothing" is
 established with a barrier, never a sleep: right after the denied action
 the same session asks something it may (the world), whose answer comes
-after the denied message on the same link, and the world's revision and
-the driver's last trajectory id are read after that answer.
+after the denied message on the same link, and the world's revision, the
+driver's last trajectory id and its servo goals are read after that
+answer.
 
 The same matrix, run with the planner's or the driver's access control
 removed, must find violations: the test can fail.
@@ -68,6 +69,11 @@ class Watch:
 
     def last_trajectory_id(self) -> int | None:
         return self.states[-1].get("last_trajectory_id") if self.states else None
+
+    def goals(self) -> tuple[object, object]:
+        """What the driver commands the servos: the joints' goals and the gripper's."""
+        last = self.states[-1] if self.states else {}
+        return tuple(last.get("q_cmd_rad") or ()), last.get("gripper_tick")
 
 
 @pytest.fixture(scope="module")
@@ -227,11 +233,13 @@ def _matrix(stack: Stack, passwords: dict[str, str], watch: Watch) -> list[str]:
             session = _session(endpoint, role, passwords)
             try:
                 for name, (allowed, attempt) in actions.items():
-                    revision, taken = _revision(watch), watch.last_trajectory_id()
+                    revision, taken, goals = (_revision(watch), watch.last_trajectory_id(),
+                                              watch.goals())
                     outcome = attempt(session)
                     reached, worked = outcome if isinstance(outcome, tuple) else (outcome,) * 2
                     _world(session)  # the barrier, then the state read after it
-                    changed = (_revision(watch) != revision or watch.last_trajectory_id() != taken)
+                    changed = (_revision(watch) != revision or watch.last_trajectory_id() != taken
+                               or watch.goals() != goals)
                     where = f"{role} at the {endpoint_name}: {name}"
                     if role in allowed and not worked:
                         violations.append(f"{where}: allowed, but it did not work")
