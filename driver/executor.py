@@ -62,6 +62,8 @@ from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
+HISTORY = 1000
+"""How many finished trajectories :meth:`Executor.outcome` remembers."""
 GRIPPER_AT_GOAL_TICKS = 8
 """An open's hold ends once the gripper reports its open goal within this
 many ticks (of 512 between closed and open: 0.7 mm of the gap), or after
@@ -188,6 +190,7 @@ class Executor:
         self._readout: BusReadout | None = None
         self._taken_id: int | None = None
         self._finished_id: int | None = None
+        self._finished_ids: collections.deque[int] = collections.deque(maxlen=HISTORY)
         self._log: collections.deque[CommandSample] = collections.deque(maxlen=200_000)
 
     # -- the caller's side ----------------------------------------------------
@@ -283,6 +286,25 @@ class Executor:
             self._stop_requested = False
         log.info("trajectory %d accepted: %.3f s", run.trajectory_id, plan.duration_s)
         return Accepted(run.trajectory_id, plan.duration_s, plan.duration_s + hold_s)
+
+    def outcome(self, trajectory_id: int) -> str:
+        """How trajectory ``trajectory_id`` of this executor ended:
+        ``finished`` (run to its end), ``running`` (taken, or accepted and
+        about to be), ``ended`` (a stop, a fault or a later trajectory ended
+        it first) or ``unknown`` (not one of the last :data:`HISTORY`, or
+        never accepted here)."""
+        with self._lock:
+            finished, taken = set(self._finished_ids), self._taken_id
+            current = [r.trajectory_id for r in (self._run, self._pending) if r is not None]
+        if trajectory_id in finished:
+            return "finished"
+        if trajectory_id in current:
+            return "running"
+        if taken is None or trajectory_id > taken:
+            return "unknown"
+        if len(finished) == HISTORY and trajectory_id < min(finished):
+            return "unknown"  # older than what the history keeps
+        return "ended"
 
     def stop(self) -> None:
         """Bring the arm to rest within the jerk limit (no-op when idle).
@@ -589,6 +611,7 @@ class Executor:
         if self._mode is _Mode.EXECUTING and self._run is not None:
             log.info("trajectory %d done", self._run.trajectory_id)
             self._finished_id = self._run.trajectory_id
+            self._finished_ids.append(self._run.trajectory_id)
         elif self._mode is _Mode.STOPPING:
             log.info("stopped")
         self._mode = _Mode.IDLE

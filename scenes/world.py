@@ -9,11 +9,17 @@ service, persists it and publishes every change).
 A totem's status says how sure the service is of its place:
 
 - ``known``: it stands in its cell;
-- ``moving``: an execution that moves it is running (it is planned around
-  at the cell it left, and cannot be picked until the driver reports);
-- ``unknown``: an execution that moved it was aborted or faulted, so it may
-  be anywhere along the way. It is still planned around at its last known
-  cell, but a pick of it is refused until a client puts its true place.
+- ``moving``: an execution that moves it was sent to the driver (the
+  world records it, with the execution's id and the totem's
+  ``destination``, before the trajectory is sent), and has not been seen
+  to end. It cannot be picked until the driver reports.
+- ``unknown``: an execution that moved it was aborted or faulted, or its
+  end could not be learnt, so it may be anywhere along the way. A pick of
+  it is refused until a client puts its true place.
+
+A ``moving`` or ``unknown`` totem is planned around at the cell it left and,
+when it has a ``destination``, at that cell too: it may stand in either,
+and no plan sets another totem down on it.
 - ``held``: it is in the gripper (a client says so, e.g. after a stop left
   it there). It is not on the table: every motion carries it, a pick is
   refused until a place task puts it down. At most one totem is held; its
@@ -60,15 +66,35 @@ class WorldTotem:
     status: TotemStatus = TotemStatus.KNOWN
     offset_m: tuple[float, float] = (0.0, 0.0)
     """Its axis from the cell's centre, x and y [m]."""
+    destination: Cell | None = None
+    """Where the execution that moves it sets it down (``moving`` or
+    ``unknown`` only)."""
+    execution_id: str | None = None
+    """The execution that moves it, as sent to the driver (``moving`` or
+    ``unknown`` only)."""
 
     def as_totem(self) -> Totem:
         """The totem as the planner and the checker model it."""
         return Totem(self.cell, self.radius_m, self.height_m, self.id, self.offset_m)
 
+    def obstacles(self) -> tuple[Totem, ...]:
+        """Where it may stand: its cell, and its destination while its
+        execution's end is not known."""
+        here = self.as_totem()
+        if self.destination is None or self.destination == self.cell:
+            return (here,)
+        return (here, Totem(self.destination, self.radius_m, self.height_m,
+                            f"{self.id}@destination"))
+
     def to_json(self) -> dict[str, Any]:
-        return {"id": self.id, "cell": list(self.cell), "offset_m": list(self.offset_m),
-                "radius_m": self.radius_m, "height_m": self.height_m,
-                "status": self.status.value}
+        body: dict[str, Any] = {"id": self.id, "cell": list(self.cell),
+                                "offset_m": list(self.offset_m), "radius_m": self.radius_m,
+                                "height_m": self.height_m, "status": self.status.value}
+        if self.destination is not None:
+            body["destination"] = list(self.destination)
+        if self.execution_id is not None:
+            body["execution_id"] = self.execution_id
+        return body
 
 
 @dataclass(frozen=True)
@@ -104,10 +130,11 @@ class World:
         raise UnknownTotem(totem_id, [t.id for t in self.totems])
 
     def at(self, cell: Cell) -> WorldTotem | None:
-        """The totem standing in ``cell``, if any (a held one stands nowhere)."""
+        """The totem standing in ``cell``, if any (a held one stands nowhere;
+        one whose execution may have set it down there counts)."""
         cell = (int(cell[0]), int(cell[1]))
-        return next((t for t in self.totems
-                     if t.cell == cell and t.status is not TotemStatus.HELD), None)
+        return next((t for t in self.totems if t.status is not TotemStatus.HELD
+                     and cell in (t.cell, t.destination)), None)
 
     def pickable(self, totem: WorldTotem) -> WorldTotem:
         """``totem`` if its place is known.
@@ -121,8 +148,10 @@ class World:
 
     def standing(self) -> tuple[Totem, ...]:
         """Every totem on the table as an obstacle (moving and unknown ones at
-        their last known cell), for the planner and the checker."""
-        return tuple(t.as_totem() for t in self.totems if t.status is not TotemStatus.HELD)
+        their last known cell and at their destination), for the planner and
+        the checker."""
+        return tuple(o for t in self.totems if t.status is not TotemStatus.HELD
+                     for o in t.obstacles())
 
     def held(self) -> WorldTotem | None:
         """The totem in the gripper, if any."""
@@ -138,17 +167,30 @@ class World:
         self.totem(totem_id)
         return self.with_totems(
             replace(t, cell=(int(cell[0]), int(cell[1])), status=TotemStatus.KNOWN,
-                    offset_m=(0.0, 0.0))
+                    offset_m=(0.0, 0.0), destination=None, execution_id=None)
+            if t.id == totem_id else t for t in self.totems
+        )
+
+    def moving(self, totem_id: str, destination: Cell, execution_id: str) -> World:
+        """``totem_id`` is about to be carried to ``destination`` by
+        ``execution_id``."""
+        self.totem(totem_id)
+        cell = (int(destination[0]), int(destination[1]))
+        return self.with_totems(
+            replace(t, status=TotemStatus.MOVING, destination=cell, execution_id=execution_id)
             if t.id == totem_id else t for t in self.totems
         )
 
     def marked(self, totem_ids: Iterable[str], status: TotemStatus) -> World:
-        """The named totems get ``status``; the others are unchanged."""
+        """The named totems get ``status`` (``known`` or ``held``: where it
+        is, so its execution's destination goes); the others are unchanged."""
         ids = set(totem_ids)
         for totem_id in ids:
             self.totem(totem_id)
+        settled = status in (TotemStatus.KNOWN, TotemStatus.HELD)
         return self.with_totems(
-            replace(t, status=status) if t.id in ids else t for t in self.totems
+            (replace(t, status=status, destination=None, execution_id=None) if settled
+             else replace(t, status=status)) if t.id in ids else t for t in self.totems
         )
 
     # --- validation and JSON ---------------------------------------------------
@@ -178,6 +220,11 @@ class World:
                                    f"{list(t.cell)} is outside 1..{scene.rows} x 1..{scene.cols}")
             if t.cell == tuple(scene.robot_cell):
                 raise InvalidWorld(f"{where}.cell", f"{list(t.cell)} is the robot's cell")
+            if t.destination is not None and not (
+                    1 <= t.destination[0] <= scene.rows and 1 <= t.destination[1] <= scene.cols
+                    and t.destination != tuple(scene.robot_cell)):
+                raise InvalidWorld(f"{where}.destination",
+                                   f"{list(t.destination)} is not a cell of the table")
             if t.status is TotemStatus.HELD:
                 pass  # not on the table: its cell is only where it was picked
             elif t.cell in cells:
@@ -231,7 +278,7 @@ class World:
             if not isinstance(item, Mapping):
                 raise InvalidWorld(where, "must be an object")
             unknown = set(item) - {"id", "cell", "offset_m", "xy_m", "radius_m", "height_m",
-                                   "status"}
+                                   "status", "destination", "execution_id"}
             if unknown:
                 raise InvalidWorld(where, f"unknown keys {sorted(unknown)}")
             cell, offset = _place(item, where, scene)
@@ -246,7 +293,19 @@ class World:
             except ValueError:
                 raise InvalidWorld(f"{where}.status",
                                    f"must be one of {[s.value for s in TotemStatus]}") from None
-            out.append(WorldTotem(totem_id, cell, sizes[0], sizes[1], status, offset))
+            destination = None
+            if "destination" in item:
+                destination = _pair(item["destination"], f"{where}.destination", integers=True)
+            execution_id = item.get("execution_id")
+            if execution_id is not None and not (isinstance(execution_id, str)
+                                                 and 0 < len(execution_id) <= 64):
+                raise InvalidWorld(f"{where}.execution_id", "must be a string of 1-64")
+            if (destination is not None or execution_id is not None) and status not in (
+                    TotemStatus.MOVING, TotemStatus.UNKNOWN):
+                raise InvalidWorld(where, "destination and execution_id belong to a moving "
+                                   "or unknown totem")
+            out.append(WorldTotem(totem_id, cell, sizes[0], sizes[1], status, offset,
+                                  destination, execution_id))
         return tuple(out)
 
 

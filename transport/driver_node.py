@@ -1,27 +1,38 @@
-"""The driver's side of the protocol: ``execute``, ``reset``, ``stop``, ``state``, ``status``.
+"""The driver's side of the protocol: ``command/execute``, ``command/reset``,
+``command/stop``, ``executions``, ``state``, ``status``.
 
 Binds a :class:`driver.executor.Executor` to a Zenoh session. An accepted
 trajectory is held whole by the executor, so it is finished even if the
-planner (or any client) goes away mid-motion; only ``stop`` or a fault ends
+planner (or any client) goes away mid-motion; only a stop or a fault ends
 it early. A fault that turned a servo's torque off waits for a query on
-``reset`` (a person's decision: the ACL grants it to the planner and
-operator users only). State is published at 50 Hz, status on every change and at 1 Hz.
+``command/reset`` (a person's decision: with access control, the
+operator's). An execute request may name its execution (the selector
+parameter ``execution_id``); ``executions`` answers how it ended for as
+long as this process runs, so a planner restarted mid-motion can learn
+it. State is published at 50 Hz, status on every change and at 1 Hz.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
+import re
 import threading
 from typing import Any
 
 import zenoh
 
+from scenes.exceptions import InvalidInput
 from scenes.trajectory import Trajectory
 from transport.config import undeclare_all
 from transport.keys import Keys
 from transport.messages import VERSION, dumps, error_payload, parse_request
 
 __all__ = ["DriverNode"]
+
+HISTORY = 1000
+"""Executions remembered for the ``executions`` queryable."""
+EXECUTION_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +64,10 @@ class DriverNode:
         self._thread: threading.Thread | None = None
         self._declared: list[Any] = []
         self.counters = {"execute": 0, "accepted": 0, "rejected": 0, "stop": 0, "reset": 0}
+        self._lock = threading.Lock()
+        self._executions: collections.OrderedDict[str, int] = collections.OrderedDict()
+        """Execution id -> trajectory id, the last :data:`HISTORY` accepted:
+        kept while this process runs, so a restarted planner can ask."""
 
     def start(self) -> DriverNode:
         keys, session = self.keys, self.session
@@ -61,6 +76,7 @@ class DriverNode:
         self._declared = [
             session.declare_queryable(keys.execute, self._on_execute),
             session.declare_queryable(keys.reset, self._on_reset),
+            session.declare_queryable(keys.executions, self._on_executions),
             session.declare_subscriber(keys.stop, self._on_stop),
             self._state_pub,
             self._status_pub,
@@ -82,6 +98,7 @@ class DriverNode:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             data = parse_request("trajectory", payload)
+            execution_id = _execution_id(query.parameters.get("execution_id"))
             accepted = self.executor.execute(Trajectory.from_json(data))
             self.counters["accepted"] += 1
             reply = {
@@ -91,6 +108,12 @@ class DriverNode:
                 "duration_s": accepted.duration_s,
                 "expected_s": accepted.expected_s,
             }
+            if execution_id is not None:
+                with self._lock:
+                    self._executions[execution_id] = accepted.trajectory_id
+                    while len(self._executions) > HISTORY:
+                        self._executions.popitem(last=False)
+                reply["execution_id"] = execution_id
             query.reply(query.key_expr, dumps(reply), encoding=JSON)
         except Exception as error:
             self.counters["rejected"] += 1
@@ -99,6 +122,26 @@ class DriverNode:
                 query.reply_err(error_payload(error), encoding=JSON)
             except Exception:
                 log.debug("could not send the rejection", exc_info=True)
+
+    def _on_executions(self, query: zenoh.Query) -> None:
+        """How an execution ended, by the id its execute request carried:
+        ``finished``, ``running``, ``ended`` (stopped, faulted, taken over)
+        or ``unknown`` (not one of this driver's: another driver process,
+        or too old)."""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            execution_id = parse_request("execution_request", payload)["execution_id"]
+            with self._lock:
+                trajectory_id = self._executions.get(execution_id)
+            outcome = "unknown" if trajectory_id is None else self.executor.outcome(trajectory_id)
+            reply = {"version": VERSION, "execution_id": execution_id,
+                     "trajectory_id": trajectory_id, "outcome": outcome}
+            query.reply(query.key_expr, dumps(reply), encoding=JSON)
+        except Exception as error:
+            try:
+                query.reply_err(error_payload(error), encoding=JSON)
+            except Exception:
+                log.debug("could not send the executions error", exc_info=True)
 
     def _on_reset(self, query: zenoh.Query) -> None:
         """Reset a fault that waits for a person; the reply is the driver's
@@ -137,3 +180,16 @@ class DriverNode:
                 ticks += 1
             except Exception:
                 log.exception("state publication failed")
+
+
+def _execution_id(value: str | None) -> str | None:
+    """An execute request's ``execution_id`` selector parameter, checked.
+
+    Raises:
+        InvalidInput: Not 1-64 letters, digits, '_' or '-'.
+    """
+    if value is None:
+        return None
+    if not EXECUTION_ID.fullmatch(value):
+        raise InvalidInput("execution_id", "must be 1-64 letters, digits, '_' or '-'")
+    return value

@@ -1,7 +1,8 @@
 """Pick-and-place executions in flight, and what each does to the world.
 
-When the driver accepts a trajectory that moves a totem, the totem becomes
-``moving``. The driver's state then says how the trajectory ended:
+Before a trajectory that moves a totem is sent, the world records the
+totem ``moving`` (the service writes it ahead). Once the driver accepted
+it, the driver's state says how the trajectory ended:
 
 - ``finished_trajectory_id`` is its id: it ran to its end, so the totem now
   stands, ``known``, in the place cell;
@@ -74,9 +75,9 @@ class ExecutionTracker:
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="world")
 
     def started(self, trajectory_id: int, totem_id: str, place: Cell) -> Pending:
-        """The driver accepted ``trajectory_id``: ``totem_id`` is moving."""
+        """The driver accepted ``trajectory_id``, which carries ``totem_id``
+        (already recorded ``moving``, before it was sent) to ``place``."""
         pending = Pending(trajectory_id, totem_id, place)
-        self.store.marked([totem_id], TotemStatus.MOVING)
         with self._lock:
             self._pending[trajectory_id] = pending
             state = self._last_state

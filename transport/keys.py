@@ -75,6 +75,11 @@ class Keys:
         return self._key("status")
 
     @property
+    def executions(self) -> str:
+        """The driver's queryable: how an execution ended, by its id."""
+        return self._key("executions")
+
+    @property
     def alive_planner(self) -> str:
         return self._key("alive/planner")
 

@@ -156,6 +156,10 @@ _WORLD_TOTEM = {
         "radius_m": {"type": "number", "description": "[m], default the scene's"},
         "height_m": {"type": "number", "description": "[m], default the scene's"},
         "status": {"enum": ["known", "moving", "unknown", "held"]},
+        "destination": {**_CELL, "description": "moving or unknown: where the execution "
+                        "that carries it sets it down (planned around there too)"},
+        "execution_id": {"type": "string", "minLength": 1, "maxLength": 64,
+                         "description": "moving or unknown: the execution that carries it"},
     },
     "oneOf": [{"required": ["cell"], "not": {"required": ["xy_m"]}},
               {"required": ["xy_m"], "not": {"anyOf": [{"required": ["cell"]},
@@ -268,6 +272,16 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                                                                "radius_m", "height_m",
                                                                "status"]}},
         },
+    },
+    "execution_request": {
+        "title": "execution request",
+        "description": "How the execution with this id (the execute request's selector "
+        "parameter execution_id) ended, on <prefix>/executions.",
+        "type": "object",
+        "required": ["version", "execution_id"],
+        "additionalProperties": False,
+        "properties": {"version": _VERSION,
+                       "execution_id": {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$"}},
     },
     "map_request": {
         "title": "map request",

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -48,7 +49,7 @@ from collision.world import WorldState
 from scenes.exceptions import ArmplanError, InvalidInput, ReasonError
 from scenes.model import validate_configuration
 from scenes.scene import Scene
-from scenes.world import World, WorldTotem
+from scenes.world import TotemStatus, World, WorldTotem
 from transport.config import undeclare_all
 from transport.encoding import EncodedPlan, encode_plan
 from transport.executions import ExecutionTracker, Pending
@@ -61,11 +62,12 @@ from transport.messages import (
     parse_request,
 )
 from transport.single import PlannerAlreadyServing, PlannerClaim
-from transport.world_store import WorldStore
+from transport.world_store import WorldFileError, WorldStore
 
 __all__ = [
     "CommandKeyRequired",
     "DriverUnavailable",
+    "ExecutionNotStarted",
     "ExecutionRefused",
     "PlannerService",
     "ServiceOptions",
@@ -125,6 +127,21 @@ class ExecutionRefused(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"reason": self.reason, "execution": self.execution, **self.planned}
+
+
+class ExecutionNotStarted(ArmplanError):
+    """The world could not record a move before it was sent: nothing was sent,
+    the arm did not move."""
+
+    code = "execution_not_started"
+
+    def __init__(self, cause: WorldFileError) -> None:
+        self.cause = cause
+        super().__init__(f"nothing was sent to the driver, the arm did not move: the world "
+                         f"could not record the move first ({cause.reason})")
+
+    def detail(self) -> dict[str, Any]:
+        return {"world_file": str(self.cause.path), "reason": self.cause.reason}
 
 
 class CommandKeyRequired(ArmplanError):
@@ -243,8 +260,9 @@ class PlannerService:
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> PlannerService:
-        """Claim the prefix, warm up, declare the queryables, then declare
-        ``alive/planner``.
+        """Claim the prefix, warm up, settle the totems a previous planner
+        left moving (:meth:`reconcile`), declare the queryables, then
+        declare ``alive/planner``.
 
         Raises:
             PlannerAlreadyServing: Another planner serves this prefix;
@@ -278,6 +296,7 @@ class PlannerService:
                 log.exception("warm-up failed")
                 self.close()
                 raise ServiceStartFailed("warm-up", f"{type(error).__name__}: {error}") from error
+        self.reconcile()  # what a planner before this one left moving
         with self._serving:  # an older claim that turns up now waits for this block
             try:
                 if self._claim is not None:
@@ -628,19 +647,45 @@ class PlannerService:
         self, trajectory: Any, moves: tuple[WorldTotem, tuple[int, int]] | None
     ) -> tuple[dict[str, Any], Pending | None]:
         """Send a trajectory to the driver: its answer, and for one that moves
-        a totem and was accepted, the pending change of the world."""
-        answer = self._send_execute(trajectory)
-        if moves is None or not answer.get("accepted"):
-            return answer, None
-        totem, place = moves
-        return answer, self.executions.started(int(answer["trajectory_id"]), totem.id, place)
+        a totem and was accepted, the pending change of the world.
 
-    def _send_execute(self, trajectory: Any) -> dict[str, Any]:
+        A totem's move is written ahead: the world file records it
+        ``moving``, with the execution's id and its destination, before the
+        trajectory is sent, so that a planner that dies at any moment after
+        leaves a record the next one reconciles (:meth:`reconcile`). A
+        refusal puts it back ``known``; no answer at all leaves it
+        ``unknown`` (the driver may have taken it).
+
+        Raises:
+            ExecutionNotStarted: The world could not record the move;
+                nothing was sent.
+        """
+        if moves is None:
+            return self._send_execute(trajectory, None), None
+        totem, place = moves
+        execution_id = secrets.token_hex(8)
+        try:
+            self.world.moving(totem.id, place, execution_id)
+        except WorldFileError as error:
+            raise ExecutionNotStarted(error) from error
+        answer = self._send_execute(trajectory, execution_id)
+        if answer.get("accepted"):
+            return answer, self.executions.started(int(answer["trajectory_id"]), totem.id, place)
+        unanswered = (answer.get("error") or {}).get("code") == DriverUnavailable.code
+        try:
+            self.world.marked([totem.id], TotemStatus.UNKNOWN if unanswered
+                              else TotemStatus.KNOWN)
+        except WorldFileError:
+            log.exception("could not record the refused execution %s", execution_id)
+        return answer, None
+
+    def _send_execute(self, trajectory: Any, execution_id: str | None) -> dict[str, Any]:
         """Send a trajectory (its message, or that encoded as a Fragment) to
-        the driver; its answer, or why there is none."""
+        the driver, naming its execution; its answer, or why there is none."""
+        selector = self.keys.execute + (f"?execution_id={execution_id}" if execution_id else "")
         try:
             replies = self.session.get(
-                self.keys.execute,
+                selector,
                 payload=dumps(trajectory),
                 encoding=JSON,
                 timeout=self.options.execute_timeout_s,
@@ -652,6 +697,55 @@ class PlannerService:
         except Exception as error:
             return json.loads(error_payload(DriverUnavailable(str(error))))
         return json.loads(error_payload(DriverUnavailable("no reply to execute")))
+
+    def reconcile(self, wait_driver_s: float = 5.0) -> dict[str, str]:
+        """Settle every ``moving`` totem a previous planner left, by asking
+        the driver how its execution ended (``executions``): finished ->
+        ``known`` at its destination; still running -> followed as if this
+        planner had sent it; ended, unknown to the driver, or no driver
+        within ``wait_driver_s`` -> ``unknown`` (planned around at both its
+        cells until a client puts the world).
+
+        Returns:
+            Each settled totem's id and the driver's outcome.
+        """
+        moving = [t for t in self.world.get().totems if t.status is TotemStatus.MOVING]
+        if not moving:
+            return {}
+        deadline = time.monotonic() + wait_driver_s
+        while not self.driver_alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        outcomes = {}
+        for totem in moving:
+            answer = self._ask_execution(totem.execution_id) if self.driver_alive else None
+            outcome = answer["outcome"] if answer else "unreachable"
+            outcomes[totem.id] = outcome
+            log.warning("totem %s was moving (execution %s): the driver says %s", totem.id,
+                        totem.execution_id, outcome)
+            if outcome == "finished" and totem.destination is not None:
+                self.world.moved(totem.id, totem.destination)
+            elif outcome == "running" and totem.destination is not None and answer:
+                self.executions.started(int(answer["trajectory_id"]), totem.id,
+                                        totem.destination)
+            else:
+                self.world.marked([totem.id], TotemStatus.UNKNOWN)
+        return outcomes
+
+    def _ask_execution(self, execution_id: str | None) -> dict[str, Any] | None:
+        """The driver's answer on how ``execution_id`` ended (None: none)."""
+        if execution_id is None:
+            return None
+        try:
+            for reply in self.session.get(
+                    self.keys.executions, timeout=self.options.execute_timeout_s,
+                    payload=dumps({"version": VERSION, "execution_id": execution_id}),
+                    encoding=JSON):
+                if reply.ok is not None:
+                    answer = json.loads(reply.ok.payload.to_bytes())
+                    return answer if isinstance(answer, dict) else None
+        except Exception:
+            log.exception("asking the driver about execution %s failed", execution_id)
+        return None
 
     def _ik(self, request: dict[str, Any]) -> dict[str, Any]:
         from planner.workspace import ik_answer, ik_map

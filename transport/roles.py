@@ -8,7 +8,8 @@ role is a set of (message kinds, direction, keys):
 =========== ==================================================================
 role        may
 =========== ==================================================================
-observer    read: query plan (planning only), ik, map, world (get); receive
+observer    read: query plan (planning only), ik, map, world (get),
+            executions; receive
             state, status, world/changes, tasks/progress; see alive/**
 operator    read; query command/reset; put command/stop
 commander   read; put command/stop; query command/plan (plan and execute)
@@ -48,7 +49,7 @@ CLIENT_ROLES = ("observer", "operator", "commander")
 
 _ALL = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
         "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
-_READ_QUERIES = ["plan", "ik", "map", "world"]
+_READ_QUERIES = ["plan", "ik", "map", "world", "executions"]
 _READ_TOPICS = ["state", "status", "world/changes", "tasks/progress"]
 
 

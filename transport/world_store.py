@@ -128,6 +128,15 @@ class WorldStore:
         """An executed task left ``totem_id`` in ``cell``."""
         return self._change(lambda w: w.moved(totem_id, cell).validate(self.scene))
 
+    def moving(self, totem_id: str, destination: Cell, execution_id: str) -> World:
+        """``totem_id`` is about to be carried to ``destination`` by
+        ``execution_id``: recorded before the trajectory is sent.
+
+        Raises:
+            WorldFileError: It could not be written (nothing changed).
+        """
+        return self._change(lambda w: w.moving(totem_id, destination, execution_id))
+
     def marked(self, totem_ids: Iterable[str], status: TotemStatus) -> World:
         ids = list(totem_ids)
         return self._change(lambda w: w.marked(ids, status))

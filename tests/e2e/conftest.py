@@ -114,7 +114,7 @@ def unix(directory: Path, name: str) -> str:
 
 
 def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None,
-                sockets: Path | None = None) -> Stack:
+                sockets: Path | None = None, world_file: Path | None = None) -> Stack:
     """The driver (on the emulator) and the planner. Without configs both
     are on private Unix sockets; with the access-controlled configs of
     :func:`copy_deploy_configs` (written for ``sockets``) the driver
@@ -125,7 +125,7 @@ def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None,
     # The SDK's default 16 ms reply timeout and 1 s before a silent bus is a fault:
     # the emulator shares two cores with everything else here.
     driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0"]
-    planner_args = ["serve", "--world-file", str(workdir / "world.json")]
+    planner_args = ["serve", "--world-file", str(world_file or workdir / "world.json")]
     if configs:
         stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir,
                       sockets)
@@ -163,10 +163,11 @@ def wait_linked(stack: Stack, user: str | None = None, password: str | None = No
 
 
 @contextlib.contextmanager
-def live_stack(workdir: Path) -> Iterator[tuple[Stack, zenoh.Session]]:
+def live_stack(workdir: Path, world_file: Path | None = None
+               ) -> Iterator[tuple[Stack, zenoh.Session]]:
     """A started stack and a plain client of both processes, once both are
     alive; everything stopped afterwards."""
-    running = start_stack(workdir)
+    running = start_stack(workdir, world_file=world_file)
     client = client_session([running.planner_ep, running.driver_ep])
     try:
         wait_linked(running)
