@@ -65,6 +65,7 @@ from transport.single import PlannerAlreadyServing, PlannerClaim
 from transport.world_store import WorldFileError, WorldStore
 
 __all__ = [
+    "ChainFailed",
     "CommandKeyRequired",
     "DriverUnavailable",
     "ExecutionNotStarted",
@@ -142,6 +143,23 @@ class ExecutionNotStarted(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"world_file": str(self.cause.path), "reason": self.cause.reason}
+
+
+class ChainFailed(ArmplanError):
+    """A task of a chain failed: the chain ended there. The error reply has
+    the failing task's code, so that a client that checks only ``reply.ok``
+    cannot mistake it, and carries every task run (``detail.tasks``)."""
+
+    def __init__(self, reply: dict[str, Any]) -> None:
+        self.reply = reply
+        failed = reply["tasks"][-1]
+        error = failed.get("error") or {}
+        self.code = str(error.get("code", "execution_failed"))
+        super().__init__(f"task {failed['index']} of the chain failed: "
+                         f"{error.get('message', 'no reason given')}")
+
+    def detail(self) -> dict[str, Any]:
+        return self.reply
 
 
 class CommandKeyRequired(ArmplanError):
@@ -608,6 +626,8 @@ class PlannerService:
         reply: dict[str, Any] = {"tasks": results, "world_revision": self.world.get().revision}
         if "id" in request:
             reply["id"] = request["id"]
+        if results[-1]["status"] == "failed":
+            raise ChainFailed(reply)
         return reply
 
     def _pick_and_place(

@@ -213,8 +213,9 @@ def test_a_held_totem_is_carried_and_put_down_by_a_place_task(service):
     assert kind == "err"
     (kind, body), = ask(client, KEYS.plan, {"version": 1, "tasks": [
         {"place": [9, 9]}, {"pick": "t1", "place": [9, 5]}, {"place": [1, 1]}]}, timeout=120)
-    assert kind == "ok", body
-    done = body["tasks"]
+    # A chain with a failed task is an error reply with that task's code.
+    assert (kind, body["error"]["code"]) == ("err", "invalid_input"), body
+    done = body["error"]["detail"]["tasks"]
     assert [t["status"] for t in done] == ["planned", "planned", "failed"]
     assert [e["action"] for e in done[0]["trajectory"]["gripper"]] == ["open"]  # over (9, 9)
     # the third: nothing is held any more once t1 stands in (9, 9)
@@ -236,9 +237,11 @@ def test_chained_tasks_without_execute_plan_against_the_world_each_leaves(servic
     subscriber = client.declare_subscriber(
         KEYS.task_progress, lambda s: progress.append(json.loads(s.payload.to_bytes())))
     time.sleep(0.2)
-    (kind, body), = ask(client, KEYS.plan, {"version": 1, "tasks": tasks, "id": "chain"},
-                        timeout=120)
-    assert kind == "ok", body
+    (kind, error), = ask(client, KEYS.plan, {"version": 1, "tasks": tasks, "id": "chain"},
+                         timeout=120)
+    assert (kind, error["error"]["code"]) == ("err", "invalid_input"), error
+    body = error["error"]["detail"]
+    assert body["id"] == "chain"
     statuses = [t["status"] for t in body["tasks"]]
     assert statuses == ["planned", "planned", "planned", "failed"]
     assert body["tasks"][3]["error"]["code"] == "invalid_input"  # the robot's cell
