@@ -89,9 +89,8 @@ def run_demo(out_dir: str | Path = "out/demo", timeout_s: float = 120.0) -> dict
     keys = Keys.for_robot("mx28_arm")
     launched = time.monotonic()
     processes = [
-        # The SDK's default 16 ms reply timeout: the emulator shares the cores.
-        _spawn("driver", ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0",
-                          "--listen", driver_ep], out),
+        # The driver's own --sim defaults: the emulator shares the cores.
+        _spawn("driver", ["driver", "--sim", "--listen", driver_ep], out),
         # The demo's table is the scene file's every run: a world of its own.
         _spawn("planner", ["serve", "--listen", planner_ep, "--connect", driver_ep,
                            "--world-file", str(_fresh(out / "world.json"))], out),

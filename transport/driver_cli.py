@@ -82,6 +82,18 @@ def home_positions(robot: Robot) -> dict[int, int]:
 
 # --- armplan driver ------------------------------------------------------------
 
+SIM_LATENCY_MS = 16.0
+SIM_COMM_TIMEOUT_S = 1.0
+"""With --sim: the emulator is a process on this machine, which competes
+for the CPU with everything else (a browser, an IDE, a compiler beside
+the driver), so its replies may come a scheduler slice late: the SDK's
+default reply timeout, and a second of silence before the bus is a fault.
+A real bus answers within its wire time and keeps the tighter defaults."""
+START_TIMEOUT_S = 20.0
+"""How long ``armplan driver`` keeps trying to take the bus at start: a
+first attempt that times out on a loaded machine is retried (every
+``ExecutorOptions.retry_period_s``), not the end of the driver."""
+
 
 def _driver_parser() -> StrictParser:
     parser = StrictParser(
@@ -102,18 +114,27 @@ def _driver_parser() -> StrictParser:
     parser.add_argument(
         "--latency-ms",
         type=float,
-        default=BusOptions().latency_timer_ms,
+        default=None,
         metavar="MS",
         help="the SDK's LATENCY_TIMER (reply timeouts): at least the USB adapter's own "
-        "latency timer (FTDI: 16 ms unless set to 1)",
+        f"latency timer (FTDI: 16 ms unless set to 1); default {BusOptions().latency_timer_ms:g}, "
+        f"{SIM_LATENCY_MS:g} with --sim",
     )
     parser.add_argument(
         "--comm-timeout-s",
         type=float,
-        default=ExecutorOptions().comm_timeout_s,
+        default=None,
         metavar="S",
-        help="how long the bus may stay silent before it is a fault (the emulator on a "
-        "busy machine needs more than a real bus)",
+        help="how long the bus may stay silent before it is a fault; default "
+        f"{ExecutorOptions().comm_timeout_s:g}, {SIM_COMM_TIMEOUT_S:g} with --sim",
+    )
+    parser.add_argument(
+        "--start-timeout-s",
+        type=float,
+        default=START_TIMEOUT_S,
+        metavar="S",
+        help="how long to keep trying to take the bus at start before giving up "
+        f"(default {START_TIMEOUT_S:g})",
     )
     parser.add_argument("--zenoh-config", default=None, help="Zenoh config file (JSON5)")
     parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
@@ -257,8 +278,15 @@ def main_driver(argv: list[str]) -> int:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     if not 1.0 <= args.rate <= 1000.0:
         return _fail(prog, f"--rate must be within 1..1000 Hz, got {args.rate}", EXIT_USAGE)
-    if not 0.0 <= args.latency_ms <= 100.0:
-        return _fail(prog, f"--latency-ms must be within 0..100, got {args.latency_ms}", EXIT_USAGE)
+    latency_ms = args.latency_ms if args.latency_ms is not None else (
+        SIM_LATENCY_MS if args.sim else BusOptions().latency_timer_ms)
+    comm_timeout_s = args.comm_timeout_s if args.comm_timeout_s is not None else (
+        SIM_COMM_TIMEOUT_S if args.sim else ExecutorOptions().comm_timeout_s)
+    if not 0.0 <= latency_ms <= 100.0:
+        return _fail(prog, f"--latency-ms must be within 0..100, got {latency_ms}", EXIT_USAGE)
+    if not 0.0 < args.start_timeout_s <= 600.0:
+        return _fail(prog, f"--start-timeout-s must be within (0, 600], got "
+                     f"{args.start_timeout_s}", EXIT_USAGE)
     emulator: EmulatorProcess | None = None
     executor: Executor | None = None
     try:
@@ -277,11 +305,13 @@ def main_driver(argv: list[str]) -> int:
             port = emulator.path if emulator is not None else args.port
             options = ExecutorOptions(
                 rate_hz=args.rate,
-                bus=BusOptions(latency_timer_ms=args.latency_ms),
-                comm_timeout_s=args.comm_timeout_s,
+                bus=BusOptions(latency_timer_ms=latency_ms),
+                comm_timeout_s=comm_timeout_s,
             )
             executor = Executor(robot, port, options)
-            state = executor.start()
+            executor.start()
+            state = executor.wait_for(lambda s: s.status is Status.IDLE or done.is_set(),
+                                      args.start_timeout_s)
             if state.status is not Status.IDLE:
                 reason = state.fault.message if state.fault else state.status.value
                 raise _BusFailed(f"cannot take the bus on {port}: {reason}")

@@ -122,9 +122,8 @@ def start_stack(workdir: Path, zenoh_configs: dict[str, str] | None = None,
     the planner on TCP, as docs/ops.md sets them up."""
     sockets = sockets or socket_dir()
     configs = zenoh_configs or {}
-    # The SDK's default 16 ms reply timeout and 1 s before a silent bus is a fault:
-    # the emulator shares two cores with everything else here.
-    driver_args = ["driver", "--sim", "--latency-ms", "16", "--comm-timeout-s", "1.0"]
+    # No timing flags: the driver's --sim defaults must hold on a loaded machine.
+    driver_args = ["driver", "--sim"]
     planner_args = ["serve", "--world-file", str(world_file or workdir / "world.json")]
     if configs:
         stack = Stack(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", workdir,

@@ -194,18 +194,8 @@ def viewer_stack(tmp_path_factory, robot: Robot) -> Iterator[tuple[Stack, str, s
     workdir = tmp_path_factory.mktemp("viewer")
     sockets = socket_dir()
     stack = Stack("", unix(sockets, "driver"), workdir, sockets)
-    # as start_stack: 16 ms reply timeout, 1 s of silence before a fault (shared cores)
-    stack.spawn(
-        "driver",
-        "driver",
-        "--sim",
-        "--latency-ms",
-        "16",
-        "--comm-timeout-s",
-        "1.0",
-        "--listen",
-        stack.driver_ep,
-    )
+    # as start_stack: the driver's own --sim defaults
+    stack.spawn("driver", "driver", "--sim", "--listen", stack.driver_ep)
     # drawn: a swing toward the camera (-y); executed: a turn away from it (+y)
     swing = chain(robot, [robot.q_home, robot.q_home + np.array([-1.0, 0, 0, 0, 0])])
     drawn = workdir / "swing.json"
