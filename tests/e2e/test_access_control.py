@@ -280,8 +280,9 @@ def test_stop_is_the_operators_and_commanders_and_forgery_moves_no_totem(secured
     """During a commander's executed pick-and-place the observer forges a
     driver state that would mark the carried totem unknown (a later
     trajectory taken) and sends stop, on both endpoints: the motion runs to
-    its end and the totem is known at its place. Then the operator stops the
-    way back: it stops."""
+    its end and the totem is known at its place. Then the operator (at the
+    driver's endpoint) stops the way back, and a commander (at the
+    planner's) a third motion: both stop."""
     stack, passwords, watch = secured
     commander = watch.session
     (kind, _), = query(commander, f"{PREFIX}/command/world", {"version": 1, "totems": [
@@ -329,6 +330,26 @@ def test_stop_is_the_operators_and_commanders_and_forgery_moves_no_totem(secured
     totem = wait_for(lambda: (w := _world(commander)) and w["totems"][0]["status"] != "moving"
                      and w["totems"][0], 30.0, "the world to follow the stop", stack)
     assert totem["status"] == "unknown", totem
+    # Once more, stopped by a commander at the planner's endpoint (it passes
+    # the stop on to the driver).
+    commanding = _session(stack.planner_ep, "commander", passwords)
+    try:
+        (kind, _), = query(commanding, f"{PREFIX}/command/world", {"version": 1, "totems": [
+            {"id": "t1", "cell": [2, 2]}]})
+        assert kind == "ok"
+        wait_for(lambda: watch.states[-1]["status"] == "idle", 30.0, "idle", stack)
+        (kind, body), = query(commanding, f"{PREFIX}/command/plan", {
+            "version": 1, "from": "current", "pick": "t1", "place": [9, 9], "execute": True},
+            timeout=120.0)
+        assert kind == "ok" and body["execution"]["accepted"], body
+        third = body["execution"]["trajectory_id"]
+        _state_when(watch, lambda s: s.get("trajectory_id") == third, "the third motion", stack)
+        commanding.put(f"{PREFIX}/command/stop", json.dumps({"version": 1}))
+        assert _world(commanding) is not None
+    finally:
+        commanding.close()
+    stopped = _state_when(watch, lambda s: s["status"] == "idle", "the commander's stop", stack)
+    assert stopped["finished_trajectory_id"] != third
 
 
 @pytest.mark.parametrize("strip", ["planner", "driver"])
