@@ -312,21 +312,11 @@ def test_stop_is_the_operators_and_commanders_and_forgery_moves_no_totem(secured
                      and w["totems"][0], 30.0, "the world to follow", stack)
     assert totem["status"] == "known" and totem["cell"] == [9, 9], totem
     # The way back, stopped by the operator at the driver's endpoint.
-    wait_for(lambda: watch.states[-1]["status"] == "idle", 30.0, "idle", stack)
-    (kind, body), = query(commander, f"{PREFIX}/command/plan", {
-        "version": 1, "from": "current", "pick": "t1", "place": [2, 2], "execute": True},
-        timeout=120.0)
-    assert kind == "ok" and body["execution"]["accepted"], body
-    back = body["execution"]["trajectory_id"]
-    _state_when(watch, lambda s: s.get("trajectory_id") == back, "the way back", stack)
     operator = _session(stack.driver_ep, "operator", passwords)
     try:
-        operator.put(f"{PREFIX}/command/stop", json.dumps({"version": 1}))
-        assert _world(operator) is not None
+        _stop_a_move(stack, watch, commander, operator, [2, 2])
     finally:
         operator.close()
-    stopped = _state_when(watch, lambda s: s["status"] == "idle", "the stop", stack)
-    assert stopped["finished_trajectory_id"] != back
     totem = wait_for(lambda: (w := _world(commander)) and w["totems"][0]["status"] != "moving"
                      and w["totems"][0], 30.0, "the world to follow the stop", stack)
     assert totem["status"] == "unknown", totem
@@ -337,19 +327,26 @@ def test_stop_is_the_operators_and_commanders_and_forgery_moves_no_totem(secured
         (kind, _), = query(commanding, f"{PREFIX}/command/world", {"version": 1, "totems": [
             {"id": "t1", "cell": [2, 2]}]})
         assert kind == "ok"
-        wait_for(lambda: watch.states[-1]["status"] == "idle", 30.0, "idle", stack)
-        (kind, body), = query(commanding, f"{PREFIX}/command/plan", {
-            "version": 1, "from": "current", "pick": "t1", "place": [9, 9], "execute": True},
-            timeout=120.0)
-        assert kind == "ok" and body["execution"]["accepted"], body
-        third = body["execution"]["trajectory_id"]
-        _state_when(watch, lambda s: s.get("trajectory_id") == third, "the third motion", stack)
-        commanding.put(f"{PREFIX}/command/stop", json.dumps({"version": 1}))
-        assert _world(commanding) is not None
+        _stop_a_move(stack, watch, commanding, commanding, [9, 9])
     finally:
         commanding.close()
-    stopped = _state_when(watch, lambda s: s["status"] == "idle", "the commander's stop", stack)
-    assert stopped["finished_trajectory_id"] != third
+
+
+def _stop_a_move(stack: Stack, watch: Watch, mover: zenoh.Session, stopper: zenoh.Session,
+                 place: list[int]) -> None:
+    """``mover`` executes t1 to ``place``; ``stopper`` stops it once it moves:
+    the driver ends it unfinished."""
+    wait_for(lambda: watch.states[-1]["status"] == "idle", 30.0, "idle", stack)
+    (kind, body), = query(mover, f"{PREFIX}/command/plan", {
+        "version": 1, "from": "current", "pick": "t1", "place": place, "execute": True},
+        timeout=120.0)
+    assert kind == "ok" and body["execution"]["accepted"], body
+    tid = body["execution"]["trajectory_id"]
+    _state_when(watch, lambda s: s.get("trajectory_id") == tid, "the motion", stack)
+    stopper.put(f"{PREFIX}/command/stop", json.dumps({"version": 1}))
+    assert _world(stopper) is not None  # the barrier
+    stopped = _state_when(watch, lambda s: s["status"] == "idle", "the stop", stack)
+    assert stopped["finished_trajectory_id"] != tid
 
 
 @pytest.mark.parametrize("strip", ["planner", "driver"])
