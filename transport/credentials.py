@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from scenes.exceptions import ConfigError
+from transport.config import CONNECT_RETRY
 from transport.roles import CLIENT_ROLES, access_control
 
 __all__ = ["PLACEHOLDER", "USERS", "check_no_placeholder", "render_configs", "write_credentials"]
@@ -110,7 +111,11 @@ def render_configs(passwords: dict[str, str], runtime_dir: str = RUNTIME_DIR,
     headers = dict(_HEADERS)
     for role in CLIENT_ROLES:
         name = f"{role}.json5"
-        configs[name] = {"mode": "client", "connect": {"endpoints": [PLANNER_TCP, DRIVER_TCP]},
+        configs[name] = {"mode": "client",
+                         # A client waits up to 30 s at start for the planner or the
+                         # driver to answer (a viewer started beside them), then fails.
+                         "connect": {"endpoints": [PLANNER_TCP, DRIVER_TCP],
+                                     "timeout_ms": 30_000, "retry": CONNECT_RETRY},
                          "scouting": _SCOUTING,
                          "transport": _auth(role, passwords[role], None)}
         headers[name] = (f"A client session as {role}: {_CLIENT_HEADERS[role]}. A\n"
