@@ -8,8 +8,9 @@ commanding apart:
 - **reads**, anywhere but under ``command/``: the planner's queryables
   ``plan`` (planning only: ``execute`` is refused there), ``ik``, ``map``
   and ``world`` (get only); the topics ``state`` and ``status`` (the driver
-  publishes), ``world/changes`` and ``tasks/progress`` (the planner
-  publishes); the liveliness tokens ``alive/planner`` and ``alive/driver``.
+  publishes), ``world/changes``, ``tasks/progress`` and ``tasks/result`` (the
+  planner publishes; ``tasks/result`` is also a queryable: an executed
+  chain's record by its execution id); the liveliness tokens ``alive/planner`` and ``alive/driver``.
 - **commands**, under ``<prefix>/command/``: ``command/plan`` (a plan
   request that may execute) and ``command/world`` (get or put the world) on
   the planner; ``command/execute`` (a trajectory), ``command/reset`` and
@@ -65,6 +66,12 @@ class Keys:
     @property
     def task_progress(self) -> str:
         return self._key("tasks/progress")
+
+    @property
+    def task_result(self) -> str:
+        """An executed chain's end (topic), and its record by execution id
+        (queryable)."""
+        return self._key("tasks/result")
 
     @property
     def state(self) -> str:

@@ -275,8 +275,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     },
     "execution_request": {
         "title": "execution request",
-        "description": "How the execution with this id (the execute request's selector "
-        "parameter execution_id) ended, on <prefix>/executions.",
+        "description": "How the execution with this id ended: on <prefix>/executions (the "
+        "driver's, the execute request's selector parameter execution_id) or "
+        "<prefix>/tasks/result (the planner's, an executed chain's execution_id).",
         "type": "object",
         "required": ["version", "execution_id"],
         "additionalProperties": False,
@@ -362,9 +363,32 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "tasks": {
                 "type": "array",
                 "description": "Present for a tasks request: one entry per task run, in "
-                "order; a task that failed ends the list with its error.",
+                "order (planned only: every task; executed: the first, executing).",
                 "items": {"$ref": "task_progress.json"},
             },
+            "execution_id": {"type": "string", "description": "an executed chain's id: its "
+                             "tasks/progress messages and its tasks/result carry it"},
+            "expected_s": {"type": "number",
+                           "description": "[s] an executed chain's first task, as the driver "
+                           "expects it"},
+        },
+    },
+    "chain_result": {
+        "title": "chain result",
+        "description": "An executed chain's record: published on <prefix>/tasks/result when "
+        "it ends, and the answer of a query of <prefix>/tasks/result with an "
+        "execution_request, also after a planner restart (the world file keeps the last 100).",
+        "type": "object",
+        "required": ["execution_id", "status", "tasks"],
+        "properties": {
+            "version": _VERSION,
+            "id": {"type": "string"},
+            "execution_id": {"type": "string"},
+            "status": {"enum": ["running", "done", "failed"]},
+            "tasks": {"type": "array", "items": {"$ref": "task_progress.json"},
+                      "description": "each task run so far, without its trajectory"},
+            "world_revision": {"type": "integer"},
+            "error": _ERROR["properties"]["error"],
         },
     },
     "task_progress": {
@@ -380,7 +404,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "index": {"type": "integer", "minimum": 0},
             "pick": _PICK,
             "place": _CELL,
-            "status": {"enum": ["planned", "done", "failed"]},
+            "status": {"enum": ["planned", "executing", "done", "failed"]},
+            "execution_id": {"type": "string", "description": "an executed chain's id"},
             "world_revision": {"type": "integer"},
             "trajectory": {"$ref": "trajectory.json"},
             "grasps": _GRASPS,
@@ -401,7 +426,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 _VALIDATORS = {
     name: jsonschema.Draft202012Validator(schema)
     for name, schema in SCHEMAS.items()
-    if name not in ("plan_reply", "task_progress")
+    if name not in ("plan_reply", "task_progress", "chain_result")
 }
 """The reference validators: they decide every message the fast ones refuse,
 and name what is wrong."""

@@ -74,6 +74,7 @@ __all__ = [
     "ServiceOptions",
     "ServiceStartFailed",
     "StaleState",
+    "UnknownExecution",
 ]
 
 log = logging.getLogger(__name__)
@@ -143,6 +144,20 @@ class ExecutionNotStarted(ArmplanError):
 
     def detail(self) -> dict[str, Any]:
         return {"world_file": str(self.cause.path), "reason": self.cause.reason}
+
+
+class UnknownExecution(ArmplanError):
+    """No executed chain of that id is on record."""
+
+    code = "unknown_execution"
+
+    def __init__(self, execution_id: str) -> None:
+        self.execution_id = execution_id
+        super().__init__(f"no executed chain {execution_id!r} on record (the world file keeps "
+                         "the last 100)")
+
+    def detail(self) -> dict[str, Any]:
+        return {"execution_id": self.execution_id}
 
 
 class ChainFailed(ArmplanError):
@@ -268,6 +283,7 @@ class PlannerService:
         self._counter_lock = threading.Lock()
         self._declared: list[Any] = []
         self._progress: Any = None  # the tasks/progress publisher, once started
+        self._result: Any = None  # the tasks/result publisher, once started
         self._claim = claim
         self.lost_to: PlannerAlreadyServing | None = None
         """Set when an older planner turned up and this one stopped serving."""
@@ -331,10 +347,14 @@ class PlannerService:
         keys, session = self.keys, self.session
         world_changes = session.declare_publisher(keys.world_changes, encoding=JSON)
         self._progress = session.declare_publisher(keys.task_progress, encoding=JSON)
+        self._result = session.declare_publisher(keys.task_result, encoding=JSON)
         self.world.listen(lambda world: world_changes.put(_world_message(world)))
         self._declared += [
             world_changes,
             self._progress,
+            self._result,
+            session.declare_queryable(keys.task_result,
+                                      self._on_query("execution_request", self.chain_record)),
             session.declare_queryable(keys.plan, self._on_query("plan_request", self._plan)),
             session.declare_queryable(keys.command_plan,
                                       self._on_query("plan_request", self._plan, command=True)),
@@ -483,8 +503,11 @@ class PlannerService:
 
     def _run(self, query: zenoh.Query, handler, request: dict[str, Any],  # type: ignore[no-untyped-def]
              slot: bool = False) -> None:
+        then: Any = None
         try:
             reply = handler(request)
+            if isinstance(reply, Continued):
+                reply, then = reply.reply, reply.then
             query.reply(query.key_expr, dumps({"version": VERSION, **reply}), encoding=JSON)
             self._count("replies")
         except Exception as error:
@@ -492,9 +515,18 @@ class PlannerService:
                 log.exception("request failed")
             self._reply_error(query, error)
         finally:
-            if slot:
+            if then is None and slot:  # free before the client hears: it may ask again at once
                 self._slots.release()
             _finish(query)
+        if then is None:
+            return
+        try:  # the rest of an action, after its reply, in the same slot
+            then()
+        except Exception:
+            log.exception("an action failed after its reply")
+        finally:
+            if slot:
+                self._slots.release()
 
     def _reply_error(self, query: zenoh.Query, error: BaseException) -> None:
         self._count("errors")
@@ -578,49 +610,30 @@ class PlannerService:
                 raise ExecutionRefused(reply.pop("execution"), reply)
         return reply
 
-    def _tasks(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _tasks(self, request: dict[str, Any]) -> dict[str, Any] | Continued:
         """A chain of pick-and-place tasks, in order, each against the world the
-        previous one left; the first failure ends it (the world stays true)."""
-        execute = bool(request.get("execute"))
+        previous one left; the first failure ends it (the world stays true).
+        Planned only, the reply holds every task. Executed, it is an action
+        (:meth:`_executed_chain`)."""
+        if request.get("execute"):
+            return self._executed_chain(request)
         world = self.world.get()
         q_start = self._start(request)
         results: list[dict[str, Any]] = []
         for index, task in enumerate(request["tasks"]):
-            entry: dict[str, Any] = {"version": VERSION, "index": index, "place": task["place"]}
-            if "pick" in task:
-                entry["pick"] = task["pick"]
-            if "id" in request:
-                entry["id"] = request["id"]
+            entry = _task_entry(request, index, task)
             try:
-                if execute and index > 0:
-                    world, q_start = self.world.get(), self.current_q()
                 totem, place, result = self._pick_and_place(world, q_start, task)
-                entry["world_revision"] = world.revision
-                entry["trajectory"] = result.trajectory
-                entry["grasps"] = list(result.grasps)
-                if execute:
-                    execution, pending = self._execute(entry["trajectory"], (totem, place))
-                    entry["execution"] = execution
-                    outcome = self._finished(execution, pending)
-                    entry["status"] = "done" if outcome == "done" else "failed"
-                    if outcome != "done":
-                        fault = pending.fault if pending is not None else None
-                        why = f" ({fault['message']})" if fault else ""
-                        entry["error"] = {"code": "execution_failed",
-                                          "message": f"task {index}: the execution {outcome}{why}",
-                                          "detail": {"outcome": outcome, "fault": fault}}
-                    entry["world_revision"] = self.world.get().revision
-                else:
-                    entry["status"] = "planned"
-                    # The next task plans against this one's outcome, at the same revision.
-                    world = World(world.revision, world.moved(totem.id, place).totems)
-                    q_start = result.q_end
+                entry.update(world_revision=world.revision, trajectory=result.trajectory,
+                             grasps=list(result.grasps), status="planned")
+                # The next task plans against this one's outcome, at the same revision.
+                world = World(world.revision, world.moved(totem.id, place).totems)
+                q_start = result.q_end
             except ArmplanError as error:
                 entry["status"] = "failed"
                 entry["error"] = json.loads(error_payload(error))["error"]
             results.append(entry)
-            if self._progress is not None:
-                self._progress.put(dumps(entry))
+            self._publish_progress(entry)
             if entry["status"] == "failed":
                 break
         reply: dict[str, Any] = {"tasks": results, "world_revision": self.world.get().revision}
@@ -629,6 +642,125 @@ class PlannerService:
         if results[-1]["status"] == "failed":
             raise ChainFailed(reply)
         return reply
+
+    def _executed_chain(self, request: dict[str, Any]) -> Continued:
+        """An executed chain, as an action: the reply comes once the driver
+        accepted the first task (its ``execution_id``, that task, the
+        driver's expected time); each task's end is then published on
+        ``tasks/progress`` and the chain's end on ``tasks/result``, and its
+        record (:meth:`chain_record`) answers a query of ``tasks/result`` by
+        its execution id, also after a planner restart.
+
+        Raises:
+            ChainFailed: The first task failed before the arm moved.
+        """
+        chain_id = secrets.token_hex(8)
+        tasks = request["tasks"]
+        first = self._start_task(request, chain_id, 0, tasks[0], self._start(request))
+        if first[0]["status"] == "failed":
+            raise ChainFailed({"tasks": [first[0]], "execution_id": chain_id,
+                               "world_revision": self.world.get().revision,
+                               **({"id": request["id"]} if "id" in request else {})})
+        record = {"version": VERSION, "execution_id": chain_id, "status": "running",
+                  "tasks": [_recorded(first[0])], "world_revision": self.world.get().revision}
+        if "id" in request:
+            record["id"] = request["id"]
+        self._record_chain(record)
+        reply = {"execution_id": chain_id, "tasks": [first[0]],
+                 "expected_s": first[0]["execution"].get("expected_s"),
+                 "world_revision": record["world_revision"]}
+        if "id" in request:
+            reply["id"] = request["id"]
+        return Continued(reply, lambda: self._follow_chain(request, record, first))
+
+    def _start_task(self, request: dict[str, Any], chain_id: str, index: int,
+                    task: dict[str, Any], q_start: np.ndarray
+                    ) -> tuple[dict[str, Any], Pending | None]:
+        """Plan one task of an executed chain and send it: its entry
+        (``executing`` once the driver took it, else ``failed``) and what
+        follows its end."""
+        entry = _task_entry(request, index, task) | {"execution_id": chain_id}
+        try:
+            world = self.world.get()
+            totem, place, result = self._pick_and_place(world, q_start, task)
+            entry.update(world_revision=world.revision, trajectory=result.trajectory,
+                         grasps=list(result.grasps))
+            execution, pending = self._execute(entry["trajectory"], (totem, place))
+            entry["execution"] = execution
+            if pending is None:
+                raise ExecutionRefused(execution, {"world_revision": world.revision})
+            entry["status"] = "executing"
+            return entry, pending
+        except ArmplanError as error:
+            entry["status"] = "failed"
+            entry["error"] = json.loads(error_payload(error))["error"]
+            return entry, None
+
+    def _follow_chain(self, request: dict[str, Any], record: dict[str, Any],
+                      current: tuple[dict[str, Any], Pending | None]) -> None:
+        """Wait for each task's end, publish it, start the next; record and
+        publish the chain's end."""
+        tasks = request["tasks"]
+        entry, pending = current
+        while True:
+            outcome = self._finished(entry["execution"], pending)
+            entry["status"] = "done" if outcome == "done" else "failed"
+            if outcome != "done":
+                fault = pending.fault if pending is not None else None
+                why = f" ({fault['message']})" if fault else ""
+                entry["error"] = {"code": "execution_failed",
+                                  "message": f"task {entry['index']}: the execution "
+                                  f"{outcome}{why}",
+                                  "detail": {"outcome": outcome, "fault": fault}}
+            entry["world_revision"] = self.world.get().revision
+            record["tasks"][-1] = _recorded(entry)
+            self._publish_progress(entry)
+            index = entry["index"] + 1
+            if entry["status"] == "failed" or index == len(tasks):
+                break
+            try:
+                q_start = self.current_q()
+            except ArmplanError as error:
+                entry = _task_entry(request, index, tasks[index]) | {
+                    "execution_id": record["execution_id"], "status": "failed",
+                    "error": json.loads(error_payload(error))["error"]}
+                record["tasks"].append(_recorded(entry))
+                self._publish_progress(entry)
+                break
+            entry, pending = self._start_task(request, record["execution_id"], index,
+                                              tasks[index], q_start)
+            record["tasks"].append(_recorded(entry))
+            if entry["status"] == "failed":
+                self._publish_progress(entry)
+                break
+            self._record_chain(record)
+        record["status"] = "failed" if record["tasks"][-1]["status"] == "failed" else "done"
+        record["world_revision"] = self.world.get().revision
+        self._record_chain(record)
+        if self._result is not None:
+            self._result.put(dumps(record))
+
+    def _publish_progress(self, entry: dict[str, Any]) -> None:
+        if self._progress is not None:
+            self._progress.put(dumps(entry))
+
+    def _record_chain(self, record: dict[str, Any]) -> None:
+        try:
+            self.world.record_chain(record["execution_id"], json.loads(dumps(record)))
+        except WorldFileError:
+            log.exception("could not record chain %s", record["execution_id"])
+
+    def chain_record(self, request: dict[str, Any]) -> dict[str, Any]:
+        """The record of an executed chain, by its execution id.
+
+        Raises:
+            UnknownExecution: Not one of the chains the world file keeps.
+        """
+        record = self.world.chain(request["execution_id"])
+        if record is None:
+            raise UnknownExecution(request["execution_id"])
+        record.pop("version", None)
+        return record
 
     def _pick_and_place(
         self, world: World, q_start: np.ndarray, task: dict[str, Any]
@@ -729,6 +861,7 @@ class PlannerService:
         Returns:
             Each settled totem's id and the driver's outcome.
         """
+        self._end_interrupted_chains()
         moving = [t for t in self.world.get().totems if t.status is TotemStatus.MOVING]
         if not moving:
             return {}
@@ -750,6 +883,19 @@ class PlannerService:
             else:
                 self.world.marked([totem.id], TotemStatus.UNKNOWN)
         return outcomes
+
+    def _end_interrupted_chains(self) -> None:
+        """A chain still ``running`` in the record was cut short by a planner
+        that ended mid-chain: its later tasks never ran. Its record says so
+        (``failed``, ``planner_restarted``); where its totem is, the world
+        says once reconciled."""
+        for record in self.world.chains():
+            if record.get("status") == "running":
+                record["status"] = "failed"
+                record["error"] = {"code": "planner_restarted", "message": (
+                    "the planner ended during this chain: its later tasks were not run; the "
+                    "world says where the moving totem ended up"), "detail": {}}
+                self._record_chain(record)
 
     def _ask_execution(self, execution_id: str | None) -> dict[str, Any] | None:
         """The driver's answer on how ``execution_id`` ended (None: none)."""
@@ -785,6 +931,30 @@ class PlannerService:
         payload = ik_map_to_json(self.scene, ik_map(self.scene))
         payload.pop("version", None)
         return payload
+
+
+@dataclass(frozen=True)
+class Continued:
+    """A handler's reply, and what the serving thread runs once it is sent
+    (the rest of an action: an executed chain's later tasks)."""
+
+    reply: dict[str, Any]
+    then: Any
+
+
+def _task_entry(request: dict[str, Any], index: int, task: dict[str, Any]) -> dict[str, Any]:
+    """A chain task's progress message, before it is planned."""
+    entry: dict[str, Any] = {"version": VERSION, "index": index, "place": task["place"]}
+    if "pick" in task:
+        entry["pick"] = task["pick"]
+    if "id" in request:
+        entry["id"] = request["id"]
+    return entry
+
+
+def _recorded(entry: dict[str, Any]) -> dict[str, Any]:
+    """A task's entry as a chain's record keeps it: without its trajectory."""
+    return {k: v for k, v in entry.items() if k != "trajectory"}
 
 
 def _pick(world: World, pick: Any) -> WorldTotem:

@@ -49,8 +49,8 @@ CLIENT_ROLES = ("observer", "operator", "commander")
 
 _ALL = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
         "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
-_READ_QUERIES = ["plan", "ik", "map", "world", "executions"]
-_READ_TOPICS = ["state", "status", "world/changes", "tasks/progress"]
+_READ_QUERIES = ["plan", "ik", "map", "world", "executions", "tasks/result"]
+_READ_TOPICS = ["state", "status", "world/changes", "tasks/progress", "tasks/result"]
 
 
 def _keys(names: list[str]) -> list[str]:

@@ -27,6 +27,7 @@ service's).
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import os
@@ -47,6 +48,8 @@ __all__ = ["WorldFileError", "WorldStore", "default_world_file"]
 log = logging.getLogger(__name__)
 
 FILE_VERSION = 1
+CHAINS = 100
+"""Executed chains whose records the file keeps (the oldest go first)."""
 MAX_FILE_BYTES = 1 << 20
 """Largest world file read [bytes]: one of 80 totems, as written, is 22 kB."""
 TEMPORARY_SUFFIX = ".tmp"
@@ -95,6 +98,8 @@ class WorldStore:
         self.scene, self.path = scene, path
         self._lock = threading.Lock()
         self._listeners: list[Listener] = []
+        self._chains: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
+        """The last :data:`CHAINS` executed chains' records, by execution id."""
         self._file = _state_file(path) if path is not None else None
         """Where the world is read and written: ``path``, or its symlink's target."""
         if self._file is not None:
@@ -141,13 +146,38 @@ class WorldStore:
         ids = list(totem_ids)
         return self._change(lambda w: w.marked(ids, status))
 
+    def chain(self, execution_id: str) -> dict[str, Any] | None:
+        """The record of an executed chain (None: not one of the last kept)."""
+        with self._lock:
+            record = self._chains.get(execution_id)
+            return dict(record) if record is not None else None
+
+    def chains(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return [dict(r) for r in self._chains.values()]
+
+    def record_chain(self, execution_id: str, record: dict[str, Any]) -> None:
+        """Keep (and persist, with the world) an executed chain's record.
+
+        Raises:
+            WorldFileError: It could not be written (nothing changed).
+        """
+        with self._lock:
+            chains = collections.OrderedDict(self._chains)
+            chains[execution_id] = record
+            chains.move_to_end(execution_id)
+            while len(chains) > CHAINS:
+                chains.popitem(last=False)
+            self._save(self._world, chains)
+            self._chains = chains
+
     def _change(self, change: Callable[[World], World], expected: int | None = None) -> World:
         with self._lock:
             current = self._world
             if expected is not None and expected != current.revision:
                 raise WorldConflict(expected, current.revision)
             new = change(current)  # raises before anything changes
-            self._save(new)
+            self._save(new, self._chains)
             self._world = new
         log.info("world revision %d", new.revision)
         for listener in self._listeners:
@@ -181,15 +211,20 @@ class WorldStore:
             world.validate(self.scene)
         except InvalidInput as error:
             raise WorldFileError(path, str(error)) from None
+        chains = data.get("chains", {})
+        if not isinstance(chains, dict) or not all(
+                isinstance(k, str) and isinstance(v, dict) for k, v in chains.items()):
+            raise WorldFileError(path, "chains must map execution ids to records")
+        self._chains = collections.OrderedDict(chains)
         log.info("world revision %d from %s", world.revision, path)
         return world
 
-    def _save(self, world: World) -> None:
+    def _save(self, world: World, chains: dict[str, dict[str, Any]] | None = None) -> None:
         if self.path is None or self._file is None:
             return
         path = self._file
         text = json.dumps({"version": FILE_VERSION, "scene": self.scene.name,
-                           "world": world.to_json()}, indent=1)
+                           "world": world.to_json(), "chains": chains or {}}, indent=1)
         try:
             path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
             handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=TEMPORARY_SUFFIX,

@@ -61,10 +61,31 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
         (kind, world), = query(client, f"{PREFIX}/command/world", {"version": 1, "totems": TABLE,
                                                            "expected_revision": 0})
         assert kind == "ok" and world["revision"] == 1, world
-        (kind, reply), = query(client, f"{PREFIX}/command/plan", {"version": 1, "tasks": TASKS,
-                                                           "execute": True}, timeout=240.0)
-        assert kind == "ok", reply
+        # An executed chain is an action: the reply comes once the first task
+        # is accepted, before any task's progress; the chain's end follows on
+        # tasks/result.
+        events: list[tuple[str, dict]] = []
+        subscribers += [
+            client.declare_subscriber(f"{PREFIX}/tasks/progress", lambda s: events.append(
+                ("progress", json.loads(s.payload.to_bytes())))),
+            client.declare_subscriber(f"{PREFIX}/tasks/result", lambda s: events.append(
+                ("result", json.loads(s.payload.to_bytes())))),
+        ]
+        wait_for(lambda: query(client, f"{PREFIX}/world", {"version": 1}), 10.0, "the client",
+                 stack)
+        (kind, accepted), = query(client, f"{PREFIX}/command/plan", {
+            "version": 1, "tasks": TASKS, "execute": True}, timeout=60.0)
+        events.append(("reply", accepted))
+        assert kind == "ok", accepted
+        assert [t["status"] for t in accepted["tasks"]] == ["executing"]
+        chain = accepted["execution_id"]
+        assert accepted["expected_s"] > 0
+        reply = wait_for(lambda: next((body for what, body in events if what == "result"), None),
+                         240.0, "the chain's result", stack)
+        assert [what for what, _ in events] == ["reply"] + ["progress"] * len(TASKS) + ["result"]
+        assert reply["execution_id"] == chain and reply["status"] == "done", reply
         assert [t["status"] for t in reply["tasks"]] == ["done"] * len(TASKS), reply["tasks"]
+        assert all(body["execution_id"] == chain for what, body in events if what == "progress")
         # Straight down, then (into and out of (2, 5)) leaning towards the base.
         tilts = [[g["tilt_rad"] for g in t["grasps"]] for t in reply["tasks"]]
         assert tilts[:2] == [[0.0, 0.0], [0.0, 0.0]]
@@ -99,6 +120,11 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
                  stack)
         (_, restarted), = query(client, f"{PREFIX}/world", {"version": 1})
         assert restarted == final
+        # ... and still answers for the chain.
+        (kind, record), = query(client, f"{PREFIX}/tasks/result",
+                                {"version": 1, "execution_id": chain})
+        assert kind == "ok" and record["status"] == "done", record
+        assert [t["status"] for t in record["tasks"]] == ["done"] * len(TASKS)
         for subscriber in subscribers:
             subscriber.undeclare()
 
