@@ -317,9 +317,9 @@ class Executor:
 
     def reset(self, timeout_s: float = 5.0) -> DriverState:
         """Clear a fault that waits for a person (overload, overheating,
-        input voltage): set the servos up again and turn torque on, if every
-        servo now answers cleanly. Any other fault clears by itself; in any
-        other state this does nothing.
+        input voltage, a bus that went silent): set the servos up again and
+        turn torque on, if every servo now answers cleanly. Any other fault
+        clears by itself; in any other state this does nothing.
 
         Returns:
             The state after the attempt: ``idle``, or ``fault`` with what
@@ -453,7 +453,10 @@ class Executor:
                 and silent_s >= self.options.comm_timeout_s
                 and self._mode is not _Mode.FAULT_BRAKING
             ):
-                self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=True)
+                fault = Fault.from_error(error, self._joint_name)
+                if fault.cause == "no_reply":  # silent, not garbled: nothing answers
+                    fault = Fault.bus_lost(fault, silent_s)
+                self._enter_fault(bus, fault, brake=True)
         else:
             self._failures = 0
             self._last_read_s = readout.t_s

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Any
 
@@ -44,8 +44,9 @@ class Fault:
     """Why the driver stopped.
 
     Attributes:
-        cause: ``servo_error``, ``no_reply``, ``corrupt_reply``,
-            ``comm_error``, ``port_lost``, ``wrong_model`` or another
+        cause: ``servo_error``, ``bus_lost`` (silent mid-run: waits for a
+            reset), ``no_reply``, ``corrupt_reply``, ``comm_error`` (at
+            start: retried), ``port_lost``, ``wrong_model`` or another
             error code.
         message: One line for a human.
         servo_id: The servo concerned (None for the port).
@@ -115,12 +116,26 @@ class Fault:
             t_s=time.monotonic(),
         )
 
+    @classmethod
+    def bus_lost(cls, silence: Fault, silent_s: float) -> Fault:
+        """The bus went silent (no reply at all, not a garbled one) for longer
+        than the comm timeout while it was up: a pulled cable or a power dip,
+        after which the servos past the break are limp (an MX-28 powers up
+        with its torque off) and the arm may have dropped what it held.
+        Unlike a failed start, it waits for a person: torque never comes back
+        by itself."""
+        return replace(silence, cause="bus_lost", message=(
+            f"the bus went silent for {silent_s:.2f} s ({silence.message}): a pulled cable or "
+            "a power dip leaves the servos past it limp; check the arm and what it held"))
+
     @property
     def needs_reset(self) -> bool:
         """A servo error that turned torque off (overload, overheating, input
-        voltage): the arm stays unpowered there until a person resets it
-        (``Executor.reset``, ``armplan driver reset``), never by itself."""
-        return self.cause == "servo_error" and any(e in TORQUE_OFF_ERRORS for e in self.errors)
+        voltage), or a bus that went silent mid-run: the arm stays unpowered
+        there until a person resets it (``Executor.reset``, ``armplan driver
+        reset``), never by itself."""
+        return self.cause == "bus_lost" or (
+            self.cause == "servo_error" and any(e in TORQUE_OFF_ERRORS for e in self.errors))
 
     def to_json(self) -> dict[str, Any]:
         return {

@@ -282,7 +282,7 @@ def test_an_open_hold_ends_once_the_gripper_is_open(
         robot.gripper.open_tick - 8)
 
 
-def test_servo_that_stops_answering_mid_trajectory(
+def test_servo_that_stops_answering_mid_trajectory_waits_for_a_reset(
     robot: Robot, emulator: EmulatorProcess, executor: Executor
 ) -> None:
     trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
@@ -291,8 +291,9 @@ def test_servo_that_stops_answering_mid_trajectory(
     emulator.set_silent(3)
     state = _wait(executor, lambda s: s.status is Status.FAULT)
     assert state.fault is not None
-    assert (state.fault.cause, state.fault.servo_id, state.fault.joint) == ("no_reply", 3, "elbow")
-    assert state.fault.comm_code == -3001
+    # Silent past the comm timeout mid-run: a lost bus, which waits for a person.
+    assert (state.fault.cause, state.fault.servo_id, state.fault.joint) == ("bus_lost", 3, "elbow")
+    assert state.fault.comm_code == -3001 and state.fault.needs_reset
     with pytest.raises(DriverNotReady):
         executor.execute(trajectory)
     time.sleep(0.8)  # braking ends; then nothing but recovery attempts
@@ -303,7 +304,14 @@ def test_servo_that_stops_answering_mid_trajectory(
     assert [emulator.registers(i)["goal_position"] for i in (1, 2, 4, 5)] == goals
     assert executor.state().status is Status.FAULT
     emulator.set_silent(3, False)
-    state = _wait(executor, lambda s: s.status is Status.IDLE, 5.0)
+    # It answers again, but torque does not come back by itself: no goal is
+    # written and the driver stays in its fault, however long it waits.
+    time.sleep(1.0)
+    assert executor.state().status is Status.FAULT
+    assert executor.state().fault.cause == "bus_lost"  # type: ignore[union-attr]
+    assert emulator.counts()["sync_write"] == counts
+    state = executor.reset()
+    assert state.status is Status.IDLE, state.fault
     assert state.fault is None and state.last_fault is not None and state.last_fault.servo_id == 3
     # and it works again
     back = point_to_point(robot, np.array(state.q_rad), robot.q_home)
