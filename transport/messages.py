@@ -394,8 +394,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "task_progress": {
         "title": "task progress",
         "description": "One task of a chain as it ended; also published on "
-        "<prefix>/tasks/progress. status: planned (no execute), done (executed, the world "
-        "updated), failed (error says why; the chain stops there).",
+        "<prefix>/tasks/progress. status: planned (no execute), executing (an executed "
+        "chain's first task, in its reply), done (executed, the world updated), failed "
+        "(error says why; the chain stops there).",
         "type": "object",
         "required": ["version", "index", "status"],
         "properties": {
