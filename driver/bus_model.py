@@ -304,6 +304,28 @@ class BusModel:
         """The servo stops (or resumes) receiving and answering."""
         self.servo(servo_id).silent = silent
 
+    def cut_power(self, servo_ids: Iterable[int]) -> None:
+        """A pulled cable, or a power dip, past a point of the daisy chain:
+        these servos lose power. They answer nothing and hold nothing (their
+        torque is off: limp)."""
+        for servo_id in servo_ids:
+            servo = self.servo(servo_id)
+            servo.silent = True
+            _set(servo, MX28.torque_enable, 0)
+            servo.touch()
+
+    def restore_power(self, servo_ids: Iterable[int]) -> None:
+        """Power back on those servos: they boot as an MX-28 does, answering
+        again with their torque off (Torque Enable 0), Torque Limit back at
+        Max Torque and the goal at where the horn is."""
+        for servo_id in servo_ids:
+            servo = self.servo(servo_id)
+            servo.silent = False
+            _set(servo, MX28.torque_enable, 0)
+            _set(servo, MX28.torque_limit, servo.value(MX28.max_torque))
+            _set(servo, MX28.goal_position, servo.value(MX28.present_position))
+            servo.touch()
+
     def corrupt_replies(self, servo_id: int, count: int = 1) -> None:
         """The next ``count`` replies get a wrong checksum (-1: all of them)."""
         self.servo(servo_id).corrupt_replies = count
@@ -336,3 +358,9 @@ class BusModel:
                 servo.temperature_c = self.motion.ambient_c
                 servo.voltage_v = self.motion.supply_v
                 servo.touch()
+
+
+def _set(servo: Any, register: Any, value: int) -> None:
+    """Write a register of ``servo`` as its firmware would (any register)."""
+    servo.memory[register.address : register.address + register.size] = (
+        int(value) & 0xFFFF).to_bytes(register.size, "little")

@@ -133,6 +133,15 @@ class EmulatorControl:
         """Fault: the servo stops answering (and hearing) anything."""
         self._call("set_silent", servo_id, silent)
 
+    def cut_power(self, servo_ids: list[int]) -> None:
+        """Fault: a pulled cable or a power dip: these servos answer nothing
+        and go limp (torque off)."""
+        self._call("cut_power", list(servo_ids))
+
+    def restore_power(self, servo_ids: list[int]) -> None:
+        """Power back: they answer again, torque off, as an MX-28 boots."""
+        self._call("restore_power", list(servo_ids))
+
     def corrupt_replies(self, servo_id: int, count: int = 1) -> None:
         """Fault: the next ``count`` replies (-1: all) get a wrong checksum."""
         self._call("corrupt_replies", servo_id, count)

@@ -320,6 +320,35 @@ def test_servo_that_stops_answering_mid_trajectory_waits_for_a_reset(
     assert state.status is Status.IDLE
 
 
+def test_a_pulled_cable_leaves_the_arm_limp_until_a_person_resets_it(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    """The daisy chain loses power past servo 2 in the middle of a motion:
+    servos 3 to 6 go silent and limp. The driver faults bus_lost; once the
+    power is back they answer, but torque stays off, and nothing is written
+    to them until a reset, which powers them up again."""
+    past = [3, 4, 5, robot.gripper.servo_id]
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.3)
+    emulator.cut_power(past)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None
+    assert (state.fault.cause, state.fault.servo_id, state.fault.needs_reset) == (
+        "bus_lost", 3, True)
+    emulator.restore_power(past)
+    time.sleep(1.0)  # they answer again: the driver still waits for a person
+    counts = emulator.counts()["sync_write"]
+    time.sleep(0.5)
+    state = executor.state()
+    assert state.status is Status.FAULT and state.fault.cause == "bus_lost"  # type: ignore[union-attr]
+    assert emulator.counts()["sync_write"] == counts
+    assert [emulator.registers(i)["torque_enable"] for i in past] == [0] * len(past)
+    state = executor.reset()
+    assert state.status is Status.IDLE, state.fault
+    assert [emulator.registers(i)["torque_enable"] for i in past] == [1] * len(past)
+
+
 def test_overload_stops_and_turns_that_servo_off(
     robot: Robot, emulator: EmulatorProcess, executor: Executor
 ) -> None:
