@@ -12,6 +12,9 @@ it, the driver's state says how the trajectory ended:
   way, so it becomes ``unknown``, and picks of it are refused until a client
   puts the world.
 
+A ``bus_lost`` fault (a pulled cable, a power dip: the servos past it go
+limp) also makes a totem the gripper holds ``unknown``: it may have dropped.
+
 The state arrives on Zenoh's threads: deciding is a few comparisons there;
 the world's change (a file write) runs on this tracker's own thread.
 """
@@ -72,6 +75,7 @@ class ExecutionTracker:
         self._lock = threading.Lock()
         self._pending: dict[int, Pending] = {}
         self._last_state: dict[str, Any] | None = None
+        self._bus_lost = False  # the driver's fault is bus_lost (acted on once)
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="world")
 
     def started(self, trajectory_id: int, totem_id: str, place: Cell) -> Pending:
@@ -87,8 +91,13 @@ class ExecutionTracker:
 
     def on_state(self, state: dict[str, Any]) -> None:
         """A driver state sample (Zenoh's thread: quick, never raises)."""
+        fault = state.get("fault")
+        lost = isinstance(fault, dict) and fault.get("cause") == "bus_lost"
         with self._lock:
             self._last_state = state
+            newly_lost, self._bus_lost = lost and not self._bus_lost, lost
+            if newly_lost:
+                self._worker.submit(self._held_unknown)
             if not self._pending:
                 return
             ended = []
@@ -114,6 +123,18 @@ class ExecutionTracker:
 
     def close(self) -> None:
         self._worker.shutdown(wait=True)
+
+    def _held_unknown(self) -> None:
+        """The bus was lost (a pulled cable, a power dip): the servos past the
+        break went limp, so a totem the gripper held may have dropped."""
+        held = self.store.get().held()
+        if held is None:
+            return
+        log.warning("bus lost: totem %s, held, is now unknown", held.id)
+        try:
+            self.store.marked([held.id], TotemStatus.UNKNOWN)
+        except Exception:
+            log.exception("could not mark totem %s unknown", held.id)
 
     def _apply(self, pending: Pending) -> None:
         try:
