@@ -174,7 +174,8 @@ def _run_file(executor: Executor, trajectory: Trajectory, done: threading.Event)
     return EXIT_OK
 
 
-def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) -> int:
+def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event,
+           emulator: EmulatorProcess | None = None) -> int:
     # the transport edge, loaded only when serving
     from transport.config import (
         SessionSettings,
@@ -194,7 +195,8 @@ def _serve(args: argparse.Namespace, executor: Executor, done: threading.Event) 
     warn_if_open("armplan driver", settings)
     session = open_session(settings)
     try:
-        node = DriverNode(executor, session, Keys.for_robot(executor.robot.name, args.prefix))
+        node = DriverNode(executor, session, Keys.for_robot(executor.robot.name, args.prefix),
+                          emulator=emulator)
         node.start()
         print(f"armplan driver: {node.keys.execute} ready on {executor.port}", flush=True)
         announce_private("armplan driver", settings)
@@ -317,7 +319,7 @@ def main_driver(argv: list[str]) -> int:
                 raise _BusFailed(f"cannot take the bus on {port}: {reason}")
             if trajectory is not None:
                 return _run_file(executor, trajectory, done)
-            return _serve(args, executor, done)
+            return _serve(args, executor, done, emulator)
     except ArmplanError as error:
         return _fail(prog, str(error), EXIT_USAGE)
     except _BusFailed as error:

@@ -55,11 +55,13 @@ class DriverNode:
         session: zenoh.Session,
         keys: Keys | None = None,
         state_rate_hz: float = 50.0,
+        emulator: Any = None,
     ) -> None:
         self.executor = executor
         self.session = session
         self.keys = keys or Keys.for_robot(executor.robot.name)
         self.period_s = 1.0 / state_rate_hz
+        self.emulator = emulator
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._declared: list[Any] = []
@@ -77,6 +79,8 @@ class DriverNode:
             session.declare_queryable(keys.execute, self._on_execute),
             session.declare_queryable(keys.reset, self._on_reset),
             session.declare_queryable(keys.executions, self._on_executions),
+            *([session.declare_queryable(keys.sim_fault, self._on_sim_fault)]
+              if self.emulator is not None else []),
             session.declare_subscriber(keys.stop, self._on_stop),
             self._state_pub,
             self._status_pub,
@@ -142,6 +146,22 @@ class DriverNode:
                 query.reply_err(error_payload(error), encoding=JSON)
             except Exception:
                 log.debug("could not send the executions error", exc_info=True)
+
+    def _on_sim_fault(self, query: zenoh.Query) -> None:
+        """With ``--sim``: cut or restore the power of emulated servos (a
+        pulled cable, a power dip), for tests and for trying the recovery."""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = parse_request("sim_fault_request", payload)
+            for action in ("cut_power", "restore_power"):
+                if action in request:
+                    getattr(self.emulator, action)(request[action])
+            query.reply(query.key_expr, dumps({"version": VERSION, **request}), encoding=JSON)
+        except Exception as error:
+            try:
+                query.reply_err(error_payload(error), encoding=JSON)
+            except Exception:
+                log.debug("could not send the sim fault error", exc_info=True)
 
     def _on_reset(self, query: zenoh.Query) -> None:
         """Reset a fault that waits for a person; the reply is the driver's

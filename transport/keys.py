@@ -123,6 +123,12 @@ class Keys:
     def stop(self) -> str:
         return self._key("command/stop")
 
+    @property
+    def sim_fault(self) -> str:
+        """``armplan driver --sim`` only: a fault for its emulated bus (no
+        role of the access-controlled setup may query it)."""
+        return self._key("sim/fault")
+
     # --- one planner per prefix -------------------------------------------------
 
     def claim_planner(self, claim: str) -> str:

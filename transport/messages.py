@@ -284,6 +284,23 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {"version": _VERSION,
                        "execution_id": {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$"}},
     },
+    "sim_fault_request": {
+        "title": "sim fault request",
+        "description": "armplan driver --sim only, on <prefix>/sim/fault: cut the power of "
+        "emulated servos (they go silent and limp: a pulled cable, a power dip) or restore "
+        "it (they answer again with their torque off, as an MX-28 boots).",
+        "type": "object",
+        "required": ["version"],
+        "additionalProperties": False,
+        "properties": {
+            "version": _VERSION,
+            "cut_power": {"type": "array", "items": {"type": "integer", "minimum": 1,
+                                                     "maximum": 253}, "minItems": 1},
+            "restore_power": {"type": "array", "items": {"type": "integer", "minimum": 1,
+                                                         "maximum": 253}, "minItems": 1},
+        },
+        "oneOf": [{"required": ["cut_power"]}, {"required": ["restore_power"]}],
+    },
     "map_request": {
         "title": "map request",
         "description": "The IK-only workspace map of the service's scene.",

@@ -217,6 +217,8 @@ def _actions(watch: Watch) -> dict[str, tuple[set[str], object]]:
         "command/world put": ({"commander"}, world_put),
         "command/execute": (set(), ask("command/execute", TRAJECTORY_HOME, timeout=10.0)),
         "command/reset": ({"operator"}, ask("command/reset", {}, timeout=10.0)),
+        # The emulator's fault key of driver --sim: no role's.
+        "sim/fault": (set(), ask("sim/fault", {"version": 1, "cut_power": [6]}, timeout=10.0)),
         "forged state": (set(), forge_state),
         "a second plan queryable": (set(), fake_planner),
         "a fake alive/driver": (set(), fake_driver_token),

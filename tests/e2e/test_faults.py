@@ -3,7 +3,7 @@ killed (SIGKILL) or stopped (SIGTERM) in the middle of an executed pick
 comes back with the totem where the driver set it down; a driver killed
 in the middle leaves it unknown, and no plan sets a totem into the cell it
 may stand in; a world that cannot be written refuses the execution before
-anything reaches the driver."""
+anything reaches the driver; a pulled cable waits for a person."""
 
 from __future__ import annotations
 
@@ -12,12 +12,13 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
 import pytest
 
-from tests.e2e.conftest import PREFIX, alive, live_stack, query, wait_for
+from tests.e2e.conftest import PREFIX, REPO, alive, live_stack, query, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -166,3 +167,38 @@ def test_a_full_disk_refuses_the_execution_before_the_driver_gets_it(tmp_path):
             states.subscriber.undeclare()
     finally:
         subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_a_pulled_cable_waits_for_a_person_and_the_held_totem_is_unknown(tmp_path):
+    """The emulated daisy chain loses power past servo 2 (armplan driver
+    --sim's sim/fault key) while the gripper holds a totem: the driver faults
+    bus_lost, the planner marks the held totem unknown, and with the power
+    back the driver stays in its fault until `armplan driver reset`."""
+    past = [3, 4, 5, 6]
+    with live_stack(tmp_path) as (stack, client):
+        states = States(client)
+        wait_for(lambda: states.last().get("status") == "idle", 60.0, "an idle driver", stack)
+        (kind, _), = query(client, f"{PREFIX}/command/world", {"version": 1, "totems": [
+            {"id": "t1", "cell": [2, 2], "status": "held"}, {"id": "b", "cell": [8, 3]}]})
+        assert kind == "ok"
+        (kind, _), = query(client, f"{PREFIX}/sim/fault", {"version": 1, "cut_power": past})
+        assert kind == "ok"
+        lost = wait_for(lambda: (states.last().get("fault") or {}).get("cause") == "bus_lost"
+                        and states.last(), 30.0, "bus_lost", stack)
+        assert lost["fault"]["needs_reset"] is True and lost["fault"]["servo_id"] == 3
+        wait_for(lambda: _totem(client, "t1")["status"] == "unknown", 30.0, "t1 unknown", stack)
+        assert _totem(client, "b")["status"] == "known"
+        (kind, _), = query(client, f"{PREFIX}/sim/fault", {"version": 1, "restore_power": past})
+        assert kind == "ok"
+        # The servos answer again; the driver still waits for a person.
+        seen = len(states.samples)
+        wait_for(lambda: len(states.samples) >= seen + 75, 30.0, "1.5 s of states", stack)
+        assert all(s["status"] == "fault" for s in states.samples[seen:])
+        reset = subprocess.run(
+            [sys.executable, "-m", "transport.cli", "driver", "reset", "--connect",
+             stack.driver_ep], cwd=REPO, capture_output=True, text=True, timeout=60,
+            check=False)
+        assert reset.returncode == 0, reset.stdout + reset.stderr
+        wait_for(lambda: states.last().get("status") == "idle", 30.0, "idle after the reset",
+                 stack)
+        states.subscriber.undeclare()
