@@ -18,6 +18,7 @@ import collections
 import logging
 import re
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -132,36 +133,30 @@ class DriverNode:
         ``finished``, ``running``, ``ended`` (stopped, faulted, taken over)
         or ``unknown`` (not one of this driver's: another driver process,
         or too old)."""
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+        def answer(payload: bytes) -> dict[str, Any]:
             execution_id = parse_request("execution_request", payload)["execution_id"]
             with self._lock:
                 trajectory_id = self._executions.get(execution_id)
-            outcome = "unknown" if trajectory_id is None else self.executor.outcome(trajectory_id)
-            reply = {"version": VERSION, "execution_id": execution_id,
-                     "trajectory_id": trajectory_id, "outcome": outcome}
-            query.reply(query.key_expr, dumps(reply), encoding=JSON)
-        except Exception as error:
-            try:
-                query.reply_err(error_payload(error), encoding=JSON)
-            except Exception:
-                log.debug("could not send the executions error", exc_info=True)
+            outcome = ("unknown" if trajectory_id is None
+                       else self.executor.outcome(trajectory_id))
+            return {"execution_id": execution_id, "trajectory_id": trajectory_id,
+                    "outcome": outcome}
+
+        _answer(query, "executions", answer)
 
     def _on_sim_fault(self, query: zenoh.Query) -> None:
         """With ``--sim``: cut or restore the power of emulated servos (a
         pulled cable, a power dip), for tests and for trying the recovery."""
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+        def answer(payload: bytes) -> dict[str, Any]:
             request = parse_request("sim_fault_request", payload)
             for action in ("cut_power", "restore_power"):
                 if action in request:
                     getattr(self.emulator, action)(request[action])
-            query.reply(query.key_expr, dumps({"version": VERSION, **request}), encoding=JSON)
-        except Exception as error:
-            try:
-                query.reply_err(error_payload(error), encoding=JSON)
-            except Exception:
-                log.debug("could not send the sim fault error", exc_info=True)
+            return request
+
+        _answer(query, "sim fault", answer)
 
     def _on_reset(self, query: zenoh.Query) -> None:
         """Reset a fault that waits for a person; the reply is the driver's
@@ -213,3 +208,17 @@ def _execution_id(value: str | None) -> str | None:
     if not EXECUTION_ID.fullmatch(value):
         raise InvalidInput("execution_id", "must be 1-64 letters, digits, '_' or '-'")
     return value
+
+
+def _answer(query: zenoh.Query, what: str, answer: Callable[[bytes], dict[str, Any]]) -> None:
+    """Reply to ``query`` with ``answer(payload)``, or with the error reply
+    of what it raised (a queryable never raises into Zenoh)."""
+    try:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(query.key_expr, dumps({"version": VERSION, **answer(payload)}),
+                    encoding=JSON)
+    except Exception as error:
+        try:
+            query.reply_err(error_payload(error), encoding=JSON)
+        except Exception:
+            log.debug("could not send the %s error", what, exc_info=True)
