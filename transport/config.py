@@ -40,6 +40,7 @@ __all__ = [
     "undeclare_all",
     "warn_if_open",
     "write_client_config",
+    "write_private",
     "zenoh_config",
 ]
 
@@ -113,11 +114,18 @@ def write_client_config(directory: Path | None = None) -> Path:
                                   f"unixsock-stream/{directory / 'driver.sock'}"]},
         "scouting": {"multicast": {"enabled": False}},
     }, indent=1)
-    path = directory / "client.json5"
-    temporary = directory / f".client.json5.{os.getpid()}"
+    return write_private(directory / "client.json5", text + "\n")
+
+
+def write_private(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path``, readable by its owner only (mode 0600,
+    never briefly wider): into a temporary file beside it, not followed if
+    it is a link, then renamed over ``path``, so a reader sees the old file
+    or the new one and a planted symlink is replaced, never written through."""
+    temporary = path.with_name(f".{path.name}.{os.getpid()}")
     descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
     with os.fdopen(descriptor, "w") as stream:
-        stream.write(text + "\n")
+        stream.write(text)
     os.replace(temporary, path)
     return path
 

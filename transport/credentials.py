@@ -15,14 +15,13 @@ placeholder, naming the file and the fix.
 from __future__ import annotations
 
 import json
-import os
 import re
 import secrets
 from pathlib import Path
 from typing import Any
 
 from scenes.exceptions import ConfigError
-from transport.config import CONNECT_RETRY
+from transport.config import CONNECT_RETRY, write_private
 from transport.roles import CLIENT_ROLES, access_control
 
 __all__ = ["PLACEHOLDER", "USERS", "check_no_placeholder", "render_configs", "write_credentials"]
@@ -168,17 +167,8 @@ def write_credentials(directory: str | Path, runtime_dir: str = RUNTIME_DIR) -> 
     out.mkdir(parents=True, exist_ok=True)
     out.chmod(0o700)
     passwords = {user: secrets.token_urlsafe(24) for user in USERS}
-    written = {"credentials.txt": _private(out / "credentials.txt", "".join(
+    written = {"credentials.txt": write_private(out / "credentials.txt", "".join(
         f"{user}:{passwords[user]}\n" for user in USERS))}
     for name, text in render_configs(passwords, runtime_dir).items():
-        written[name] = _private(out / name, text)
+        written[name] = write_private(out / name, text)
     return written
-
-
-def _private(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` readable by its owner only (never briefly wider)."""
-    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(descriptor, "w") as stream:
-        stream.write(text)
-    path.chmod(0o600)
-    return path
