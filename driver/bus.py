@@ -45,6 +45,7 @@ from driver.exceptions import (
     TickLimitExceeded,
 )
 from driver.protocol1 import error_names
+from driver.replies import ReplyCounts, ReplyTimes
 from driver.sdk import (
     Protocol1BulkRead,
     comm_name,
@@ -113,6 +114,10 @@ class BusOptions:
             for a status packet, burning a core and, on a loaded machine,
             starving the other end; a short blocking read waits in
             ``select()`` instead. A timeout is then seen at most this late.
+        max_reply_timeout_s: The longest a bulk read waits for its replies
+            when measured reply times ask for more than the SDK's own
+            timeout [s] (see :mod:`driver.replies`); the executor sets it
+            from its comm timeout.
     """
 
     latency_timer_ms: float = 2.0
@@ -121,6 +126,7 @@ class BusOptions:
     setup_speed_rad_s: float = 0.5
     setup_attempts: int = 3
     read_block_s: float = 0.001
+    max_reply_timeout_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -222,6 +228,11 @@ class Bus:
         self._sync: dynamixel_sdk.GroupSyncWrite | None = None
         self._bulk: Protocol1BulkRead | None = None
         self._owner: int | None = None
+        self.replies = ReplyTimes(self.options.max_reply_timeout_s)
+        self._sdk_timeout_s: float | None = None
+        self.last_heard_s = 0.0
+        """Monotonic time the servos were last heard from in full [s]: a
+        bulk read answered in time, or a late reply to one that timed out."""
 
     # -- port ------------------------------------------------------------
 
@@ -246,6 +257,7 @@ class Bus:
         if not ok:
             raise PortUnavailable(self.port_path, f"baud rate {port.baudrate} not supported")
         port.ser.timeout = self.options.read_block_s
+        self.replies.forget()  # whatever was late is gone with the old port
         self._port = port
         self._owner = threading.get_ident()
         self._sync = dynamixel_sdk.GroupSyncWrite(port, self._ph, GOAL_ADDRESS, GOAL_LENGTH)
@@ -425,8 +437,18 @@ class Bus:
         if result != robotis_def.COMM_SUCCESS:
             raise CommError(None, result, comm_name(result), "sync_write")
 
-    def read_state(self) -> BusReadout:
+    def read_state(self, patient: bool = True) -> BusReadout:
         """One BULK_READ of present position, speed, load, voltage, temperature.
+
+        Its reply timeout follows the measured reply times, and a reply that
+        missed the previous read's timeout is looked for before this one is
+        sent, so a late reply is told apart from a lost one (see
+        :mod:`driver.replies`; :attr:`replies` counts both).
+
+        Args:
+            patient: Wait as long as the measured replies ask; False: the
+                SDK's own timeout (braking after a fault must keep its
+                control period, and nothing waits on the reply).
 
         Returns:
             Every servo's reading (error bits included, not raised).
@@ -435,11 +457,30 @@ class Bus:
             CommError: The first servo that did not answer (or garbled).
             PortUnavailable: The port failed.
         """
-        with self._io("bulk read"):
+        with self._io("bulk read") as port:
             bulk = self._groups()[1]
-            result = bulk.txRxPacket()
+            if self.replies.awaiting is not None:
+                waiting = port.getBytesAvailable()
+                if waiting and self.replies.settle(bytes(port.readPort(waiting))):
+                    self.last_heard_s = time.monotonic()
+            sent_s = time.monotonic()
+            timeout_s = 0.0
+            result = bulk.txPacket()
+            if result == robotis_def.COMM_SUCCESS:
+                self._sdk_timeout_s = port.packet_timeout / 1000.0  # as bulkReadTx set it
+                timeout_s = (self.replies.timeout_s(self._sdk_timeout_s) if patient
+                             else self._sdk_timeout_s)
+                port.setPacketTimeoutMillis(1000.0 * timeout_s)
+                result = bulk.rxPacket()
+            heard_s = time.monotonic()
+        if result == robotis_def.COMM_RX_TIMEOUT:
+            self.replies.timed_out(bulk.failed_id, timeout_s)
+        elif result == robotis_def.COMM_RX_CORRUPT:
+            self.replies.was_garbled()
         if result != robotis_def.COMM_SUCCESS:
             raise CommError(bulk.failed_id, result, comm_name(result), "bulk_read")
+        self.replies.replied(heard_s - sent_s)
+        self.last_heard_s = heard_s
         readings = []
         for spec in self.servos:
             data = bytes(bulk.data_dict[spec.servo_id][0])
@@ -454,7 +495,11 @@ class Bus:
                     error_bits=bulk.errors.get(spec.servo_id, 0),
                 )
             )
-        return BusReadout(time.monotonic(), tuple(readings))
+        return BusReadout(heard_s, tuple(readings))
+
+    def reply_counts(self) -> ReplyCounts:
+        """What the bulk reads saw so far, with the next one's reply timeout."""
+        return self.replies.counts(self._sdk_timeout_s)
 
     # -- units -------------------------------------------------------------
 

@@ -24,7 +24,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 PARTIAL_PACKET_TIMEOUT_S = 0.05
 """A packet still incomplete after this long is dropped, as a servo does."""
 
-_PORT_CALLS = ("vanish", "reappear")
+_PORT_CALLS = ("vanish", "reappear", "set_adapter_latency")
 _MODEL_CALLS_WITH_TIME = ("registers", "state", "move_to")
 
 
@@ -162,6 +162,11 @@ class EmulatorControl:
         """Remove injected faults (every servo when None)."""
         self._call("clear_faults", servo_ids)
 
+    def set_adapter_latency(self, seconds: float) -> None:
+        """Delay every reply by ``seconds`` from now on, as a slow USB adapter
+        or a loaded PC does (see ``EmulatorConfig.adapter_latency_s``)."""
+        self._call("set_adapter_latency", float(seconds))
+
     def vanish(self) -> None:
         """The port disappears: the pty is closed and the link removed."""
         self._call("vanish")
@@ -245,6 +250,11 @@ class PtyEmulator(EmulatorControl):
         if self._master is not None:
             log.info("emulator: port %s vanishes", self.pts_path)
             self._close_pty()
+
+    def _set_adapter_latency(self, seconds: float) -> None:
+        if not seconds >= 0.0:
+            raise ValueError(f"adapter latency must be >= 0 s, got {seconds}")
+        self.config = replace(self.config, adapter_latency_s=seconds)
 
     def _reappear(self) -> str:
         if self._master is None:

@@ -30,7 +30,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -62,6 +62,8 @@ from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
+READS_PER_COMM_TIMEOUT = 3
+"""A bulk read waits at most ``comm_timeout_s`` over this for its replies."""
 HISTORY = 1000
 """How many finished trajectories :meth:`Executor.outcome` remembers."""
 GRIPPER_AT_GOAL_TICKS = 8
@@ -82,8 +84,13 @@ class ExecutorOptions:
         bus: Bus settings.
         max_comm_failures: Consecutive failed bulk reads that make a fault
             (one late reply on a loaded machine is not one)...
-        comm_timeout_s: ...once no bulk read has succeeded for this long [s]
-            either (a stalled process misses several cycles' replies at once).
+        comm_timeout_s: ...once the servos have not been heard for this
+            long [s] either: no bulk read answered, and no late reply to one
+            (a stalled process misses several cycles' replies at once, but
+            they come). A bulk read waits at most a third of it for its
+            replies (:mod:`driver.replies`), so a silent bus is a fault at
+            most ``4/3 * comm_timeout_s`` plus a cycle after it was last
+            heard, whatever the load.
         retry_period_s: Time between attempts to get the bus back [s].
         speed_factor: Moving speed sent with each goal, as a multiple of
             the commanded joint speed (caps how fast a servo may chase).
@@ -342,7 +349,9 @@ class Executor:
         return max(1, math.ceil(self.robot.gripper.actuation_time_s / self.dt_s))
 
     def _loop(self) -> None:
-        bus = Bus(self.robot, self.port, self.options.bus)
+        longest_wait_s = self.options.comm_timeout_s / READS_PER_COMM_TIMEOUT
+        bus = Bus(self.robot, self.port,
+                  replace(self.options.bus, max_reply_timeout_s=longest_wait_s))
         next_s = time.monotonic()
         try:
             while True:
@@ -362,7 +371,7 @@ class Executor:
                         else:
                             self._recover(bus)
                         self._next_retry_s = time.monotonic() + self.options.retry_period_s
-                    self._publish()
+                    self._publish(bus)
                     if reset:
                         with self._changed:
                             self._reset_done = asked
@@ -440,14 +449,15 @@ class Executor:
         self._cycle += 1
         self._take_commands()
         try:
-            readout = bus.read_state()
+            readout = bus.read_state(patient=self._mode is not _Mode.FAULT_BRAKING)
         except PortUnavailable as error:
             self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
             return
         except CommError as error:
             self._comm_errors += 1
             self._failures += 1
-            silent_s = time.monotonic() - self._last_read_s
+            # a late reply to an earlier read is the bus heard, not silence
+            silent_s = time.monotonic() - max(self._last_read_s, bus.last_heard_s)
             if (
                 self._failures >= self.options.max_comm_failures
                 and silent_s >= self.options.comm_timeout_s
@@ -468,7 +478,7 @@ class Executor:
                 self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=True)
         if self._mode in (_Mode.EXECUTING, _Mode.STOPPING, _Mode.FAULT_BRAKING):
             self._command(bus)
-        self._publish()
+        self._publish(bus)
 
     def _take_commands(self) -> None:
         with self._lock:
@@ -668,7 +678,7 @@ class Executor:
                 return spec.name
         return None
 
-    def _publish(self) -> None:
+    def _publish(self, bus: Bus) -> None:
         status = {
             _Mode.IDLE: Status.IDLE,
             _Mode.EXECUTING: Status.EXECUTING,
@@ -705,6 +715,7 @@ class Executor:
             last_fault=self._last_fault,
             overruns=self._overruns,
             comm_errors=self._comm_errors,
+            replies=bus.reply_counts(),
         )
         with self._changed:
             self._state = state

@@ -17,6 +17,7 @@ from dynamixel_sdk import robotis_def
 
 from driver.bus import ServoReading
 from driver.exceptions import CommError, PortUnavailable, ServoError
+from driver.replies import ReplyCounts
 from scenes.exceptions import ArmplanError
 from scenes.model import Robot
 
@@ -44,10 +45,10 @@ class Fault:
     """Why the driver stopped.
 
     Attributes:
-        cause: ``servo_error``, ``bus_lost`` (silent mid-run: waits for a
-            reset), ``no_reply``, ``corrupt_reply``, ``comm_error`` (at
-            start: retried), ``port_lost``, ``wrong_model`` or another
-            error code.
+        cause: ``servo_error``, ``bus_lost`` (silent mid-run, or an
+            input-voltage alarm: waits for a reset), ``no_reply``,
+            ``corrupt_reply``, ``comm_error`` (at start: retried),
+            ``port_lost``, ``wrong_model`` or another error code.
         message: One line for a human.
         servo_id: The servo concerned (None for the port).
         joint: Its joint name (``gripper`` for the gripper).
@@ -89,9 +90,14 @@ class Fault:
             errors = error.errors
         else:
             cause = error.code
+        message = str(error)
+        if "input_voltage" in errors:  # the supply sagged: a power dip, as good as a lost bus
+            cause = "bus_lost"
+            message = (f"{error}: the supply dipped out of the servos' voltage range; a dip "
+                       "can leave servos limp or rebooted; check the arm and what it held")
         return cls(
             cause=cause,
-            message=str(error),
+            message=message,
             servo_id=servo_id,
             joint=joint_name(servo_id),
             errors=errors,
@@ -249,6 +255,8 @@ class DriverState:
         last_fault: The most recent fault, kept after recovery.
         overruns: Cycles that started more than a period late.
         comm_errors: Bulk reads that failed (each, not just faults).
+        replies: How the bulk reads were answered: in time, late, lost or
+            garbled, the reply times and the reply timeout they set.
     """
 
     status: Status
@@ -270,6 +278,7 @@ class DriverState:
     last_fault: Fault | None
     overruns: int
     comm_errors: int
+    replies: ReplyCounts | None = None
 
     @classmethod
     def empty(cls, robot: Robot) -> DriverState:
@@ -317,6 +326,7 @@ class DriverState:
             "last_fault": None if self.last_fault is None else self.last_fault.to_json(),
             "overruns": self.overruns,
             "comm_errors": self.comm_errors,
+            "replies": None if self.replies is None else self.replies.to_json(),
         }
 
 

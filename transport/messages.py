@@ -436,7 +436,21 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "description": "Published by the driver at 50 Hz on <prefix>/state.",
         "type": "object",
         "required": ["version", "status"],
-        "properties": {"version": _VERSION, "status": {"enum": ["idle", "executing", "fault"]}},
+        "properties": {
+            "version": _VERSION,
+            "status": {"enum": ["connecting", "idle", "executing", "stopping", "fault"]},
+            "replies": {
+                "description": "how the bulk reads were answered (driver/replies.py)",
+                "type": ["object", "null"],
+                "required": ["ok", "late", "lost", "garbled", "p50_s", "p99_s", "timeout_s"],
+                "properties": {
+                    **{k: {"type": "integer", "minimum": 0}
+                       for k in ("ok", "late", "lost", "garbled")},
+                    **{k: {"type": ["number", "null"], "minimum": 0}
+                       for k in ("p50_s", "p99_s", "timeout_s")},
+                },
+            },
+        },
     },
     "error": _ERROR,
 }

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import time
 
+import jsonschema
 import numpy as np
 import pytest
 
@@ -36,6 +37,7 @@ from driver.validation import validate_trajectory
 from scenes.model import Robot
 from scenes.trajectory import Trajectory
 from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
+from transport.messages import SCHEMAS
 
 pytestmark = pytest.mark.timeout(40)
 
@@ -336,6 +338,8 @@ def test_a_pulled_cable_leaves_the_arm_limp_until_a_person_resets_it(
     assert state.fault is not None
     assert (state.fault.cause, state.fault.servo_id, state.fault.needs_reset) == (
         "bus_lost", 3, True)
+    assert state.replies is not None and state.replies.late == 0, state.replies
+    assert state.replies.lost >= 3, state.replies  # silence: nothing came late
     emulator.restore_power(past)
     time.sleep(1.0)  # they answer again: the driver still waits for a person
     counts = emulator.counts()["sync_write"]
@@ -449,3 +453,49 @@ def test_driver_without_a_bus_reports_it(robot: Robot, tmp_path) -> None:
             executor.execute(point_to_point(robot, robot.q_home, robot.q_home))
     finally:
         executor.close()
+
+
+def test_a_slow_adapter_stretches_the_wait_instead_of_faulting(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    """For a whole motion every reply comes 30 ms late: twice the SDK's own
+    reply timeout at these tests' latency timer (15 ms), and three control
+    periods. The reads wait longer instead (backing off, then following the
+    measured replies), the replies that missed their wait are counted, and
+    the motion ends without a fault. With the SDK's fixed timeout every read
+    fails and the driver faults once the comm timeout has passed."""
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    emulator.set_adapter_latency(0.030)
+    try:
+        accepted = executor.execute(trajectory)
+        state = executor.wait_idle(4 * accepted.expected_s + 5.0)
+    finally:
+        emulator.set_adapter_latency(0.0)
+    assert state.status is Status.IDLE, state.fault
+    assert state.finished_trajectory_id == accepted.trajectory_id
+    replies = state.replies
+    assert replies is not None and replies.timeout_s is not None
+    assert replies.timeout_s >= 0.030 and replies.lost + replies.late >= 1, replies
+    assert replies.ok > 100, replies
+    jsonschema.validate({"version": 1, **state.to_json()}, SCHEMAS["state"])  # as published
+
+
+def test_an_input_voltage_alarm_is_a_lost_bus_that_waits_for_a_reset(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    """The supply dips below the servos' voltage limit mid-motion: the same
+    fault as a pulled cable (the arm may have dropped what it held), and
+    it stays after the voltage is back, until a person resets it."""
+    trajectory = point_to_point(robot, robot.q_home, robot.q_home + GOAL_OFFSET)
+    executor.execute(trajectory)
+    _wait(executor, lambda s: (s.progress_s or 0.0) > 0.3)
+    emulator.set_voltage(4, 5.5)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None
+    assert (state.fault.cause, state.fault.servo_id, state.fault.needs_reset) == (
+        "bus_lost", 4, True)
+    assert "input_voltage" in state.fault.errors and "supply dipped" in state.fault.message
+    emulator.clear_faults()
+    time.sleep(0.6)  # two retry periods: it waits for a person
+    assert executor.state().status is Status.FAULT
+    assert executor.reset().status is Status.IDLE
