@@ -45,6 +45,7 @@ from collision.geometry import (
     FclModel,
     TableBox,
     arm_bodies,
+    carried_ends,
     carried_totem_body,
     lever_arms,
     pose_bodies,
@@ -58,7 +59,6 @@ from collision.pairs import (
 from collision.world import WorldState
 from scenes.exceptions import InvalidInput
 from scenes.kinematics import frames as chain_frames
-from scenes.kinematics import held_axis
 from scenes.model import validate_configuration
 from scenes.scene import Scene, Totem
 
@@ -479,9 +479,9 @@ class CollisionChecker:
         carried = world.attached
         if carried is not None:
             tool = frames[:, -1]
-            posed.carried_top = tool[:, :3, 3]
-            posed.carried_bottom = tool[:, :3, 3] + carried.height_m * (
-                tool[:, :3, :3] @ held_axis(carried.held_tilt_rad))
+            top, bottom = carried_ends(carried)
+            posed.carried_top = tool[:, :3, 3] + tool[:, :3, :3] @ top
+            posed.carried_bottom = tool[:, :3, 3] + tool[:, :3, :3] @ bottom
             standing = world.standing()
             posed_row = [-1]
 

@@ -109,23 +109,30 @@ def arm_bodies(robot: Robot) -> tuple[Body, ...]:
 
 
 def carried_totem_body(robot: Robot, totem: Totem) -> Body:
-    """The carried totem: a cylinder whose top is at the tool tip.
+    """The carried totem: a cylinder between the fingers, its top
+    ``held_depth_m`` above the tool tip (the fingertips).
 
-    It hangs below the tip along the tool z axis (which points down when
-    grasping), or, held by a tilted grasp, along :func:`held_axis` of its
-    ``held_tilt_rad``: upright in the world either way, so at the place pose,
-    with the tip at the totem's height above the table, its bottom touches
-    the table.
+    Its axis is the tool z axis (which points down when grasping), or, held
+    by a tilted grasp, :func:`held_axis` of its ``held_tilt_rad``: upright in
+    the world either way, so at the place pose, with the tip at the grasp
+    height above the table, its bottom touches the table.
     """
-    bottom = float(totem.height_m) * held_axis(totem.held_tilt_rad)
+    top, bottom = carried_ends(totem)
     return Body(
         GRASPED_TOTEM,
         robot.dof + 1,
-        (0.0, 0.0, 0.0),
+        (float(top[0]), float(top[1]), float(top[2])),
         (float(bottom[0]), float(bottom[1]), float(bottom[2])),
         float(totem.radius_m),
         flat_ends=True,
     )
+
+
+def carried_ends(totem: Totem) -> tuple[np.ndarray, np.ndarray]:
+    """A carried totem's top and bottom centres in the tool frame [m]."""
+    axis = held_axis(totem.held_tilt_rad)
+    return (-float(totem.held_depth_m) * axis,
+            (float(totem.height_m) - float(totem.held_depth_m)) * axis)
 
 
 def pose_bodies(bodies: tuple[Body, ...], frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

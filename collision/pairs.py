@@ -137,7 +137,7 @@ def _grid_frames(robot: Robot, g3: np.ndarray, g4: np.ndarray, j3: int, j4: int
 
 @functools.lru_cache(maxsize=32)
 def fold_window(
-    robot: Robot, clearance_m: float, carried_m: tuple[float, float] | None = None
+    robot: Robot, clearance_m: float, carried_m: tuple[float, float, float] | None = None
 ) -> tuple[float, float]:
     """The window of the fold q3 + q4 (elbow plus wrist pitch) [rad] inside
     which nothing the wrist roll carries comes within ``clearance_m`` of the
@@ -158,7 +158,8 @@ def fold_window(
     whose knots are in the window is in it throughout.
 
     Args:
-        carried_m: The carried totem's radius and height [m], if any.
+        carried_m: The carried totem's radius, height and depth (how far its
+            top stands above the tool tip) [m], if any.
 
     Raises:
         ValueError: Even the home fold is not certified (a robot file whose
@@ -200,13 +201,13 @@ def fold_window(
                                  np.full(n, high - low))
         distance = np.minimum(distance, d)
     if carried_m is not None:
-        radius_m, height_m = carried_m
+        radius_m, height_m, depth_m = carried_m
         tool = robot.dof + 1
-        centre = at(tool, (0.0, 0.0, height_m / 2.0))
+        centre = at(tool, (0.0, 0.0, height_m / 2.0 - depth_m))
         distance = np.minimum(distance, capsule_cylinder(
             a, b, np.full(n, upper.radius_m), centre, chain[:, tool, :3, :3],
             np.full(n, radius_m), np.full(n, height_m)))
-        extent = max(extent, robot.tool_z_m + math.hypot(height_m, radius_m))
+        extent = max(extent, robot.tool_z_m + math.hypot(height_m - depth_m, radius_m))
     reach = lever_arms(robot, robot.dof, extent)
     slack = 0.5 * FOLD_STEP_RAD * (reach[j3] + reach[j4])
     fold = q[:, j3] + q[:, j4]

@@ -3,9 +3,9 @@
 The emulator's servos know nothing of the arm; this world does. Before each
 packet it reads the joint servos' positions, puts the tool tip where the
 robot file's kinematics say, and when the open fingers stand around a totem
-(the tip within its radius of the totem's axis, between the table and
-:data:`ABOVE_TOP_M` over the totem's top, pointing down or tilted by at
-most :data:`scenes.scene.MAX_TILT_LIMIT_RAD`) it places the
+(the tip within its radius of the totem's axis, above the table and at
+least :data:`PAD_GRIP_M` below the totem's top, so that the pads cover its
+side, pointing down or tilted by at most :data:`scenes.scene.MAX_TILT_LIMIT_RAD`) it places the
 totem in the gripper servo's way
 (:attr:`~driver.servo_model.ServoModel.stop_below` at the totem's width).
 Closed on it, the totem travels with the gripper; opened again, it stands
@@ -26,13 +26,12 @@ __all__ = ["TableTotem", "TableWorld", "WorldModel"]
 
 RELEASE_MARGIN_M = 0.001
 """The fingers let go once their gap exceeds the totem's width by this [m]."""
-ABOVE_TOP_M = 0.010
-"""The tool tip (the fingers' closing point) may stand this far above a
-totem's top and still close on it [m]. The lab grasps with the tip at the
-top (z = 0.065 m on a 0.065 m totem) and, at the yellow cells, 6.5 mm above
-it: the real finger pads must reach that far below the tool point (NOT
-MEASURED: the robot file's finger capsules end at it). Check on the arm by
-closing on a totem at a yellow cell's grasp height."""
+PAD_GRIP_M = 0.005
+"""The emulated pads hold a totem only when the fingertips (the tool point)
+are at least this far below its top [m]: the pads must cover some of its
+side. A model figure, half the robot file's ``min_overlap_m`` (what the
+planner keeps), so a grasp at the planner's limit still holds here and one
+that closes at or above the top does not."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +107,7 @@ class WorldModel:
         for totem in self.standing:
             between = ((tip[0] - totem.x_m) ** 2 + (tip[1] - totem.y_m) ** 2 <= totem.radius_m ** 2
                        and self.table_z_m <= tip[2]
-                       <= self.table_z_m + totem.height_m + ABOVE_TOP_M)
+                       <= self.table_z_m + totem.height_m - PAD_GRIP_M)
             if down and between and width >= 2.0 * totem.radius_m:
                 servo.stop_below = gripper.tick_at(2.0 * totem.radius_m)
                 if servo.position_tick <= servo.stop_below + 0.5:  # closed on it

@@ -139,6 +139,8 @@ class ProblemShape:
     carried_radius_m: float = 0.0
     """Size of the carried totem [m]; given exactly when ``carrying``."""
     carried_height_m: float = 0.0
+    carried_depth_m: float = 0.0
+    """How far the carried totem's top stands above the tool tip [m]."""
 
     def __post_init__(self) -> None:
         sized = self.carried_radius_m > 0.0 and self.carried_height_m > 0.0
@@ -363,7 +365,8 @@ class TrajectoryOptimizer:
             spheres = arm_spheres(self.robot)
             if shape.carrying:
                 spheres += attached_spheres(self.robot, shape.carried_radius_m,
-                                            shape.carried_height_m, held_tilt_rad)
+                                            shape.carried_height_m, held_tilt_rad,
+                                            shape.carried_depth_m)
             self._spheres[key] = spheres
         return list(spheres)
 
@@ -484,8 +487,8 @@ class TrajectoryOptimizer:
         for k in range(knots):  # the step bound: rows 0 .. K dof - 1, bounds set per solve
             add(q[k + 1] - q[k], -opts.max_step_rad, opts.max_step_rad)
         if self.fold_clearance_m is not None:
-            carried = ((shape.carried_radius_m, shape.carried_height_m) if shape.carrying
-                       else None)
+            carried = ((shape.carried_radius_m, shape.carried_height_m, shape.carried_depth_m)
+                       if shape.carrying else None)
             low, high = fold_window(robot, self.fold_clearance_m, carried)
             for k in range(1, knots + 1):  # linear: between knots too
                 add(q[k][2] + q[k][3], low, high)

@@ -302,7 +302,8 @@ class Planner:
         sizes = {(t.radius_m, t.height_m) for t in self.scene.totems} or {
             (self.scene.totem_radius_m, self.scene.totem_height_m)}
         if carrying:
-            shapes += [ProblemShape(True, goal, r, h) for r, h in sorted(sizes)
+            shapes += [ProblemShape(True, goal, r, h, self.scene.held_depth_m(h))
+                       for r, h in sorted(sizes)
                        for goal in (GoalKind.DOWN, GoalKind.JOINTS)]  # JOINTS: a pinned roll
         for shape in shapes:
             if solvers:
@@ -400,7 +401,10 @@ class Planner:
         # The totem stands upright when the fingers close: it is held at the
         # tilt of the tool's rotation there (the sign says which roll).
         grasped = fk(self.robot, down_pick.path.waypoints[-1])[:3, :3]
-        held = replace(totem, held_tilt_rad=held_tilt(grasped) if tilt else 0.0)
+        assert down_pick.grasp is not None
+        held = replace(totem, held_tilt_rad=held_tilt(grasped) if tilt else 0.0,
+                       held_depth_m=self.scene.held_depth_m(totem.height_m,
+                                                            down_pick.grasp["raise_m"]))
         carrying = WorldState(others, None, held)
         # The gripper opens at the start, at rest (the driver acts on it only
         # at rest), so the approach flows into the descent.
@@ -428,6 +432,7 @@ class Planner:
         """
         totems = self.scene.totems if totems is None else tuple(totems)
         place = self._check_place(place, totems)
+        held = self.scene.held(held)
         q_start = self._start(q_start, WorldState(totems, None, held))
         clock = _Clock()
         return self._finish(self._put_down(q_start, held, place, totems, q_end, clock), clock)
@@ -472,7 +477,7 @@ class Planner:
         q_end = self.robot.q_home if q_end is None else q_end
         carrying = WorldState(others, None, totem)
         after = WorldState((*others, replace(totem, cell=place, offset_m=(0.0, 0.0),
-                                             held_tilt_rad=0.0)), place, None)
+                                             held_tilt_rad=0.0, held_depth_m=0.0)), place, None)
         try:
             to_place, down_place = self._set_down(q_from, totem, place, carrying, clock)
         except ArmplanError as error:
@@ -523,7 +528,8 @@ class Planner:
         spheres = [s for s in arm_spheres(self.robot) if s.frame != 0]  # not the base plate's
         if world.attached is not None:
             spheres += attached_spheres(self.robot, world.attached.radius_m,
-                                        world.attached.height_m, world.attached.held_tilt_rad)
+                                        world.attached.height_m, world.attached.held_tilt_rad,
+                                        world.attached.held_depth_m)
         heights = sphere_positions(self.robot, q[None], spheres)[0, :, 2]
         low = {s.body: math.inf for s in spheres}
         for s, z in zip(spheres, heights, strict=True):
@@ -552,7 +558,8 @@ class Planner:
         scene, carried = self.scene, carrying.attached
         assert carried is not None
         below_tip_m = max(s.centre_m[2] + s.radius_m for s in attached_spheres(
-            self.robot, carried.radius_m, carried.height_m))  # the tool's z points down
+            self.robot, carried.radius_m, carried.height_m,
+            depth_m=carried.held_depth_m))  # the tool's z points down
         bottom_m = self._grasp(cell, (0.0, 0.0), tilt_rad).position_m[2] - below_tip_m \
             - scene.table_z_m
         tallest_m = max((t.height_m for t in carrying.totems), default=0.0)
@@ -808,6 +815,7 @@ class Planner:
             goal=GoalKind.JOINTS if position_goal is None else GoalKind.DOWN,
             carried_radius_m=world.attached.radius_m if world.attached else 0.0,
             carried_height_m=world.attached.height_m if world.attached else 0.0,
+            carried_depth_m=world.attached.held_depth_m if world.attached else 0.0,
         )
         standing = world.standing()
         names = [*standing, *self._mounted]

@@ -75,13 +75,15 @@ def arm_spheres(robot: Robot) -> list[Sphere]:
 
 
 def attached_spheres(robot: Robot, radius_m: float, height_m: float,
-                     held_tilt_rad: float = 0.0) -> list[Sphere]:
-    """Spheres covering a totem hanging below the tool tip (its top at the
-    tip), rims included (see :func:`_cover`): along the tool z axis, or
-    along :func:`scenes.kinematics.held_axis` when a grasp of
-    ``held_tilt_rad`` holds it."""
-    return _cover(GRASPED, robot.dof + 1, np.zeros(3),
-                  height_m * held_axis(held_tilt_rad), radius_m)
+                     held_tilt_rad: float = 0.0, depth_m: float = 0.0) -> list[Sphere]:
+    """Spheres covering a totem between the fingers, its top ``depth_m``
+    above the tool tip and the rest hanging below, rims included (see
+    :func:`_cover`): along the tool z axis, or along
+    :func:`scenes.kinematics.held_axis` when a grasp of ``held_tilt_rad``
+    holds it."""
+    axis = held_axis(held_tilt_rad)
+    return _cover(GRASPED, robot.dof + 1, -depth_m * axis, (height_m - depth_m) * axis,
+                  radius_m)
 
 
 def held_rotation(tilt: Any) -> Any:

@@ -93,6 +93,15 @@ class Gripper:
     """A grasp holds when the fingers stop within this of the object's width."""
     min_grip_load: float = 0.05
     """Present Load (fraction of the maximum) that says the fingers press."""
+    pad_length_m: float = 0.029
+    """The finger pads' length, from the fingertips (the tool point) up to
+    the gripper body [m]: how deep the fingers may reach down a totem."""
+    pad_width_m: float = 0.008
+    """A pad's width, across the closing direction [m]."""
+    pad_thickness_m: float = 0.008
+    """A finger's thickness, along the closing direction [m]."""
+    min_overlap_m: float = 0.010
+    """The pads hold a totem only over at least this much of its side [m]."""
 
     def tick_at(self, width_m: float) -> float:
         """The gripper tick (continuous) where the fingers' gap is ``width_m``
@@ -263,6 +272,13 @@ def load_robot(path: str | Path) -> Robot:
                                               default=0.004),
         min_grip_load=gripper_table.number("min_grip_load", 0.0, 1.0, positive=True,
                                            default=0.05),
+        pad_length_m=gripper_table.number("pad_length_m", positive=True, hi=0.2,
+                                          default=0.029),
+        pad_width_m=gripper_table.number("pad_width_m", positive=True, hi=0.1, default=0.008),
+        pad_thickness_m=gripper_table.number("pad_thickness_m", positive=True, hi=0.1,
+                                             default=0.008),
+        min_overlap_m=gripper_table.number("min_overlap_m", positive=True, hi=0.2,
+                                           default=0.010),
     )
     gripper_table.close()
     if gripper.open_width_m <= gripper.closed_width_m or gripper.open_tick == gripper.closed_tick:
@@ -326,6 +342,31 @@ def _read_capsule(t: Table, dof: int) -> CollisionCapsule:
     return capsule
 
 
+FINGER_TIP_TOLERANCE_M = 0.001
+"""How far a finger capsule's lower end may lie from the tool point [m]."""
+
+
+def _finger_covers_pad(robot: Robot, capsule: CollisionCapsule) -> str:
+    """Why a finger capsule does not model its pad (empty: it does). The
+    fingertips are the tool point (the report's 8.9 cm "to the end of the
+    end-effector"), so the capsule must end there, reach up the pad's
+    length, and be thick enough for the pad's section."""
+    gripper = robot.gripper
+    low = max(capsule.from_m[2], capsule.to_m[2]) + capsule.radius_m  # tool z points down
+    high = min(capsule.from_m[2], capsule.to_m[2]) - capsule.radius_m
+    if abs(low - robot.tool_z_m) > FINGER_TIP_TOLERANCE_M:
+        return (f"ends {1e3 * low:.1f} mm along the tool axis; the fingertips are the tool "
+                f"point, {1e3 * robot.tool_z_m:.1f} mm")
+    if low - high < gripper.pad_length_m - FINGER_TIP_TOLERANCE_M:
+        return (f"covers {1e3 * (low - high):.1f} mm of the pad's "
+                f"{1e3 * gripper.pad_length_m:.1f} mm")
+    half_diagonal = math.hypot(gripper.pad_width_m, gripper.pad_thickness_m) / 2.0
+    if capsule.radius_m < half_diagonal:
+        return (f"radius {1e3 * capsule.radius_m:.1f} mm is thinner than the pad's "
+                f"{1e3 * gripper.pad_width_m:.0f} x {1e3 * gripper.pad_thickness_m:.0f} mm section")
+    return ""
+
+
 def _check_robot(robot: Robot, root: Table) -> None:
     ids = [j.servo_id for j in robot.joints] + [robot.gripper.servo_id]
     if len(set(ids)) != len(ids):
@@ -341,6 +382,17 @@ def _check_robot(robot: Robot, root: Table) -> None:
         if frame_of.get(finger) != robot.dof:
             raise root.error("gripper.finger_links", f"{finger!r} must name a collision "
                              f"capsule on frame {robot.dof} (the wrist roll)")
+        reason = _finger_covers_pad(robot, next(c for c in robot.collision if c.name == finger))
+        if reason:
+            raise root.error("gripper.finger_links", f"{finger!r} {reason}")
+    pads_top_m = robot.tool_z_m - robot.gripper.pad_length_m
+    for capsule in robot.collision:
+        low = max(capsule.from_m[2], capsule.to_m[2]) + capsule.radius_m
+        if (capsule.frame == robot.dof and capsule.name not in robot.gripper.finger_links
+                and low > pads_top_m + FINGER_TIP_TOLERANCE_M):
+            raise root.error("collision", f"{capsule.name!r} reaches {1e3 * low:.1f} mm along "
+                             "the tool axis, past the top of the pads "
+                             f"({1e3 * pads_top_m:.1f} mm): only the fingers go down a totem")
     for index, joint in enumerate(robot.joints):
         lo, hi = robot.lower[index], robot.upper[index]
         if lo >= hi:

@@ -36,12 +36,17 @@ DESCRIPTIONS: dict[str, str] = {
     "table.half_size_m": "Half the side of the square table (the checker's table box; the "
                          "optimizer keeps every body above the table's plane everywhere).",
     "grasp": "How the tool meets a cell.",
-    "grasp.height_m": "Tool-tip height of a grasp above the table (the lab report: the "
-                      "totem's top).",
+    "grasp.depth_m": "How far below the default totem's top the tool point (the "
+                     "fingertips) closes: the grasp height is the totem's height less it. "
+                     "At least the gripper's `min_overlap_m` plus `max_raise_m`, at most "
+                     "its `pad_length_m` less `clearance_m` (checked for every totem).",
+    "grasp.height_m": "Optional, derived: the tool point's height in a grasp; when given it "
+                      "must equal the totem's height less `depth_m`.",
     "grasp.approach_m": "The straight vertical approach and retreat start this far above "
                         "the grasp point.",
     "grasp.max_raise_m": "How far a grasp point may be raised where straight down at "
-                         "`height_m` leaves the joint limits (yellow cells).",
+                         "the grasp height leaves the joint limits (yellow cells); the pads must "
+                         "still cover `min_overlap_m` of a totem raised so.",
     "grasp.clearance_m": "The distance every checked pair keeps (the collision margin).",
     "grasp.straight_m": "How much of a descent's end (and a lift's start) stays straight "
                         "and vertical when the motion flows into it without stopping above.",
@@ -100,7 +105,14 @@ DESCRIPTIONS: dict[str, str] = {
     "gripper.closed_tick": "Goal tick when closed on nothing.",
     "gripper.actuation_time_s": "The arm holds still this long while the gripper opens or "
                                 "closes.",
-    "gripper.finger_links": "The collision capsules of the open fingers.",
+    "gripper.finger_links": "The collision capsules of the open fingers: each ends at the "
+                            "tool point (the fingertips), covers the pad's length and its "
+                            "section (checked).",
+    "gripper.pad_length_m": "The finger pads' length, from the fingertips up to the "
+                            "gripper body.",
+    "gripper.pad_width_m": "A pad's width, across the closing direction.",
+    "gripper.pad_thickness_m": "A finger's thickness, along the closing direction.",
+    "gripper.min_overlap_m": "The pads hold a totem only over at least this much of its side.",
     "gripper.open_width_m": "Gap between the fingers at `open_tick`.",
     "gripper.closed_width_m": "Gap at `closed_tick` (linear in between).",
     "gripper.torque_limit": "The gripper's Torque Limit (register 34), a fraction of its "

@@ -65,6 +65,10 @@ class Totem:
     """While the gripper carries it: the tilt of the grasp that holds it
     (:func:`scenes.kinematics.grasp_rotation`), so its axis leans by that
     much in the tool's frame and stays upright in the world. 0 standing."""
+    held_depth_m: float = 0.0
+    """While the gripper carries it: how far its top stands above the
+    fingertips (the tool point), i.e. how far down its side the grasp closed
+    [m]; the rest of it hangs below them. 0 standing."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,8 @@ class Scene:
     table_z_m: float
     table_half_size_m: float
     grasp_height_m: float
+    """The tool point's (the fingertips') height above the table in a grasp
+    [m]: the default totem's height less :attr:`grasp_depth_m`."""
     approach_m: float
     max_raise_m: float
     clearance_m: float
@@ -103,7 +109,58 @@ class Scene:
     max_tilt_rad: float = DEFAULT_MAX_TILT_RAD
     """How far a grasp's approach axis may lean from straight down, in the
     arm's vertical plane, where straight down cannot reach [rad]."""
+    grasp_depth_m: float = 0.020
+    """How far below the default totem's top the fingertips close [m]."""
     source: str = "<memory>"
+
+    def held_depth_m(self, height_m: float, raise_m: float = 0.0) -> float:
+        """How far a totem of ``height_m`` rises above the fingertips of a
+        grasp at the scene's grasp height, raised by ``raise_m`` [m]."""
+        return height_m - (self.grasp_height_m + raise_m)
+
+    def held(self, totem: Totem) -> Totem:
+        """``totem`` as the gripper holds it after an unraised grasp (its
+        ``held_depth_m``), unless it already says how."""
+        if totem.held_depth_m > 0.0:
+            return totem
+        return replace(totem, held_depth_m=self.held_depth_m(totem.height_m))
+
+    def grip_problem(self, radius_m: float, height_m: float) -> str:
+        """Why the gripper cannot hold a totem of this size at the scene's
+        grasp height, raised or not (empty: it can).
+
+        The pads must cover at least ``gripper.min_overlap_m`` of its side
+        even in a grasp raised by :attr:`max_raise_m`; the gripper body above
+        the pads must clear its top by :attr:`clearance_m`; it must fit
+        between the open fingers with that clearance each side, and be wider
+        than the closed gap plus the squeeze, or nothing presses on it.
+        """
+        gripper = self.robot.gripper
+        covered = height_m - self.grasp_height_m  # of its side, at the lowest grasp
+        need = gripper.min_overlap_m + self.max_raise_m
+        if covered < need - 1e-9:
+            return (f"is too short: {1e3 * height_m:.1f} mm tall, it leaves the pads "
+                    f"{1e3 * covered:.1f} mm of its side at the grasp height "
+                    f"({1e3 * self.grasp_height_m:.1f} mm), and they need "
+                    f"{1e3 * need:.1f} mm ({1e3 * gripper.min_overlap_m:.0f} mm to hold it, "
+                    f"{1e3 * self.max_raise_m:.0f} mm for a raised grasp)")
+        room = gripper.pad_length_m - self.clearance_m
+        if covered > room + 1e-9:
+            return (f"is too tall: {1e3 * height_m:.1f} mm, its top would stand "
+                    f"{1e3 * covered:.1f} mm above the fingertips at the grasp height, past "
+                    f"the {1e3 * gripper.pad_length_m:.0f} mm pads less the "
+                    f"{1e3 * self.clearance_m:.0f} mm clearance: the gripper body would "
+                    "meet it")
+        width = 2.0 * radius_m
+        if width > gripper.open_width_m - 2.0 * self.clearance_m + 1e-9:
+            return (f"is too wide: {1e3 * width:.1f} mm, the open fingers are "
+                    f"{1e3 * gripper.open_width_m:.0f} mm apart and need "
+                    f"{1e3 * self.clearance_m:.0f} mm each side")
+        if width <= gripper.closed_width_m + gripper.squeeze_m + 1e-9:
+            return (f"is too thin: {1e3 * width:.1f} mm, the fingers close to "
+                    f"{1e3 * gripper.closed_width_m:.0f} mm and squeeze "
+                    f"{1e3 * gripper.squeeze_m:.0f} mm: nothing would press on it")
+        return ""
 
     @property
     def cells(self) -> list[Cell]:
@@ -206,8 +263,11 @@ def load_scene(path: str | Path) -> Scene:
     half_size = table.number("half_size_m", positive=True, hi=5.0)
     table.close()
     grasp = root.table("grasp")
+    depth = grasp.number("depth_m", positive=True, hi=1.0)
+    given_height = (grasp.number("height_m", positive=True, hi=1.0) if grasp.has("height_m")
+                    else None)  # derived: only checked when given
     heights = dict(
-        grasp_height_m=grasp.number("height_m", positive=True, hi=1.0),
+        grasp_depth_m=depth,
         approach_m=grasp.number("approach_m", positive=True, hi=1.0),
         max_raise_m=grasp.number("max_raise_m", 0.0, 1.0),
         clearance_m=grasp.number("clearance_m", 0.0, 0.1),
@@ -222,6 +282,12 @@ def load_scene(path: str | Path) -> Scene:
     radius = totem_defaults.number("radius_m", positive=True, hi=totem_radius_limit_m(pitch))
     height = totem_defaults.number("height_m", positive=True, hi=1.0)
     totem_defaults.close()
+    heights["grasp_height_m"] = height - depth  # the tool point (the fingertips) that far down
+    if given_height is not None and abs(given_height - heights["grasp_height_m"]) > 5e-4:
+        raise grasp.error("height_m", f"is {given_height} m, but the fingertips of a grasp "
+                          f"depth_m = {depth} m down a {height} m totem stand at "
+                          f"{heights['grasp_height_m']:.4f} m: drop height_m (it is derived) "
+                          "or make the two agree")
     totems = []
     for index, t in enumerate(root.tables("totems", required=False)):
         cell = t.int_pair("cell")
@@ -274,6 +340,18 @@ def load_scene(path: str | Path) -> Scene:
     root.close()
     if not (1 <= robot_cell[0] <= rows and 1 <= robot_cell[1] <= cols):
         raise root.error("grid.robot_cell", f"{robot_cell} is outside the grid")
+    if scene.grasp_height_m < scene.clearance_m:
+        raise root.error("grasp.depth_m", f"puts the fingertips {1e3 * scene.grasp_height_m:.1f} "
+                         f"mm above the table, closer than the {1e3 * scene.clearance_m:.0f} mm "
+                         "clearance")
+    problem = scene.grip_problem(radius, height)
+    if problem:
+        raise root.error("totem", f"the default totem {problem} (grasp.depth_m "
+                         f"{scene.grasp_depth_m} m, grasp.max_raise_m {scene.max_raise_m} m)")
+    for index, totem in enumerate(scene.totems):
+        problem = scene.grip_problem(totem.radius_m, totem.height_m)
+        if problem:
+            raise root.error(f"totems[{index}]", f"{totem.id!r} {problem}")
     return scene
 
 

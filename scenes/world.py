@@ -236,6 +236,9 @@ class World:
                                      ("height_m", t.height_m, 1.0)):
                 if not (_finite(value) and 0.0 < value <= top):
                     raise InvalidWorld(f"{where}.{name}", f"{value!r} is not in (0, {top}] m")
+            problem = scene.grip_problem(t.radius_m, t.height_m)
+            if problem:
+                raise InvalidWorld(where, f"{t.id!r} {problem}: the gripper cannot hold it")
             half = scene.pitch_m / 2.0
             if not all(_finite(v) and -half <= v < half for v in t.offset_m):
                 raise InvalidWorld(f"{where}.offset_m", f"{list(t.offset_m)} leaves the cell "

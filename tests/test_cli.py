@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ def test_the_reports_tool_lengths_from_the_command_line():
     assert planned.returncode == 0, planned.stderr
     q_end = json.loads(planned.stdout)["q"][-1]
     tip = json.loads(run("fk", *map(str, q_end), "--tool", "0.099", "--json").stdout)
-    assert tip["position"] == pytest.approx([0.16, 0.16, 0.065], abs=5e-4)
+    assert tip["position"] == pytest.approx([0.16, 0.16, 0.045], abs=5e-4)
     bad = run("fk", *home, "--tool", "nan", "--json")
     assert bad.returncode != 0 and json.loads(bad.stdout)["error"]["code"] == "invalid_input"
 
@@ -54,7 +55,7 @@ def test_ik_cell_json():
     payload = json.loads(result.stdout)
     assert len(payload["solutions"]) == len(payload["within_limits"]) == 4
     assert payload["within_limits"][:2] == [True, True]
-    assert payload["position"] == pytest.approx([-0.16, -0.16, 0.065])
+    assert payload["position"] == pytest.approx([-0.16, -0.16, 0.045])  # 20 mm down the totem
 
 
 def test_ik_xyz_with_yaw():
@@ -107,7 +108,7 @@ def test_map_ik_only_writes_json_and_png(tmp_path):
     assert len(payload["cells"]) == 81
     png = (tmp_path / "m.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    assert "36 green, 8 yellow, 16 tilted, 21 red" in result.stdout
+    assert "36 green, 0 yellow, 24 tilted, 21 red" in result.stdout
 
 
 def test_plan_pick_place_json_and_plot(tmp_path):
@@ -221,11 +222,15 @@ def test_a_missing_output_directory_is_an_error_and_nothing_is_created(tmp_path)
     assert not (tmp_path / "no").exists()
 
 
+TALL = str(Path(__file__).parent / "data" / "tall_totems.toml")
+"""85 mm totems, grasped at 65 mm: raising the grasp point reaches (2, 3)."""
+
+
 def test_plain_ik_names_joints_units_and_the_legend_and_states_a_raise():
-    out = run("ik", "--cell", "2,3").stdout
+    out = run("ik", "--cell", "2,3", "--scene", TALL).stdout
     assert "base_yaw" in out and "[rad]" in out and "ok: within the joint limits" in out
     assert "grasp point raised 6.6 mm" in out
-    raised = json.loads(run("ik", "--cell", "2,3", "--json").stdout)
+    raised = json.loads(run("ik", "--cell", "2,3", "--scene", TALL, "--json").stdout)
     assert raised["raise_m"] == pytest.approx(0.0066, abs=2e-4)
     assert raised["position"][2] == pytest.approx(0.065 + raised["raise_m"])
 
@@ -267,9 +272,9 @@ def test_the_scene_file_reference_is_the_loaders_and_the_readme_links_it():
 
 
 def test_a_raised_grasp_is_stated_by_the_plan():
-    planned = run("plan", "--to", "2,3", "--json")
+    planned = run("plan", "--to", "2,3", "--scene", TALL, "--json")
     assert planned.returncode == 0, planned.stderr
     (grasp,) = json.loads(planned.stdout)["grasps"]
     assert grasp["cell"] == [2, 3] and grasp["raise_m"] == pytest.approx(0.0066, abs=2e-4)
     assert grasp["height_m"] == pytest.approx(0.065 + grasp["raise_m"])
-    assert "raised 6.6 mm" in run("plan", "--to", "2,3").stdout
+    assert "raised 6.6 mm" in run("plan", "--to", "2,3", "--scene", TALL).stdout

@@ -585,7 +585,8 @@ class PlannerService:
         q_start = self._start(request)
         held = world.held()
         # Every motion carries the totem the gripper holds.
-        obstacles = WorldState(world.standing(), None, held.as_totem() if held else None)
+        obstacles = WorldState(world.standing(), None,
+                               self.scene.held(held.as_totem()) if held else None)
         moves: tuple[WorldTotem, tuple[int, int]] | None = None
         if "to_cell" in request:
             if held is not None:

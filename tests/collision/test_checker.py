@@ -84,7 +84,7 @@ def test_totem_under_the_tool_is_named(checker, robot, scene, down, cell):
 
 def test_allowed_contact_skips_only_the_named_pair(checker, robot, scene, down):
     cell, other = (2, 2), (3, 2)
-    q = down(robot, scene.cell_center(cell) + [0.0, 0.0, 0.05])  # the gripper in the totem
+    q = down(robot, scene.cell_center(cell) + [0.0, 0.0, 0.03])  # the gripper in the totem
     world = WorldState((scene.new_totem(cell), scene.new_totem(other)))
     everything = checker.pair_distances(q, world)
     for allowed in ({("gripper", "totem(2,2)")}, {("totem(2,2)", "gripper")}):
@@ -134,9 +134,9 @@ def test_carried_totem_over_a_standing_one(checker, robot, scene, down):
 
 
 def test_place_pose_touches_the_table_unless_allowed(checker, robot, scene, down):
-    totem = scene.new_totem((2, 2))
+    totem = scene.held(scene.new_totem((2, 2)))  # held 20 mm down its side
     world = WorldState(attached=totem)
-    q = down(robot, scene.grasp_position((9, 5)))  # tip at the totem's height
+    q = down(robot, scene.grasp_position((9, 5)))  # tip at the grasp height
     check = checker.check_path(q[None], world)
     assert not check.collision_free
     assert (check.first_contact.link, check.first_contact.obj) == ("grasped_totem", "table")
@@ -194,7 +194,8 @@ def _sweep(robot, scene, down, yaw: float, height: float) -> np.ndarray:
 
 def test_contact_between_two_free_samples_is_found(checker, robot, scene, down):
     world = WorldState((scene.new_totem((9, 5)),))
-    q_path = _sweep(robot, scene, down, yaw=0.35, height=0.05)  # the gripper below its top
+    q_path = _sweep(robot, scene, down, yaw=0.35, height=0.045)  # the fingers below its top
+    q_path[:, 4] += np.pi / 2  # the fingers along the sweep: one goes through the totem
     assert np.allclose(q_path[0, 1:], q_path[1, 1:])  # only the base yaw moves
     for q in q_path:
         assert checker.clearance(q, world).distance_m > scene.clearance_m
@@ -329,7 +330,7 @@ def test_culled_answer_equals_the_exhaustive_one(checker, robot, scene, seed):
 
 def test_a_totem_off_its_cell_centre_is_where_its_offset_says(checker, robot, scene, down):
     """numpy and FCL agree on a totem standing off its centre, and both see it moved."""
-    q = down(robot, scene.cell_center((9, 5)) + [0.0, 0.03, 0.05])  # beside (9, 5), toward +y
+    q = down(robot, scene.cell_center((9, 5)) + [0.0, 0.03, 0.03])  # beside (9, 5), toward +y
     centred = WorldState((Totem((9, 5), 0.015, 0.065),))
     shifted = WorldState((Totem((9, 5), 0.015, 0.065, offset_m=(0.0, 0.012)),))
     name = "totem(9,5)"

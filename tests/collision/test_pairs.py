@@ -120,7 +120,7 @@ def test_base_stands_on_table_and_fingers_hold_the_carried_totem(scene, robot):
 
 # --- the pairs the NLP has no distance rows for ------------------------------------
 
-LAB_TOTEM = (0.015, 0.065)  # radius, height [m]
+LAB_TOTEM = (0.015, 0.065, 0.020)  # radius, height, depth of the grasp down it [m]
 
 
 @pytest.mark.parametrize("carried", [None, LAB_TOTEM])
@@ -131,7 +131,8 @@ def test_inside_the_fold_window_nothing_on_the_wrist_reaches_the_upper_arm(
     configurations inside it, and shown not vacuous just outside it."""
     low, high = fold_window(robot, scene.clearance_m, carried)
     assert low < robot.q_home[2] + robot.q_home[3] < high
-    world = WorldState((), None, Totem((1, 1), *carried) if carried else None)
+    world = WorldState((), None, Totem((1, 1), carried[0], carried[1], held_depth_m=carried[2])
+                       if carried else None)
     distal = [b.name for b in arm_bodies(robot) if b.frame == robot.dof]
     if carried:
         distal.append("grasped_totem")
@@ -175,8 +176,8 @@ def test_the_forearm_cannot_reach_the_gripper_fingers_or_a_lab_totem(robot, scen
                              chain[:, body.frame, :3, :3], np.full(n, axis_off + body.radius_m),
                              np.full(n, high - low))
         nearest[body.name] = float(d.min())
-    radius, height = LAB_TOTEM
-    centre = chain[:, tool, :3, :3] @ [0.0, 0.0, height / 2] + chain[:, tool, :3, 3]
+    radius, height, depth = LAB_TOTEM
+    centre = chain[:, tool, :3, :3] @ [0.0, 0.0, height / 2 - depth] + chain[:, tool, :3, 3]
     nearest["grasped_totem"] = float(capsule_cylinder(
         fa, fb, np.full(n, forearm.radius_m), centre, chain[:, tool, :3, :3],
         np.full(n, radius), np.full(n, height)).min())

@@ -40,21 +40,22 @@ def task(lab: Scene) -> Trajectory:
     return Planner(lab).pick_and_place(lab.robot.q_home, PICK, PLACE).trajectory
 
 
-def _table(lab: Scene, with_totem: bool) -> TableWorld:
+def _table(lab: Scene, with_totem: bool, height_m: float | None = None) -> TableWorld:
     totems = ()
     if with_totem:
         totem = lab.totem_at(PICK)
         assert totem is not None
         x, y = lab.cell_center(PICK)[:2]
-        totems = (TableTotem(float(x), float(y), totem.radius_m, totem.height_m),)
+        totems = (TableTotem(float(x), float(y), totem.radius_m, height_m or totem.height_m),)
     return TableWorld(lab.robot.source, totems, lab.table_z_m)
 
 
-def _executor(lab: Scene, with_totem: bool) -> Iterator[tuple[EmulatorProcess, Executor]]:
+def _executor(lab: Scene, with_totem: bool, height_m: float | None = None
+              ) -> Iterator[tuple[EmulatorProcess, Executor]]:
     positions = home_positions(lab.robot)
     positions[lab.robot.gripper.servo_id] = lab.robot.gripper.closed_tick  # left closed
     emulator = EmulatorProcess(EmulatorConfig(positions=positions,
-                                              world=_table(lab, with_totem)))
+                                              world=_table(lab, with_totem, height_m)))
     executor = Executor(lab.robot, emulator.path, ExecutorOptions(
         record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S))
     try:
@@ -68,6 +69,13 @@ def _executor(lab: Scene, with_totem: bool) -> Iterator[tuple[EmulatorProcess, E
 @pytest.fixture
 def with_totem(lab: Scene) -> Iterator[tuple[EmulatorProcess, Executor]]:
     yield from _executor(lab, True)
+
+
+@pytest.fixture
+def short_totem(lab: Scene) -> Iterator[tuple[EmulatorProcess, Executor]]:
+    """The totem at (2, 2) is 5 mm lower than the grasp height: the planned
+    close happens with the fingertips 5 mm above its top."""
+    yield from _executor(lab, True, lab.grasp_height_m - 0.005)
 
 
 @pytest.fixture
@@ -129,6 +137,19 @@ def test_a_pick_opens_grips_the_totem_and_sets_it_down(lab, task, with_totem) ->
     assert np.hypot(x - lab.cell_center(PLACE)[0], y - lab.cell_center(PLACE)[1]) < 1e-3
     assert emulator.registers(gripper.servo_id)["torque_limit"] == round(
         1023 * gripper.torque_limit)
+
+
+def test_a_close_above_the_totem_finds_nothing(lab, task, short_totem) -> None:
+    """The fingers close over the totem, not around it: missed, and the
+    totem stays where it stood."""
+    emulator, executor = short_totem
+    accepted = executor.execute(task)
+    states = _follow(executor, accepted.trajectory_id, accepted.expected_s + 20.0)
+    fault = next((s.fault for s in states if s.fault is not None), None)
+    assert fault is not None, states[-1]
+    assert fault.code == "grasp_failed" and fault.detail["outcome"] == "missed"
+    table = emulator.world_state()
+    assert table["held"] is None and len(table["standing"]) == 1
 
 
 def test_a_missed_grasp_is_a_fault_and_the_arm_never_lifts(lab, task, without_totem) -> None:

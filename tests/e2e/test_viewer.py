@@ -293,11 +293,10 @@ def _check_page(browser: Browser, stack: Stack, client: Any, tmp_path: Path) -> 
     home = _settled(browser, tmp_path / "home.png")
     counts = {name: int(mask.sum()) for name, mask in home.items()}
     print(f"pixels at home: {counts}")
-    # the map of the lab table: 36 green, 8 yellow, 16 tilted, 21 red cells
-    # (tests/data/ik_map_lab.json)
+    # the map of the lab table: 36 green, 24 tilted, 21 red cells, no
+    # yellow one at the 45 mm grasp height (tests/data/ik_map_lab.json)
     assert counts["green"] > 2000, counts
     assert counts["red"] > 1000, counts
-    assert counts["yellow"] > 200, counts
     assert counts["tilted"] > 400, counts
     assert counts["totem"] > 50, counts
     assert counts["path"] > 200, counts

@@ -29,7 +29,7 @@ from tests.e2e.conftest import PREFIX, alive, live_stack, query, wait_for
 pytestmark = pytest.mark.timeout(420)
 
 SCENE = load_scene(DEFAULT_SCENE)
-TASKS = [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [8, 3]},
+TASKS = [{"pick": "t1", "place": [9, 9]}, {"pick": [9, 9], "place": [8, 2]},
          {"pick": "t1", "place": [2, 5]}, {"pick": "t1", "place": [2, 2]}]
 TABLE = [{"id": "t1", "cell": [2, 2]}, {"id": "b", "cell": [9, 5]}]
 

@@ -62,7 +62,10 @@ def test_map_statuses_equal_the_ik_only_map(scene, lab_map):
         assert entry["branches"] == reach.branches
         assert entry["raise_m"] == reach.raise_m
     assert lab_map["summary"]["green"]["cells"] == 36
-    assert lab_map["summary"]["yellow"]["cells"] == 8
+    # the 5 mm a grasp may rise (the pads must still cover 10 mm of the
+    # totem) reaches no cell that straight down at 45 mm does not: the
+    # cells beyond are tilted
+    assert lab_map["summary"]["yellow"]["cells"] == 0
 
 
 def test_every_reachable_cell_has_a_plan_or_a_stated_reason(scene, lab_map):
@@ -94,11 +97,17 @@ def test_every_reachable_cell_has_a_plan_or_a_stated_reason(scene, lab_map):
             assert abs(tip[2, 0]) < 1e-6, cell
             outward = tip[:2, 3] @ tip[:2, 2]  # > 0: the approach leans away from the base
             assert math.copysign(1.0, outward) == math.copysign(1.0, tilt), cell
-    # Today every reachable lab cell is planned: a regression figure.
+    # A regression figure: every reachable lab cell is planned but the two
+    # tilted ones beside the lab's totem at (2, 2), where the lowered open
+    # fingers, tilted, come within 4.98 mm of it (5 mm required).
     planned = [e for e in lab_map["cells"] if e["plan"]["success"]]
-    assert len(planned) == 60
-    assert lab_map["summary"]["tilted"] == {"cells": 16, "planned": 16}
-    assert lab_map["summary"]["failures"] == {"beyond_joint_limits": 20, "invalid_input": 1}
+    assert len(planned) == 58
+    refused = {tuple(e["cell"]) for e in lab_map["cells"]
+               if e["status"] != "red" and not e["plan"]["success"]}
+    assert refused == {(2, 3), (3, 2)}
+    assert lab_map["summary"]["tilted"] == {"cells": 24, "planned": 22}
+    assert lab_map["summary"]["failures"] == {"beyond_joint_limits": 20, "invalid_input": 1,
+                                              "fingers_do_not_fit": 2}
 
 
 @pytest.mark.timeout(120)

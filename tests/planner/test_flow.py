@@ -45,7 +45,7 @@ def test_the_transfer_flows_into_the_descent(scene, flowing, stopping, cell):
     assert np.linalg.norm(flows.qd[-1]) < 1e-6
 
 
-@pytest.mark.parametrize("cell", [(9, 9), (1, 5), (8, 3)])
+@pytest.mark.parametrize("cell", [(9, 9), (1, 5), (2, 9)])
 def test_the_last_part_of_the_descent_is_straight_and_vertical(scene, flowing, cell):
     # The executed samples, resampled at 1 kHz: wherever the tip is within
     # the scene's straight_m above the grasp point, it stays within the
@@ -67,7 +67,10 @@ def test_flowing_is_never_slower_and_usually_taken(scene, flowing, stopping):
     # Each flow is timed both ways and the faster kept: over every reachable
     # cell no motion is slower than stopping above, and most flow.
     robot = scene.robot
-    cells = [c.cell for c in flowing.reach.values() if c.status.name != "RED"]
+    # (2, 3) and (3, 2): the lab's totem at (2, 2) leaves no room for the
+    # tilted fingers (tests/planner/test_batch.py)
+    cells = [c.cell for c in flowing.reach.values()
+             if c.status.name != "RED" and c.cell not in ((2, 3), (3, 2))]
     flows = 0
     for cell in cells:
         a = flowing.plan_to_cell(robot.q_home, cell).trajectory

@@ -4,6 +4,7 @@ neighbours, and the typed error where none does."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -137,3 +138,52 @@ def test_a_held_totem_is_carried_from_the_start_and_put_down(scene):
     assert np.linalg.norm(place - scene.grasp_position((9, 9))) < 1e-6
     assert np.allclose(trajectory.q[-1], scene.robot.q_home, atol=1e-6)
     assert result.min_clearance_m >= scene.clearance_m
+
+
+def _tip_at(robot, trajectory, t_s):
+    """The tool point (the fingertips) at time ``t_s`` [m]."""
+    k = int(np.searchsorted(trajectory.t, t_s - 1e-9))
+    return fk(robot, trajectory.q[min(k, len(trajectory.t) - 1)])[:3, 3]
+
+
+@pytest.mark.parametrize(("pick", "place"), [((2, 2), (9, 9)), ((8, 2), (3, 7))])
+def test_the_fingers_close_around_the_totem_and_open_at_the_same_depth(scene, pick, place):
+    """At every close the fingertips stand at least min_overlap_m (10 mm)
+    below the totem's top, and at least the clearance above the table; the
+    place opens with them at the same height. With the pads ending at the
+    tool point, a grasp at the totem's top would close on air."""
+    robot, gripper = scene.robot, scene.robot.gripper
+    totems = (Totem(pick, scene.totem_radius_m, scene.totem_height_m, "p"),)
+    trajectory = Planner(scene).pick_and_place(robot.q_home, pick, place,
+                                               totems=totems).trajectory
+    events = [e for e in trajectory.gripper if e.action in ("close", "open")]
+    closes = [e for e in events if e.action == "close"]
+    assert len(closes) == 1
+    close_tip = _tip_at(robot, trajectory, closes[0].t_s)
+    top = scene.table_z_m + scene.totem_height_m
+    assert close_tip[2] <= top - gripper.min_overlap_m + 1e-6, close_tip
+    assert close_tip[2] >= scene.table_z_m + scene.clearance_m, close_tip
+    opens = [e for e in events if e.action == "open" and e.t_s > closes[0].t_s]
+    open_tip = _tip_at(robot, trajectory, opens[0].t_s)
+    assert open_tip[2] == pytest.approx(close_tip[2], abs=1e-3)
+    assert np.allclose(open_tip[:2], scene.cell_center(place)[:2], atol=1e-3)
+
+
+def test_a_totem_the_gripper_cannot_hold_is_refused_with_the_reason(scene):
+    """Too tall for the pads, too short for them to hold, too wide for the
+    open fingers, too thin to be squeezed: each named at world validation."""
+    from scenes.exceptions import InvalidWorld
+    from scenes.world import World
+
+    for size, word in (((0.015, 0.2), "too tall"), ((0.015, 0.05), "too short"),
+                       ((0.001, 0.065), "too thin")):
+        totems = World.totems_from_json([{"cell": [2, 2], "radius_m": size[0],
+                                          "height_m": size[1]}], scene)
+        with pytest.raises(InvalidWorld, match=word):
+            World(1, totems).validate(scene)
+    wide = replace(scene, robot=replace(scene.robot, gripper=replace(
+        scene.robot.gripper, open_width_m=0.030)))
+    totems = World.totems_from_json([{"cell": [2, 2]}], wide)
+    with pytest.raises(InvalidWorld, match="too wide"):
+        World(1, totems).validate(wide)
+    World(1, World.totems_from_json([{"cell": [2, 2]}], scene)).validate(scene)  # the lab's

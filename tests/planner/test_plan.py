@@ -11,7 +11,13 @@ import pytest
 
 from collision.checker import WorldState
 from driver.moves import quintic_path
-from planner.exceptions import BeyondJointLimits, GoalInCollision, OutOfReach, StartInCollision
+from planner.exceptions import (
+    BeyondJointLimits,
+    FingersDoNotFit,
+    GoalInCollision,
+    OutOfReach,
+    StartInCollision,
+)
 from planner.ik import solve_ik
 from planner.plan import Planner, PlannerOptions
 from planner.timing import GeometricPath
@@ -43,8 +49,12 @@ def _resampled(trajectory, rate_hz=1000.0):
 def test_every_reachable_cell_from_home(scene, planner):
     robot = scene.robot
     cells = _reachable(planner)
-    assert len(cells) == 60  # 36 green, 8 yellow, 16 tilted
+    assert len(cells) == 60  # 36 green, 24 tilted
     for cell in cells:
+        if cell in ((2, 3), (3, 2)):  # beside the lab's totem: no room for tilted fingers
+            with pytest.raises(FingersDoNotFit):
+                planner.plan_to_cell(robot.q_home, cell)
+            continue
         result = planner.plan_to_cell(robot.q_home, cell)
         trajectory = result.trajectory
         tip = fk(robot, trajectory.q[-1])
@@ -120,12 +130,12 @@ def test_fcl_contact_the_model_missed_is_resolved_by_a_re_solve():
 
 
 def test_a_seed_answered_at_the_knots_is_solved_when_the_checker_refuses_it():
-    # The sphere model 2 cm too permissive: the straight joint line past the
+    # The sphere model 1 cm too permissive: the straight joint line past the
     # totem keeps its margins at the knots (and is answered there), but the
     # checker finds it under the clearance between them. The planner then
     # solves the same problem with the sweep bound (no re-solve round: the
     # margins were not wrong), and that motion passes.
-    scene, planner, q_from, q_to = _totem_in_the_way(-0.02)
+    scene, planner, q_from, q_to = _totem_in_the_way(-0.01)
     straight = np.linspace(q_from, q_to, planner.options.optimizer.knots + 1)
     world = WorldState(scene.totems, None, None)
     assert not planner.checker.check_path(GeometricPath(straight).sample(200), world).collision_free
@@ -263,7 +273,7 @@ def test_the_carried_totem_travels_above_every_standing_totem(scene):
     lift = result.waypoints[2]
     tip_z = fk(scene.robot, lift)[:, 2, 3]
     assert np.all(np.diff(tip_z) > 0)  # straight up
-    bottom = tip_z[-1] - 0.065 - scene.table_z_m
+    bottom = tip_z[-1] - scene.grasp_height_m - scene.table_z_m  # held 20 mm down its side
     assert bottom >= 0.065 + scene.clearance_m + 0.01 - 1e-6
     xy = fk(scene.robot, lift)[:, :2, 3]
     assert np.abs(xy - scene.cell_center((2, 2))[:2]).max() < 1e-6  # vertical

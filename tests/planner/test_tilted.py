@@ -5,6 +5,7 @@ horizontally, and a carried totem stays upright (real IPOPT, real FCL)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -82,8 +83,8 @@ def test_a_totem_carried_by_a_tilted_grasp_is_set_down_upright(scene, planner):
 
     # Held as the tool's rotation holds it upright when the fingers close
     # (at either roll: the sign of the held tilt says which).
-    held = Totem((2, 2), scene.totem_radius_m, scene.totem_height_m,
-                 held_tilt_rad=held_tilt(tool_at(close.t_s)[:3, :3]))
+    held = scene.held(Totem((2, 2), scene.totem_radius_m, scene.totem_height_m,
+                            held_tilt_rad=held_tilt(tool_at(close.t_s)[:3, :3])))
     assert abs(held.held_tilt_rad) == pytest.approx(abs(pick["tilt_rad"]), abs=1e-6)
     body = carried_totem_body(robot, held)
     for event, cell in ((close, (2, 2)), (release, TILTED)):
@@ -117,11 +118,14 @@ def test_the_nlp_carries_the_totem_at_the_held_tilt(scene, planner):
     assert held[-1].centre_m == pytest.approx(0.065 * held_axis(tilt))
 
 
-def test_no_common_tilt_is_a_typed_refusal(scene, planner):
-    # (7, 7) needs an 18° inward lean, which does not reach the corner (9, 9).
+def test_no_common_tilt_is_a_typed_refusal(scene):
+    # Every pair of lab cells shares a tilt at the 45 mm grasp height; at
+    # 65 mm (a grasp at a lab totem's top), (7, 7) needs an 18° inward lean,
+    # which does not reach the corner (9, 9).
+    high = replace(scene, grasp_height_m=0.065)
     totems = (Totem((7, 7), scene.totem_radius_m, scene.totem_height_m, "t1"),)
     with pytest.raises(NoSolutionFound, match="no grasp tilt within 25° reaches both"):
-        planner.pick_and_place(scene.robot.q_home, (7, 7), (9, 9), totems=totems)
+        Planner(high).pick_and_place(scene.robot.q_home, (7, 7), (9, 9), totems=totems)
 
 
 def test_open_fingers_between_tangential_neighbours_do_not_fit_tilted(scene, planner):

@@ -67,7 +67,9 @@ def test_map_is_symmetric_and_consistent(scene):
 def test_counts(scene):
     statuses = [c.status for c in ik_map(scene)]
     counts = {r: statuses.count(r) for r in Reach}
-    assert counts == {Reach.GREEN: 36, Reach.YELLOW: 8, Reach.TILTED: 16, Reach.RED: 21}
+    # at the 45 mm grasp height, the 5 mm a grasp may rise (the pads must
+    # still cover 10 mm of the totem) reaches nothing more: no yellow cell
+    assert counts == {Reach.GREEN: 36, Reach.YELLOW: 0, Reach.TILTED: 24, Reach.RED: 21}
     assert np.isfinite([c.raise_m for c in ik_map(scene) if c.raise_m is not None]).all()
 
 
@@ -79,7 +81,7 @@ def test_the_tilt_limit_decides_the_tilted_cells(scene):
         assert all(abs(c.tilt_rad) <= math.radians(degrees) for c in cells
                    if c.tilt_rad is not None)
         assert sum(c.status is Reach.GREEN for c in cells) == 36
-        assert sum(c.status is Reach.YELLOW for c in cells) == 8
+        assert sum(c.status is Reach.YELLOW for c in cells) == 0
     # Straight down only, as before tilts; more cells the more the arm may lean.
     assert counts[0.0] == 0
-    assert counts[0.0] < counts[12.0] < counts[15.0] < counts[25.0] == 16
+    assert counts[0.0] < counts[12.0] < counts[15.0] < counts[25.0] == 24

@@ -20,7 +20,8 @@ def test_lab_scene_numbers(scene):
     assert scene.pitch_m == pytest.approx(0.04)
     assert np.allclose(scene.cell_center((1, 1)), [-0.16, -0.16, 0.0])
     assert np.allclose(scene.cell_center((9, 5)), [0.16, 0.0, 0.0])
-    assert np.allclose(scene.grasp_position((2, 2)), [-0.12, -0.12, 0.065])
+    # 20 mm down a 65 mm totem
+    assert np.allclose(scene.grasp_position((2, 2)), [-0.12, -0.12, 0.045])
     assert [t.cell for t in scene.totems] == [(2, 2)]
     assert scene.totems[0].radius_m == pytest.approx(0.015)
 
@@ -81,6 +82,16 @@ def _robot_with(tmp_path: Path, old: str, new: str) -> Path:
         ),
         ("tick_sign = 1", "tick_sign = 0", "joints[0].tick_sign", "+1 or -1"),
         ("radius_m = 0.019", "radius_m = 0.0", "collision[0].radius_m", "> 0"),
+        # the fingers: a capsule that stops short of the tool point (the
+        # fingertips), one shorter than the pad, one thinner than its section
+        ("to_m = [-0.026, 0.0, 0.083]", "to_m = [-0.026, 0.0, 0.073]",
+         "gripper.finger_links", "the fingertips are the tool point"),
+        ("pad_length_m = 0.029", "pad_length_m = 0.040", "gripper.finger_links",
+         "of the pad's 40.0 mm"),
+        ("pad_width_m = 0.008", "pad_width_m = 0.014", "gripper.finger_links", "thinner"),
+        # the gripper body reaching down past the pads' top
+        ("to_m = [0.0, 0.0, 0.042]", "to_m = [0.0, 0.0, 0.060]", "collision",
+         "past the top of the pads"),
     ],
 )
 def test_bad_robot_file(tmp_path, old, new, key, reason):
@@ -124,6 +135,12 @@ def _scene_with(tmp_path: Path, old: str, new: str) -> Path:
         ('link = "finger_left"', 'link = "thumb"', "allowed_contacts[0].link"),
         ("[grasp]", "[grasp]\nspeed = 1", "grasp.speed"),
         ('robot = "mx28_arm.toml"', 'robot = "other.toml"', "<file>"),
+        # grasps the pads cannot hold: too little of the totem covered, a
+        # totem too tall for the gripper body, a stated height that disagrees
+        ("depth_m = 0.020", "depth_m = 0.012", "totem"),
+        ("cell = [2, 2]", "cell = [2, 2]\nheight_m = 0.2", "totems[0]"),
+        ("depth_m = 0.020", "depth_m = 0.020\nheight_m = 0.065", "grasp.height_m"),
+        ("depth_m = 0.020", "depth_m = 0.064", "grasp.depth_m"),
     ],
 )
 def test_bad_scene_file(tmp_path, old, new, key):

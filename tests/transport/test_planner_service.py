@@ -37,7 +37,7 @@ def test_plan_reply_is_a_trajectory(service, scene):
     assert [kind for kind, _ in replies] == ["ok"]
     body = replies[0][1]
     assert body["version"] == 1 and body["id"] == "a"
-    assert body["grasps"] == [{"cell": [9, 9], "height_m": pytest.approx(0.065),
+    assert body["grasps"] == [{"cell": [9, 9], "height_m": pytest.approx(0.045),
                                "raise_m": 0.0, "tilt_rad": 0.0}]
     q_end = np.array(body["trajectory"]["q"][-1])
     assert np.linalg.norm(fk(scene.robot, q_end)[:3, 3] - scene.grasp_position((9, 9))) < 5e-4
@@ -148,15 +148,15 @@ def test_world_get_put_and_a_plan_against_it(service):
                                 "radius_m": 0.015, "height_m": 0.065, "status": "known"}]
     (kind, world), = ask(client, KEYS.command_world, {
         "version": 1, "expected_revision": 0, "totems": [
-        {"id": "red", "cell": [2, 2]}, {"id": "blue", "cell": [2, 3]}]})
+        {"id": "red", "cell": [2, 2]}, {"id": "blue", "cell": [1, 3]}]})
     assert kind == "ok" and world["revision"] == 1
-    # A pick by id, planned against revision 1: the neighbour in (2, 3) is in the world.
+    # A pick by id, planned against revision 1: the neighbour in (2, 2) is in the world.
     (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": "blue", "place": [9, 9]})
     assert kind == "ok", body
     assert body["world_revision"] == 1
-    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": [2, 2], "place": [2, 3]})
+    (kind, body), = ask(client, KEYS.plan, {"version": 1, "pick": [2, 2], "place": [1, 3]})
     assert (kind, body["error"]["code"]) == ("err", "invalid_input")
-    assert "(2, 3) is already occupied" in body["error"]["message"]
+    assert "(1, 3) is already occupied" in body["error"]["message"]
     deadline = time.monotonic() + 5
     while not changes and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -168,6 +168,7 @@ def test_world_get_put_and_a_plan_against_it(service):
     ({"version": 1, "totems": [{"cell": [3, 3]}, {"cell": [3, 3]}]}, "invalid_world"),
     ({"version": 1, "totems": [{"cell": [10, 3]}]}, "invalid_world"),
     ({"version": 1, "totems": [{"cell": [3, 3], "radius_m": 0.0}]}, "invalid_world"),
+    ({"version": 1, "totems": [{"cell": [3, 3], "height_m": 0.2}]}, "invalid_world"),
     (b'{"version": 1, "totems": [{"cell": [3, 3], "radius_m": NaN}]}', "malformed_request"),
     ({"version": 1, "totems": [{"cell": [3, 3]}], "expected_revision": 41}, "conflict"),
     ({"version": 1, "expected_revision": 0}, "malformed_request"),
