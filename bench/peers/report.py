@@ -16,6 +16,14 @@ IK_NAMES = {
 }
 
 
+def _lab_grasp_height_m() -> float:
+    """The lab scene's grasp height above the table [m] (derived from its totem)."""
+    from scenes import DEFAULT_SCENE
+    from scenes.scene import load_scene
+
+    return load_scene(DEFAULT_SCENE).grasp_height_m
+
+
 def _f(value: Any, digits: int = 3, scale: float = 1.0, unit: str = "") -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
@@ -80,8 +88,9 @@ def _ik(result: dict[str, Any]) -> list[str]:
     lines = [
         "## IK",
         "",
-        "Targets: **cells** = the 81 grasp points of the lab table (tip 0.065 m above the "
-        "cell centre), pointing down with a free yaw (the toolbox's mask "
+        "Targets: **cells** = the 81 grasp points of the lab table (tip "
+        f"{_lab_grasp_height_m():.3f} m above the cell centre: 20 mm down a lab totem), "
+        "pointing down with a free yaw (the toolbox's mask "
         "`[1, 1, 1, 1, 1, 0]` leaves the rotation about world z free, which is the "
         "tool axis when it points down; the DLS drops the rotation about the tool axis); "
         "**random** = full poses (position and rotation) from FK of "
@@ -95,8 +104,8 @@ def _ik(result: dict[str, Any]) -> list[str]:
         "configurations (30 iterations x 100 searches, the toolbox's defaults; the DLS the "
         "same); a target they cannot reach (the "
         f"{result['sets']['cells']['ours']['targets'] - result['sets']['cells']['ours']['solved']}"
-        " cells not solved below are red, or yellow: reachable only with the grasp point "
-        "raised) costs them all 100 searches. Our time is one batched call (median of repeated "
+        " cells not solved below are red, or tilted: reachable only with the approach "
+        "tilted) costs them all 100 searches. Our time is one batched call (median of repeated "
         "calls); a peer's is its loop of single-target calls, total wall time / targets.",
         "",
     ]
@@ -158,8 +167,8 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         return lines + ["The plan section did not run.", ""]
     n = plan["cells"]
     lines += [
-        f"Home to the grasp point of each of the **{n} reachable cells** (green and yellow; "
-        "a yellow cell's grasp point raised as the workspace map says), in the lab scene "
+        f"Home to the grasp point of each of the **{n} reachable cells** (green and tilted; "
+        "a tilted cell's approach tilted as the workspace map says), in the lab scene "
         "(one totem, in (2, 2); in a goal cell with a totem the fingers may touch it, as "
         "the scene allows). Every motion is judged by the same check: armplan's collision "
         "checker (exact numpy distances, FCL for the tilted carried totem, bounded motion "
