@@ -55,7 +55,7 @@ def joint_bounds(robot: Robot, payload_kg: float = PAYLOAD_KG, derate: float = D
     """Each joint's derated speed and acceleration bounds (see the module)."""
     import pinocchio as pin
 
-    from planner.pinocchio_model import build_model
+    from scenes.dynamics import build_model
 
     model = build_model(robot)
     tool = model.frames[model.getFrameId("tool")]

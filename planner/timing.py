@@ -667,7 +667,7 @@ def _torque_constraint(robot: Robot, scale: float):  # type: ignore[no-untyped-d
     import pinocchio as pin
     import toppra.constraint as constraint
 
-    from planner.pinocchio_model import build_model
+    from scenes.dynamics import build_model
 
     model = build_model(robot)
     data = model.createData()

@@ -2,7 +2,7 @@
 
 The URDF carries the kinematics (each joint placed by its constant DH factor
 RotX(alpha) TransX(a) TransZ(d), as in :mod:`scenes.kinematics`), the
-limits, the inertias of :mod:`planner.pinocchio_model`, and the collision
+limits, the inertias of :mod:`scenes.dynamics`, and the collision
 capsules of the robot file (URDF has no capsule: a cylinder and two end
 spheres each). The SRDF disables collisions between the link pairs the
 collision model never checks (adjacent and rigidly joined bodies).

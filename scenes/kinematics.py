@@ -8,7 +8,7 @@ constant zeros and ones out of its expressions. The batched numeric FK
 (:func:`frames`, :func:`fk`) multiplies the same factors as 4x4 arrays, one
 ``matmul`` per joint (entry by entry in Python it cost 0.5 ms a call, 3 ms
 of a 25 ms plan); a test holds the two equal. Pinocchio is built from the
-same constant DH factors in :mod:`planner.pinocchio_model`.
+same constant DH factors in :mod:`scenes.dynamics`.
 """
 
 from __future__ import annotations

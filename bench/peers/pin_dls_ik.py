@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from planner.pinocchio_model import TOOL_FRAME, build_model
+from scenes.dynamics import TOOL_FRAME, build_model
 from scenes.model import Robot
 
 __all__ = ["DlsIk", "DlsOptions"]

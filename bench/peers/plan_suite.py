@@ -204,7 +204,7 @@ def _model_agreement(scene: Scene, samples: int = 300) -> dict:
 
     from bench.peers.pyroboplan_rrt import build_collision_model
     from collision.checker import CollisionChecker
-    from planner.pinocchio_model import build_model
+    from scenes.dynamics import build_model
 
     robot = scene.robot
     model = build_model(robot)

@@ -26,7 +26,7 @@ from pyroboplan.trajectory.trapezoidal_velocity import TrapezoidalVelocityTrajec
 
 from collision.geometry import TableBox, arm_bodies, segment_transform, totem_name
 from collision.pairs import mounted_on_table, self_collision_pairs
-from planner.pinocchio_model import build_model
+from scenes.dynamics import build_model
 from scenes.scene import Cell, Scene
 
 __all__ = ["PyroboplanPeer", "RrtResult", "build_collision_model"]

@@ -9,8 +9,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner.pinocchio_model import TOOL_FRAME, build_model, gravity_torques
 from planner.symbolic import fk_casadi
+from scenes.dynamics import TOOL_FRAME, build_model, gravity_torques
 from scenes.kinematics import fk, frames, tool_down_rotation
 
 
