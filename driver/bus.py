@@ -39,6 +39,7 @@ from driver.control_table import (
 )
 from driver.exceptions import (
     CommError,
+    JointOutsideRange,
     ModelMismatch,
     PortUnavailable,
     ServoError,
@@ -339,20 +340,26 @@ class Bus:
         for servo_id in self._ids if servo_ids is None else servo_ids:
             self.write(servo_id, MX28.torque_enable, int(enabled))
 
-    def setup(self) -> BusReadout:
+    def setup(self, hold: Callable[[np.ndarray], np.ndarray] | None = None) -> BusReadout:
         """Take the bus: ping and check every servo, configure it, torque on.
 
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
-        Return Level 2, angle limits = tick range (if enabled), goal = the
-        present position clamped to the range (so nothing jumps), a slow
-        moving speed; Torque Limit (the joints' Max Torque, the gripper's
-        fraction from the robot file); then Torque Enable. EEPROM is written only where it
-        differs.
+        Return Level 2, P Gain (the robot file's, joints), angle limits = tick
+        range (if enabled), goal = where it rests (so nothing jumps; the
+        gripper's clamped to its range), a slow moving speed; Torque Limit
+        (the joints' Max Torque, the gripper's fraction from the robot file);
+        then Torque Enable. EEPROM is written only where it differs.
+
+        Args:
+            hold: The joints' goals that hold them where they rest [rad],
+                from those angles (the driver's gravity compensation: a goal
+                at the present position would let the arm sag).
 
         Returns:
             A first bulk read.
 
         Raises:
+            JointOutsideRange: A joint rests outside its tick range.
             CommError, ServoError, ModelMismatch, PortUnavailable.
         """
         expected = self.robot.servo.model_number
@@ -368,18 +375,21 @@ class Bus:
             if self.options.write_angle_limits:
                 self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
-            present = self._again(self.read, spec.servo_id, MX28.present_position)
-            goal = min(spec.tick_max, max(spec.tick_min, present))
-            if goal != present:
-                log.warning(
-                    "%s (servo %d) at %d ticks, outside [%d, %d]: goal %d",
-                    spec.name,
-                    spec.servo_id,
-                    present,
-                    spec.tick_min,
-                    spec.tick_max,
-                    goal,
-                )
+        presents = [self._again(self.read, spec.servo_id, MX28.present_position)
+                    for spec in self.servos]
+        for spec, present in zip(self.servos[:-1], presents, strict=False):  # the joints
+            if not spec.tick_min <= present <= spec.tick_max:
+                raise JointOutsideRange(spec.servo_id, spec.name, present, spec.tick_min,
+                                        spec.tick_max)
+        goals = [min(s.tick_max, max(s.tick_min, p)) for s, p in zip(self.servos, presents,
+                                                                    strict=True)]
+        if hold is not None:
+            q = self.robot.from_ticks(np.array(presents[:-1]))
+            goals[:-1] = [min(s.tick_max, max(s.tick_min, int(t))) for s, t in
+                          zip(self.servos, self.robot.to_ticks(hold(q)), strict=False)]
+        for spec, goal in zip(self.servos, goals, strict=True):
+            if spec.servo_id != self.robot.gripper.servo_id:
+                self._write_if_different(spec.servo_id, MX28.p_gain, self.robot.servo.p_gain)
             speed = speed_units(self.options.setup_speed_rad_s)
             self._again(self.write, spec.servo_id, MX28.moving_speed, speed)
             self._again(self.write, spec.servo_id, MX28.goal_position, goal)

@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from driver.control_table import MX28, RETURN_DELAY_UNIT_S
+from driver.gravity_world import ArmGravity
 from driver.protocol1 import (
     BROADCAST_ID,
     ErrorBit,
@@ -62,6 +63,7 @@ class BusModel:
             lab configured them; the factory's is 34).
         motion: Physical constants of the servos.
         world: What the gripper can close on (none: it always closes freely).
+        gravity: The arm's weight on the joint servos (none: no gravity).
     """
 
     def __init__(
@@ -71,9 +73,11 @@ class BusModel:
         baud_code: int = 1,
         motion: MotionModel | None = None,
         world: WorldModel | None = None,
+        gravity: ArmGravity | None = None,
     ) -> None:
         self.motion = motion or MotionModel()
         self.world = world
+        self.gravity = gravity
         self.servos: list[ServoModel] = []
         for servo_id, tick in positions.items():
             servo = ServoModel(servo_id, tick, now_s, self.motion)
@@ -92,6 +96,8 @@ class BusModel:
             servo.advance(now_s)
         if self.world is not None:
             self.world.update(self.servo)
+        if self.gravity is not None:
+            self.gravity.update(self.servo)
         if not packet.checksum_ok:
             self._counts["bad_checksum"] += 1
             self._log.append((now_s, "bad_checksum", packet.servo_id))

@@ -295,8 +295,11 @@ def _check_sign(
     again(n, bus.write, sid, MX28.goal_position, start)
     _torque(bus, True, [sid], n)
     try:
+        # a loaded joint settles short of its goal (it sags under its link's
+        # weight): the check move is measured from where it holds
+        held = _settle(bus, sid, options.settle_timeout_s, n)
         again(n, bus.write, sid, MX28.goal_position, goal)
-        moved = _settle(bus, sid, options.settle_timeout_s, n) - start
+        moved = _settle(bus, sid, options.settle_timeout_s, n) - held
         if moved * commanded <= 0 or abs(moved - commanded) > options.follow_tolerance_ticks:
             raise CalibrationError(
                 joint.name,

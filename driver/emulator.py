@@ -29,9 +29,11 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from driver.bus_model import BusModel
+from driver.gravity_world import ArmGravity, GravityConfig
 from driver.protocol1 import PacketParser
 from driver.servo_model import MotionModel
 from driver.table_world import TableWorld, WorldModel
+from scenes import DEFAULT_ROBOT
 
 __all__ = ["ControlChannel", "EmulatorConfig", "EmulatorControl", "PtyEmulator"]
 
@@ -61,6 +63,9 @@ class EmulatorConfig:
             default, 1 ms as usually set for Dynamixel buses). 0 in tests.
         world: The table and its totems, for the gripper to close on
             (None: the fingers always close freely).
+        gravity: The arm's own masses, whose weight the joint servos hold
+            (default: the lab robot file's; None: no gravity, every servo
+            reaches its goal exactly).
     """
 
     positions: Mapping[int, int] = field(default_factory=lambda: {i: 2048 for i in range(1, 7)})
@@ -71,6 +76,8 @@ class EmulatorConfig:
     motion: MotionModel = field(default_factory=MotionModel)
     adapter_latency_s: float = 0.0
     world: TableWorld | None = None
+    gravity: GravityConfig | None = field(
+        default_factory=lambda: GravityConfig(str(DEFAULT_ROBOT)))
 
 
 class ControlChannel(Protocol):
@@ -192,6 +199,7 @@ class PtyEmulator(EmulatorControl):
         self.model = BusModel(
             self.config.positions, clock(), self.config.baud_code, self.config.motion,
             None if self.config.world is None else WorldModel(self.config.world),
+            None if self.config.gravity is None else ArmGravity(self.config.gravity),
         )
         self._lock = threading.RLock()
         self._master: int | None = None

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from driver.emulator import EmulatorConfig, EmulatorControl, PtyEmulator
+from driver.gravity_world import GravityConfig
 from driver.servo_model import MotionModel
 from driver.table_world import TableWorld
 
@@ -66,6 +67,7 @@ def config_to_json(config: EmulatorConfig) -> str:
             "motion": dataclasses.asdict(config.motion),
             "adapter_latency_s": config.adapter_latency_s,
             "world": None if config.world is None else config.world.to_json(),
+            "gravity": None if config.gravity is None else config.gravity.to_json(),
         }
     )
 
@@ -82,6 +84,8 @@ def config_from_json(text: str) -> EmulatorConfig:
         motion=MotionModel(**data["motion"]),
         adapter_latency_s=float(data["adapter_latency_s"]),
         world=None if data.get("world") is None else TableWorld.from_json(data["world"]),
+        gravity=(None if data.get("gravity") is None
+                 else GravityConfig.from_json(data["gravity"])),
     )
 
 

@@ -455,3 +455,31 @@ class ModelMismatch(BusError):
             "model_number": self.model_number,
             "expected": self.expected,
         }
+
+
+class JointOutsideRange(BusError):
+    """At setup a joint rests outside its tick range: torque on would drive
+    it to the range's edge at once, whatever is in the way.
+
+    Attributes:
+        servo_id: The servo.
+        joint: Its joint.
+        tick: Where it rests [tick].
+        tick_min: Lowest allowed [tick].
+        tick_max: Highest allowed [tick].
+    """
+
+    code = "joint_outside_range"
+
+    def __init__(self, servo_id: int, joint: str, tick: int, tick_min: int,
+                 tick_max: int) -> None:
+        self.servo_id, self.joint, self.tick = servo_id, joint, tick
+        self.tick_min, self.tick_max = tick_min, tick_max
+        super().__init__(
+            f"{joint} (servo {servo_id}) rests at {tick} ticks, outside its range "
+            f"[{tick_min}, {tick_max}]: move it inside by hand, torque off (the driver keeps "
+            "trying), or check its calibration")
+
+    def detail(self) -> dict[str, Any]:
+        return {"servo_id": self.servo_id, "joint": self.joint, "tick": self.tick,
+                "tick_min": self.tick_min, "tick_max": self.tick_max}

@@ -57,6 +57,7 @@ from driver.state import (
 )
 from driver.tracking import Tracker, TrackingError
 from driver.validation import ValidationOptions, validate_trajectory
+from scenes.dynamics import Gravity
 from scenes.model import Robot
 from scenes.trajectory import GripperEvent, Trajectory
 
@@ -101,6 +102,10 @@ class ExecutorOptions:
             (q + qd * lead), so the servos, which trail a moving goal, are
             where the plan is; None: the robot file's ``servo.response_lag_s``.
         record: Keep every commanded state (for tests and diagnostics).
+        compensate_gravity: Lead each goal by the position error the servo
+            needs to hold its link's weight there (the robot file's masses,
+            :func:`scenes.model.hold_error_ticks`), so the arm does not sag
+            below the plan.
         torque_off_on_close: Turn torque off when the executor closes.
     """
 
@@ -115,6 +120,7 @@ class ExecutorOptions:
     lookahead_s: float = 0.05
     lead_s: float | None = None
     record: bool = False
+    compensate_gravity: bool = True
     torque_off_on_close: bool = False
 
 
@@ -183,6 +189,7 @@ class Executor:
         self._gripper_speed_rad_s = 1.0
         self._lead_s = (robot.servo.response_lag_s if self.options.lead_s is None
                         else self.options.lead_s)
+        self._gravity = Gravity(robot) if self.options.compensate_gravity else None
         self._grip: GripperEvent | None = None  # a close on an object, checked as its hold ends
         self._opening = False  # an open's hold, which ends once the gripper is open
         self._fault: Fault | None = None
@@ -414,7 +421,7 @@ class Executor:
                 bus.open()
             if self._mode is _Mode.FAULT:
                 self._readout = bus.read_state()  # fresh telemetry, and a probe
-            readout = bus.setup()
+            readout = bus.setup(self._holding if self._gravity is not None else None)
         except Exception as error:  # the bus thread must survive anything
             if not isinstance(error, BusError):
                 log.exception("unexpected error while taking the bus")
@@ -480,6 +487,15 @@ class Executor:
             self._command(bus)
         self._publish(bus)
 
+    def _holding(self, q: np.ndarray) -> np.ndarray:
+        """The goal that holds the arm at ``q`` [rad]: ``q`` plus the error
+        each servo's proportional term needs to hold its link's weight there
+        (the robot file's masses), within the limits."""
+        if self._gravity is not None:
+            q = q + self.robot.rad_per_tick * self.robot.servo.hold_error_ticks(
+                self._gravity.torques(q))
+        return np.clip(q, self.robot.lower, self.robot.upper)
+
     def _take_commands(self) -> None:
         with self._lock:
             pending, self._pending = self._pending, None
@@ -512,8 +528,7 @@ class Executor:
             self._tracker.halt()
             self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
             return
-        q = np.clip(self._tracker.q + self._tracker.qd * self._lead_s,
-                    self.robot.lower, self.robot.upper)
+        q = self._holding(self._tracker.q + self._tracker.qd * self._lead_s)
         ticks = [int(t) for t in self.robot.to_ticks(q)]
         speeds = [
             self.options.speed_factor * abs(v) + self.options.speed_floor_rad_s

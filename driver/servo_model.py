@@ -33,6 +33,7 @@ from driver.control_table import (
     factory_table,
 )
 from driver.protocol1 import ErrorBit
+from scenes.model import hold_error_ticks
 
 __all__ = ["MotionModel", "ServoModel"]
 
@@ -99,6 +100,10 @@ class ServoModel:
         self.registered: tuple[int, bytes] | None = None
         self.stop_below: float | None = None
         """An object the horn cannot pass going down in ticks (None: none)."""
+        self.hold_fraction = 0.0
+        """The torque the horn must give to hold its link still, a fraction
+        of the stall torque in the servo's own tick direction (gravity, set
+        by the emulator's :class:`~driver.gravity_world.ArmGravity`)."""
         self._over_limit_s = 0.0  # how long the demand has exceeded Torque Limit
         self._stale = True  # RAM registers need a refresh even at rest
 
@@ -218,7 +223,7 @@ class ServoModel:
             cap, accel, gain = self._limits()
             torque = bool(self.value(MX28.torque_enable))
             wheel = self.wheel_mode
-            goal = float(self.value(MX28.goal_position))
+            goal = self._held_goal()
             if wheel:
                 raw = self.value(MX28.moving_speed)
                 wheel_v = (raw & 0x3FF) * SPEED_UNIT_RAD_S * TICKS_PER_RAD
@@ -236,6 +241,19 @@ class ServoModel:
         else:
             self._acceleration_tick_s2 = 0.0
         self._refresh(now_s)
+
+    def sag_ticks(self) -> float:
+        """How far short of its goal the horn settles under its load [tick]:
+        the proportional term gives the holding torque only with that error
+        (the P Gain model of :meth:`demand`)."""
+        p_gain = self.value(MX28.p_gain)
+        if not self.hold_fraction or p_gain <= 0:
+            return 0.0
+        return float(hold_error_ticks(self.hold_fraction, p_gain))
+
+    def _held_goal(self) -> float:
+        """Where the horn comes to rest for its Goal Position, under its load."""
+        return float(self.value(MX28.goal_position)) - self.sag_ticks()
 
     def demand(self) -> float:
         """The torque the controller asks for against the object in the way,
@@ -266,11 +284,13 @@ class ServoModel:
             return True
         if self.wheel_mode:
             return self.value(MX28.moving_speed) & 0x3FF == 0
-        return self.value(MX28.goal_position) == self.position_tick
+        return self._held_goal() == self.position_tick
 
     def _limits(self) -> tuple[float, float, float]:
         """Speed cap [tick/s], acceleration [tick/s^2], gain [1/s]."""
-        no_load = self.motion.no_load_speed_rad_s * TICKS_PER_RAD
+        # the datasheet's torque-speed line: slower the more torque it holds
+        no_load = (self.motion.no_load_speed_rad_s * TICKS_PER_RAD
+                   * max(0.05, 1.0 - abs(self.hold_fraction)))
         units = self.value(MX28.moving_speed) & 0x3FF
         cap = no_load if units == 0 else min(no_load, units * SPEED_UNIT_RAD_S * TICKS_PER_RAD)
         accel_units = self.value(MX28.goal_acceleration)
@@ -339,11 +359,11 @@ class ServoModel:
         elif self.demand() > 0.0:  # pressing on the object, capped by Torque Limit
             load = -min(self.demand(), self.value(MX28.torque_limit) / 1023.0)
         elif self.value(MX28.torque_enable):
-            # friction in the direction of motion plus inertia
-            load = (
-                0.05 * math.copysign(1.0, self.velocity_tick_s) * (abs(self.velocity_tick_s) > 1.0)
-                + 0.5 * self._acceleration_tick_s2 / accel
-            )
+            # the held link, friction in the direction of motion, inertia
+            in_motion = abs(self.velocity_tick_s) > 1.0
+            load = (self.hold_fraction
+                    + 0.05 * math.copysign(1.0, self.velocity_tick_s) * in_motion
+                    + 0.5 * self._acceleration_tick_s2 / accel)
         else:
             load = 0.0
         load_units = min(1023, round(abs(load) * 1000))
@@ -352,7 +372,7 @@ class ServoModel:
         self._store(MX28.present_temperature, max(0, min(255, round(self.temperature_c))))
         moving = abs(self.velocity_tick_s) > 1.0 or (
             self.value(MX28.torque_enable)
-            and abs(self.value(MX28.goal_position) - self.position_tick) > 1.0
+            and abs(self._held_goal() - self.position_tick) > 1.0
         )
         self._store(MX28.moving, int(bool(moving)))
         self._store(MX28.registered, int(self.registered is not None))

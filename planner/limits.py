@@ -55,12 +55,10 @@ def joint_bounds(robot: Robot, payload_kg: float = PAYLOAD_KG, derate: float = D
     """Each joint's derated speed and acceleration bounds (see the module)."""
     import pinocchio as pin
 
-    from scenes.dynamics import build_model
+    from scenes.dynamics import add_payload, build_model
 
     model = build_model(robot)
-    tool = model.frames[model.getFrameId("tool")]
-    model.appendBodyToJoint(tool.parentJoint, pin.Inertia(
-        payload_kg, tool.placement.translation, np.eye(3) * 1e-6), pin.SE3.Identity())
+    add_payload(model, payload_kg)
     data = model.createData()
     rng = np.random.default_rng(seed)
     gravity = np.zeros(robot.dof)

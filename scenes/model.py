@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +67,24 @@ class ServoBus:
     """How far a servo's position trails a moving goal [s]: the driver sends
     each goal this far ahead along the motion, so the horn is where the
     plan is (0: no lead)."""
+    p_gain: int = 32
+    """P Gain (register 28) the driver writes to the joint servos at setup;
+    the position error that holds a load follows from it
+    (:func:`hold_error_ticks`)."""
+
+    def hold_error_ticks(self, torque_nm: Any) -> Any:
+        """How far short of its goal a servo settles while holding
+        ``torque_nm`` [tick] (:func:`hold_error_ticks` at this P Gain)."""
+        return hold_error_ticks(torque_nm / self.stall_torque_nm, self.p_gain)
+
+
+def hold_error_ticks(torque_fraction: Any, p_gain: float) -> Any:
+    """The position error [tick] at which an MX-28's proportional term gives
+    ``torque_fraction`` of its stall torque: the e-manual's KP = P Gain / 8,
+    full torque at 1024 ticks / KP (256 at the factory's P Gain 32). A model:
+    the emulator's servos follow it, and the driver's gravity compensation
+    assumes it; measure it on the arm as docs/driver.md says."""
+    return torque_fraction * 1024.0 * 8.0 / p_gain
 
 
 @dataclass(frozen=True)
@@ -255,6 +274,7 @@ def load_robot(path: str | Path) -> Robot:
         stall_torque_nm=servo_table.number("stall_torque_nm", positive=True),
         no_load_speed_rad_s=servo_table.number("no_load_speed_rad_s", positive=True),
         response_lag_s=servo_table.number("response_lag_s", 0.0, 0.2, default=0.0),
+        p_gain=servo_table.integer("p_gain", 1, 254, default=32),
     )
     servo_table.close()
     gripper_table = root.table("gripper")

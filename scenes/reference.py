@@ -100,6 +100,8 @@ DESCRIPTIONS: dict[str, str] = {
     "joints[].mass_kg": "Mass carried by the joint (servo, bracket).",
     "joints[].com_m": "Its centre of mass in the joint's frame.",
     "gripper": "The gripper servo.",
+    "servo.p_gain": "P Gain written to the joint servos at setup; the gravity "
+                    "compensation's stiffness follows from it.",
     "gripper.servo_id": "Its bus ID.",
     "gripper.open_tick": "Goal tick when open.",
     "gripper.closed_tick": "Goal tick when closed on nothing.",

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import dynamixel_sdk
 import numpy as np
@@ -13,9 +15,11 @@ import pytest
 
 from driver.bus import Bus, BusOptions
 from driver.control_table import MX28
+from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
 from driver.exceptions import (
     CommError,
+    JointOutsideRange,
     ModelMismatch,
     PortUnavailable,
     ServoError,
@@ -24,8 +28,22 @@ from driver.exceptions import (
 from driver.sdk import Protocol1BulkRead, set_latency_timer
 from scenes.model import Robot
 from tests.driver.settings import TEST_BUS, TEST_LATENCY_MS
+from transport.driver_cli import home_positions
 
 pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture
+def emulator(robot: Robot, tmp_path: Path) -> Iterator[EmulatorProcess]:
+    """Six MX-28 at home, without gravity: the bus itself, as it finds the
+    servos (the sag under gravity and its compensation: test_gravity.py)."""
+    config = EmulatorConfig(positions=home_positions(robot), link=str(tmp_path / "ttyDXL"),
+                            gravity=None)
+    process = EmulatorProcess(config)
+    try:
+        yield process
+    finally:
+        process.stop()
 
 
 def _sdk_port(path: str) -> dynamixel_sdk.PortHandler:
@@ -131,6 +149,25 @@ def test_setup_pings_configures_and_enables_torque(robot: Robot, emulator: Emula
         second = emulator.counts()["write"] - first
         assert first >= 6 + 11 + 18  # return delay, angle limits (one was right), RAM
         assert 18 <= second < first - 6
+    finally:
+        bus.close()
+
+
+def test_setup_refuses_a_joint_resting_outside_its_range(
+    robot: Robot, emulator: EmulatorProcess
+) -> None:
+    """Torque on would drive it to the range's edge at once: refused, named,
+    and no torque is turned on anywhere."""
+    elbow = robot.joints[2]
+    emulator.move_to(elbow.servo_id, elbow.tick_max + 40)
+    bus = Bus(robot, emulator.path, TEST_BUS)
+    bus.open()
+    try:
+        with pytest.raises(JointOutsideRange) as raised:
+            bus.setup()
+        assert (raised.value.joint, raised.value.tick) == ("elbow", elbow.tick_max + 40)
+        assert "outside its range" in str(raised.value)
+        assert [emulator.registers(i)["torque_enable"] for i in range(1, 7)] == [0] * 6
     finally:
         bus.close()
 

@@ -85,7 +85,9 @@ def make_arm(tmp_path: Path) -> Iterator:
     started: list[EmulatorProcess] = []
 
     def make(positions: dict[int, int]) -> EmulatorProcess:
-        process = EmulatorProcess(EmulatorConfig(positions=positions, link=str(tmp_path / "tty")))
+        # no gravity: the person at the arm holds its weight (docs/calibration.md)
+        process = EmulatorProcess(EmulatorConfig(positions=positions, link=str(tmp_path / "tty"),
+                                                 gravity=None))
         started.append(process)
         return process
 
