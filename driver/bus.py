@@ -344,7 +344,8 @@ class Bus:
         """Take the bus: ping and check every servo, configure it, torque on.
 
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
-        Return Level 2, P Gain (the robot file's, joints), angle limits = tick
+        Return Level 2, the voltage limits (the robot file's rated range, so
+        a power dip raises the alarm, not only the factory's 6 V), P Gain (the robot file's, joints), angle limits = tick
         range (if enabled), goal = where it rests (so nothing jumps; the
         gripper's clamped to its range), a slow moving speed; Torque Limit
         (the joints' Max Torque, the gripper's fraction from the robot file);
@@ -372,6 +373,9 @@ class Bus:
                 spec.servo_id, MX28.return_delay_time, self.options.return_delay_time
             )
             self._write_if_different(spec.servo_id, MX28.status_return_level, 2)
+            for register, volts in ((MX28.min_voltage_limit, self.robot.servo.min_voltage_v),
+                                    (MX28.max_voltage_limit, self.robot.servo.max_voltage_v)):
+                self._write_if_different(spec.servo_id, register, round(volts / VOLTAGE_UNIT_V))
             if self.options.write_angle_limits:
                 self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)

@@ -67,6 +67,11 @@ class ServoBus:
     """How far a servo's position trails a moving goal [s]: the driver sends
     each goal this far ahead along the motion, so the horn is where the
     plan is (0: no lead)."""
+    min_voltage_v: float = 10.0
+    """Lowest Limit Voltage written at setup [V]: below it a servo raises
+    its input-voltage alarm (a power dip: ``bus_lost``)."""
+    max_voltage_v: float = 14.8
+    """Highest Limit Voltage written at setup [V]."""
     p_gain: int = 32
     """P Gain (register 28) the driver writes to the joint servos at setup;
     the position error that holds a load follows from it
@@ -275,6 +280,8 @@ def load_robot(path: str | Path) -> Robot:
         no_load_speed_rad_s=servo_table.number("no_load_speed_rad_s", positive=True),
         response_lag_s=servo_table.number("response_lag_s", 0.0, 0.2, default=0.0),
         p_gain=servo_table.integer("p_gain", 1, 254, default=32),
+        min_voltage_v=servo_table.number("min_voltage_v", 5.0, 16.0, default=10.0),
+        max_voltage_v=servo_table.number("max_voltage_v", 5.0, 16.0, default=14.8),
     )
     servo_table.close()
     gripper_table = root.table("gripper")

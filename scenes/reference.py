@@ -100,6 +100,9 @@ DESCRIPTIONS: dict[str, str] = {
     "joints[].mass_kg": "Mass carried by the joint (servo, bracket).",
     "joints[].com_m": "Its centre of mass in the joint's frame.",
     "gripper": "The gripper servo.",
+    "servo.min_voltage_v": "Lowest Limit Voltage written at setup (a dip below: the "
+                           "input-voltage alarm, `bus_lost`).",
+    "servo.max_voltage_v": "Highest Limit Voltage written at setup.",
     "servo.p_gain": "P Gain written to the joint servos at setup; the gravity "
                     "compensation's stiffness follows from it.",
     "gripper.servo_id": "Its bus ID.",

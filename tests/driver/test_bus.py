@@ -133,6 +133,8 @@ def test_setup_pings_configures_and_enables_torque(robot: Robot, emulator: Emula
             registers = emulator.registers(spec.servo_id)
             assert registers["return_delay_time"] == 0
             assert registers["status_return_level"] == 2
+            # the rated 10-14.8 V, not the factory's 6-16 V: a dip raises the alarm
+            assert (registers["min_voltage_limit"], registers["max_voltage_limit"]) == (100, 148)
             assert registers["torque_enable"] == 1
             assert (registers["cw_angle_limit"], registers["ccw_angle_limit"]) == (
                 spec.tick_min,
