@@ -345,7 +345,8 @@ class Bus:
 
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
         Return Level 2, the voltage limits (the robot file's rated range, so
-        a power dip raises the alarm, not only the factory's 6 V), P Gain (the robot file's, joints), angle limits = tick
+        a power dip raises the alarm, not only the factory's 6 V), P Gain
+        (the robot file's, joints), angle limits = tick
         range (if enabled), goal = where it rests (so nothing jumps; the
         gripper's clamped to its range), a slow moving speed; Torque Limit
         (the joints' Max Torque, the gripper's fraction from the robot file);

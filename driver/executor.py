@@ -63,6 +63,9 @@ from scenes.trajectory import GripperEvent, Trajectory
 
 __all__ = ["Accepted", "Executor", "ExecutorOptions"]
 
+RESET_RETRY_S = 3.0
+"""A reset whose setup gets no answer (the power just back, a loaded
+machine) tries again for this long before it reports the fault [s]."""
 READS_PER_COMM_TIMEOUT = 3
 """A bulk read waits at most ``comm_timeout_s`` over this for its replies."""
 HISTORY = 1000
@@ -201,6 +204,8 @@ class Executor:
         self._overruns = 0
         self._comm_errors = 0
         self._next_retry_s = 0.0
+        self._setup_error: Exception | None = None  # why the last setup failed
+        self._reset_until_s: float | None = None  # a reset's retries end then
         self._readout: BusReadout | None = None
         self._taken_id: int | None = None
         self._finished_id: int | None = None
@@ -371,7 +376,16 @@ class Executor:
                     waits = self._fault is not None and self._fault.needs_reset
                     if reset and waits:
                         log.warning("reset asked after: %s", self._fault.message)  # type: ignore[union-attr]
+                        if self._reset_until_s is None:
+                            self._reset_until_s = time.monotonic() + RESET_RETRY_S
                         self._recover(bus)
+                        if (self._mode is _Mode.FAULT and isinstance(self._setup_error, CommError)
+                                and time.monotonic() < self._reset_until_s):
+                            # the servos did not answer the setup (a loaded
+                            # machine, power just back): try again shortly
+                            self._wake.wait(self.options.retry_period_s / 5.0)
+                            continue
+                        self._reset_until_s = None
                     elif time.monotonic() >= self._next_retry_s:
                         if waits:
                             self._probe(bus)
@@ -426,6 +440,7 @@ class Executor:
             if not isinstance(error, BusError):
                 log.exception("unexpected error while taking the bus")
                 error = UnexpectedBusError("setup", error)
+            self._setup_error = error
             if self._mode is _Mode.CONNECTING and self._fault is None:
                 self._enter_fault(bus, Fault.from_error(error, self._joint_name), brake=False)
             log.debug("bus not back: %s", error)
@@ -438,6 +453,7 @@ class Executor:
             max(self._gripper_tick, self._specs[-1].tick_min), self._specs[-1].tick_max
         )
         self._failures = 0
+        self._setup_error = None
         if self._fault is not None:
             log.info("recovered from %s", self._fault.message)
         self._fault = None

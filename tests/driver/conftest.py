@@ -7,6 +7,7 @@ pseudo-terminal; nothing is mocked.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,9 +16,27 @@ import pytest
 from driver.bus import Bus
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
+from driver.executor import Executor, ExecutorOptions
+from driver.state import Status
 from scenes.model import Robot
-from tests.driver.settings import TEST_BUS
+from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS, started
 from transport.driver_cli import home_positions
+
+
+@contextlib.contextmanager
+def running(robot: Robot, config: EmulatorConfig, **options: object
+            ) -> Iterator[tuple[EmulatorProcess, Executor]]:
+    """An emulator in its own process and an executor on it, idle, with the
+    tests' bus settings and a command log (``options``: more settings)."""
+    emulator = EmulatorProcess(config)
+    executor = Executor(robot, emulator.path, ExecutorOptions(
+        record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S, **options))  # type: ignore[arg-type]
+    try:
+        assert started(executor).status is Status.IDLE
+        yield emulator, executor
+    finally:
+        executor.close()
+        emulator.stop()
 
 
 @pytest.fixture

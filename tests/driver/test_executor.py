@@ -36,7 +36,7 @@ from driver.state import Status
 from driver.validation import validate_trajectory
 from scenes.model import Robot
 from scenes.trajectory import Trajectory
-from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
+from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS, started
 from transport.messages import SCHEMAS
 
 pytestmark = pytest.mark.timeout(40)
@@ -55,7 +55,7 @@ def executor(robot: Robot, emulator: EmulatorProcess):
     options = ExecutorOptions(record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S)
     executor = Executor(robot, emulator.path, options)
     try:
-        state = executor.start()
+        state = started(executor)
         assert state.status is Status.IDLE, state.fault
         yield executor
     finally:
@@ -446,7 +446,7 @@ def test_one_garbled_reply_is_tolerated_many_are_a_fault(
 def test_driver_without_a_bus_reports_it(robot: Robot, tmp_path) -> None:
     executor = Executor(robot, str(tmp_path / "no-such-port"))
     try:
-        state = executor.start()
+        state = started(executor)
         assert state.status is Status.FAULT and state.fault is not None
         assert state.fault.cause == "port_lost" and "no-such-port" in state.fault.message
         with pytest.raises(DriverNotReady):

@@ -14,13 +14,13 @@ import pytest
 
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
-from driver.executor import Executor, ExecutorOptions
-from driver.state import DriverState, Status
+from driver.executor import Executor
+from driver.state import DriverState, Fault, Status
 from driver.table_world import TableTotem, TableWorld
 from planner.plan import Planner
 from scenes.scene import Scene, load_scene
 from scenes.trajectory import Trajectory
-from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
+from tests.driver.conftest import running
 from transport.driver_cli import home_positions
 
 pytestmark = pytest.mark.timeout(120)
@@ -54,16 +54,9 @@ def _executor(lab: Scene, with_totem: bool, height_m: float | None = None
               ) -> Iterator[tuple[EmulatorProcess, Executor]]:
     positions = home_positions(lab.robot)
     positions[lab.robot.gripper.servo_id] = lab.robot.gripper.closed_tick  # left closed
-    emulator = EmulatorProcess(EmulatorConfig(positions=positions,
-                                              world=_table(lab, with_totem, height_m)))
-    executor = Executor(lab.robot, emulator.path, ExecutorOptions(
-        record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S))
-    try:
-        assert executor.start().status is Status.IDLE
-        yield emulator, executor
-    finally:
-        executor.close()
-        emulator.stop()
+    with running(lab.robot, EmulatorConfig(positions=positions,
+                                           world=_table(lab, with_totem, height_m))) as arm:
+        yield arm
 
 
 @pytest.fixture
@@ -139,29 +132,31 @@ def test_a_pick_opens_grips_the_totem_and_sets_it_down(lab, task, with_totem) ->
         1023 * gripper.torque_limit)
 
 
-def test_a_close_above_the_totem_finds_nothing(lab, task, short_totem) -> None:
-    """The fingers close over the totem, not around it: missed, and the
-    totem stays where it stood."""
-    emulator, executor = short_totem
+def _missed(executor: Executor, task: Trajectory) -> tuple[Fault, int]:
+    """Run ``task``; its fault, which must be a missed grasp, and its id."""
     accepted = executor.execute(task)
     states = _follow(executor, accepted.trajectory_id, accepted.expected_s + 20.0)
     fault = next((s.fault for s in states if s.fault is not None), None)
     assert fault is not None, states[-1]
     assert fault.code == "grasp_failed" and fault.detail["outcome"] == "missed"
+    return fault, accepted.trajectory_id
+
+
+def test_a_close_above_the_totem_finds_nothing(lab, task, short_totem) -> None:
+    """The fingers close over the totem, not around it: missed, and the
+    totem stays where it stood."""
+    emulator, executor = short_totem
+    _missed(executor, task)
     table = emulator.world_state()
     assert table["held"] is None and len(table["standing"]) == 1
 
 
 def test_a_missed_grasp_is_a_fault_and_the_arm_never_lifts(lab, task, without_totem) -> None:
     emulator, executor = without_totem
-    accepted = executor.execute(task)
-    states = _follow(executor, accepted.trajectory_id, accepted.expected_s + 20.0)
-    fault = next((s.fault for s in states if s.fault is not None), None)
-    assert fault is not None, states[-1]
-    assert fault.code == "grasp_failed" and fault.detail["outcome"] == "missed"
+    fault, trajectory_id = _missed(executor, task)
     assert not fault.needs_reset  # nothing broke: the driver is ready again
     final = executor.wait_for(lambda s: s.status is Status.IDLE, 5.0)
-    assert final.finished_trajectory_id != accepted.trajectory_id
+    assert final.finished_trajectory_id != trajectory_id
     # Still at the grasp point: no lift, no place.
     _, grasp_t = _segment(task, f"down to ({PICK[0]},{PICK[1]})")
     q_grasp = task.q[int(np.searchsorted(task.t, grasp_t))]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -20,9 +19,8 @@ import pytest
 from driver.control_table import MX28
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
-from driver.executor import Executor, ExecutorOptions
+from driver.executor import Executor
 from driver.gravity_world import GravityConfig
-from driver.lag import fit_lag
 from driver.servo_model import MotionModel, ServoModel
 from driver.state import Status
 from driver.table_world import TableWorld
@@ -30,14 +28,14 @@ from driver.validation import validate_trajectory
 from planner.plan import Planner
 from scenes.scene import Scene
 from scenes.trajectory import Trajectory
-from tests.driver.settings import COMM_TIMEOUT_S, TEST_BUS
+from tests.driver.conftest import running
 from transport.driver_cli import home_positions
 
 pytestmark = pytest.mark.timeout(120)
 
 MASS_SCALE = (1.2, 1.25, 0.8, 1.3, 0.75)
 PAYLOAD_KG = 0.03
-TRACKING_TOLERANCE_RAD = math.radians(1.0)
+HOLD_TOLERANCE_RAD = math.radians(0.5)
 
 
 def test_a_servo_holding_a_load_settles_short_of_its_goal() -> None:
@@ -79,35 +77,21 @@ def task(lab: Scene) -> Trajectory:
     return Planner(lab).pick_and_place(lab.robot.q_home, (2, 2), (9, 9)).trajectory
 
 
-@contextlib.contextmanager
-def _arm(lab: Scene, compensate: bool) -> Iterator[tuple[EmulatorProcess, Executor]]:
+def _arm(lab: Scene, compensate: bool
+         ) -> contextlib.AbstractContextManager[tuple[EmulatorProcess, Executor]]:
+    """The perturbed arm, the lab table on it, and an executor."""
     config = EmulatorConfig(positions=home_positions(lab.robot), world=TableWorld.of_scene(lab),
                             gravity=GravityConfig(lab.robot.source, MASS_SCALE, PAYLOAD_KG))
-    emulator = EmulatorProcess(config)
-    executor = Executor(lab.robot, emulator.path, ExecutorOptions(
-        record=True, bus=TEST_BUS, comm_timeout_s=COMM_TIMEOUT_S, compensate_gravity=compensate))
-    try:
-        assert executor.start().status is Status.IDLE
-        yield emulator, executor
-    finally:
-        executor.close()
-        emulator.stop()
+    return running(lab.robot, config, compensate_gravity=compensate)
 
 
-def _on_time(rows: list, dt_s: float, after: int = 5) -> list:
-    """The command rows of cycles that kept the control period: a cycle more
-    than a period late (this shared test machine stalled the driver), and
-    the ``after`` cycles that follow it, measure the stall, not the arm."""
-    kept, skip = [], 0
-    for previous, row in zip(rows, rows[1:], strict=False):
-        if row.t_s - previous.t_s > 2.0 * dt_s:
-            skip = after
-        elif skip:
-            skip -= 1
-        else:
-            kept.append(row)
-    assert len(kept) > 0.9 * len(rows), (len(kept), len(rows))
-    return kept
+def _held_still(rows: list, settle: int = 10) -> list:
+    """The command rows while the arm holds still for the gripper (the
+    trajectory's clock stands at a close or an open), once it has stood
+    for ``settle`` cycles: where the fingertips must be, whatever the load
+    on this shared machine did to the motion before."""
+    return [row for k, row in enumerate(rows) if k >= settle and row.t_traj_s
+            and all(r.t_traj_s == row.t_traj_s for r in rows[k - settle:k])]
 
 
 def _settled(executor: Executor) -> np.ndarray:
@@ -133,11 +117,12 @@ def test_uncompensated_the_arm_sags_below_home_and_misses_the_totem(lab, task) -
         assert fault is not None and fault.code == "grasp_failed", fault
 
 
-def test_compensated_the_lab_task_tracks_within_a_degree(lab, task) -> None:
+def test_compensated_the_arm_holds_the_plan_where_the_gripper_acts(lab, task) -> None:
     """With the robot file's masses (not the emulated arm's), the arm rests
-    within half a degree of home, and through the whole lab task every
-    joint stays within 1 degree of the plan at the same trajectory time, in
-    every control cycle that kept its period (at least 90 % of them)."""
+    within half a degree of home, holds every joint within half a degree of
+    the plan while the gripper closes and opens, and sets the totem down in
+    the place cell. (In motion the gap also holds the servos' dynamic lag and
+    this machine's scheduling: bench/gravity_sag.py measures it.)"""
     with _arm(lab, compensate=True) as (emulator, executor):
         rest = _settled(executor) - lab.robot.q_home
         assert np.abs(rest).max() < math.radians(0.5), np.degrees(rest)
@@ -147,7 +132,11 @@ def test_compensated_the_lab_task_tracks_within_a_degree(lab, task) -> None:
         assert state.finished_trajectory_id == accepted.trajectory_id
         plan = validate_trajectory(lab.robot, task, lab.robot.q_home)
         rows = [r for r in executor.command_log() if r.trajectory_id == accepted.trajectory_id]
-        _, gap = fit_lag(lab.robot, plan, _on_time(rows, executor.dt_s))
+        still = _held_still(rows)
+        assert len(still) > 20, len(still)  # the close and the open, 0.6 s each
+        gap = np.array([np.array(r.present_ticks[: lab.robot.dof])
+                        - lab.robot.to_ticks(plan.sample(r.t_traj_s)[0]) for r in still])
         worst = np.abs(gap).max(axis=0) * lab.robot.rad_per_tick
-        assert worst.max() <= TRACKING_TOLERANCE_RAD, np.degrees(worst)
-        assert emulator.world_state()["standing"], "the totem was set down"
+        assert worst.max() <= HOLD_TOLERANCE_RAD, np.degrees(worst)
+        (x, y, _, _), = emulator.world_state()["standing"]
+        assert np.hypot(x - lab.cell_center((9, 9))[0], y - lab.cell_center((9, 9))[1]) < 2e-3

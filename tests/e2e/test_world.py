@@ -82,7 +82,11 @@ def test_chained_tasks_move_the_world_as_the_gripper_did_and_a_restart_keeps_it(
         assert accepted["expected_s"] > 0
         reply = wait_for(lambda: next((body for what, body in events if what == "result"), None),
                          240.0, "the chain's result", stack)
-        assert [what for what, _ in events] == ["reply"] + ["progress"] * len(TASKS) + ["result"]
+        # The reply comes before the first task's end (seconds apart); the last
+        # task's progress and the chain's result are published back to back on
+        # two keys, whose order Zenoh does not keep across subscribers.
+        kinds = [what for what, _ in events]
+        assert kinds[0] == "reply" and sorted(kinds[1:]) == ["progress"] * len(TASKS) + ["result"]
         assert reply["execution_id"] == chain and reply["status"] == "done", reply
         assert [t["status"] for t in reply["tasks"]] == ["done"] * len(TASKS), reply["tasks"]
         assert all(body["execution_id"] == chain for what, body in events if what == "progress")

@@ -23,7 +23,7 @@ from driver.moves import chain
 from driver.sdk import set_latency_timer
 from driver.state import Status
 from scenes.model import Robot
-from tests.driver.settings import CLI_COMM_TIMEOUT_S, CLI_LATENCY_MS, TEST_LATENCY_MS
+from tests.driver.settings import CLI_COMM_TIMEOUT_S, CLI_LATENCY_MS, TEST_LATENCY_MS, started
 from transport.driver_cli import home_positions, main_driver
 
 pytestmark = pytest.mark.timeout(40)
@@ -192,7 +192,7 @@ def test_a_torque_off_fault_waits_for_armplan_driver_reset(robot: Robot, capsys)
     session = open_session(SessionSettings(listen=[endpoint]))
     node = None
     try:
-        assert executor.start().status is Status.IDLE
+        assert started(executor).status is Status.IDLE
         node = DriverNode(executor, session).start()
         emulator.set_overload(2)
         state = executor.wait_for(lambda s: s.status is Status.FAULT, 10.0)
