@@ -274,8 +274,13 @@ def test_strangers_reach_nothing(secured):
 
 
 def _state_when(watch: Watch, predicate, what: str, stack: Stack) -> dict:  # type: ignore[no-untyped-def]
-    return wait_for(lambda: watch.states and predicate(watch.states[-1]) and watch.states[-1],
-                    60.0, what, stack)
+    try:
+        return wait_for(lambda: watch.states and predicate(watch.states[-1]) and watch.states[-1],
+                        60.0, what, stack)
+    except AssertionError as error:  # say what the driver last said of itself
+        last = watch.states[-1] if watch.states else {}
+        raise AssertionError(f"{error}\n--- the driver's last state: status "
+                             f"{last.get('status')}, last_fault {last.get('last_fault')}") from None
 
 
 def test_stop_is_the_operators_and_commanders_and_forgery_moves_no_totem(secured):
