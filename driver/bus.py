@@ -382,7 +382,8 @@ class Bus:
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
         presents = [self._again(self.read, spec.servo_id, MX28.present_position)
                     for spec in self.servos]
-        for spec, present in zip(self.servos[:-1], presents, strict=False):  # the joints
+        joints = self.servos[:-1]  # servo_specs: the joints, then the gripper
+        for spec, present in zip(joints, presents[:-1], strict=True):
             if not spec.tick_min <= present <= spec.tick_max:
                 raise JointOutsideRange(spec.servo_id, spec.name, present, spec.tick_min,
                                         spec.tick_max)
@@ -391,7 +392,7 @@ class Bus:
         if hold is not None:
             q = self.robot.from_ticks(np.array(presents[:-1]))
             goals[:-1] = [min(s.tick_max, max(s.tick_min, int(t))) for s, t in
-                          zip(self.servos, self.robot.to_ticks(hold(q)), strict=False)]
+                          zip(joints, self.robot.to_ticks(hold(q)), strict=True)]
         for spec, goal in zip(self.servos, goals, strict=True):
             if spec.servo_id != self.robot.gripper.servo_id:
                 self._write_if_different(spec.servo_id, MX28.p_gain, self.robot.servo.p_gain)

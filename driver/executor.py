@@ -198,7 +198,6 @@ class Executor:
         self._fault: Fault | None = None
         self._last_fault: Fault | None = None
         self._failures = 0
-        self._last_read_s = 0.0
         self._cycle = 0
         self._command_cycles = 0
         self._overruns = 0
@@ -446,7 +445,6 @@ class Executor:
             log.debug("bus not back: %s", error)
             return
         self._readout = readout
-        self._last_read_s = readout.t_s
         self._tracker.reset(bus.joint_positions(readout))
         self._gripper_tick = readout.by_id(self.robot.gripper.servo_id).position_tick
         self._gripper_tick = min(
@@ -479,8 +477,9 @@ class Executor:
         except CommError as error:
             self._comm_errors += 1
             self._failures += 1
-            # a late reply to an earlier read is the bus heard, not silence
-            silent_s = time.monotonic() - max(self._last_read_s, bus.last_heard_s)
+            # the bus's own clock: a late reply to an earlier read is the
+            # servos heard, not silence
+            silent_s = time.monotonic() - bus.last_heard_s
             if (
                 self._failures >= self.options.max_comm_failures
                 and silent_s >= self.options.comm_timeout_s
@@ -492,7 +491,6 @@ class Executor:
                 self._enter_fault(bus, fault, brake=True)
         else:
             self._failures = 0
-            self._last_read_s = readout.t_s
             self._readout = readout
             bad = [r for r in readout.servos if r.error_bits]
             if bad and self._mode is not _Mode.FAULT_BRAKING:

@@ -21,7 +21,7 @@ replies into failures.
 from __future__ import annotations
 
 import collections
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -68,15 +68,7 @@ class ReplyCounts:
     timeout_s: float | None
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "ok": self.ok,
-            "late": self.late,
-            "lost": self.lost,
-            "garbled": self.garbled,
-            "p50_s": self.p50_s,
-            "p99_s": self.p99_s,
-            "timeout_s": self.timeout_s,
-        }
+        return asdict(self)
 
 
 class ReplyTimes:
