@@ -13,6 +13,7 @@ peak speed on a loaded 2-core machine), within TRACKING_TOLERANCE_TICKS.
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import jsonschema
@@ -499,3 +500,23 @@ def test_an_input_voltage_alarm_is_a_lost_bus_that_waits_for_a_reset(
     time.sleep(0.6)  # two retry periods: it waits for a person
     assert executor.state().status is Status.FAULT
     assert executor.reset().status is Status.IDLE
+
+
+def test_a_reset_asked_before_the_power_is_back_waits_for_the_servos(
+    robot: Robot, emulator: EmulatorProcess, executor: Executor
+) -> None:
+    """The person presses reset while the daisy chain is still coming back:
+    the servos past the break answer only 0.8 s later. The reset keeps
+    trying (up to RESET_RETRY_S) and ends idle, every servo powered."""
+    past = [3, 4, 5, robot.gripper.servo_id]
+    emulator.cut_power(past)
+    state = _wait(executor, lambda s: s.status is Status.FAULT)
+    assert state.fault is not None and state.fault.cause == "bus_lost"
+    back = threading.Timer(0.8, emulator.restore_power, args=(past,))
+    back.start()
+    try:
+        state = executor.reset()
+    finally:
+        back.join()
+    assert state.status is Status.IDLE, state.fault
+    assert [emulator.registers(i)["torque_enable"] for i in past] == [1] * len(past)
