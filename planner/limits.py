@@ -29,9 +29,6 @@ from scenes.model import Robot, load_robot
 
 __all__ = ["JointBound", "joint_bounds"]
 
-DERATE = 0.5
-"""Fraction of the datasheet's torque and speed a limit may use: margin for
-12 V sagging under load, temperature, wear and the model's masses."""
 PAYLOAD_KG = 0.05
 """The carried totem's mass [kg] (a 30 x 65 mm plastic totem weighs less:
 an upper figure; weigh the lab's totems to refine it)."""
@@ -50,9 +47,11 @@ class JointBound:
     acceleration_rad_s2: float
 
 
-def joint_bounds(robot: Robot, payload_kg: float = PAYLOAD_KG, derate: float = DERATE,
+def joint_bounds(robot: Robot, payload_kg: float = PAYLOAD_KG, derate: float | None = None,
                  samples: int = 2000, seed: int = 0) -> list[JointBound]:
-    """Each joint's derated speed and acceleration bounds (see the module)."""
+    """Each joint's derated speed and acceleration bounds (see the module);
+    ``derate`` defaults to the robot file's ``servo.derating``."""
+    derate = robot.servo.derating if derate is None else derate
     import pinocchio as pin
 
     from scenes.dynamics import add_payload, build_model
@@ -79,9 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--robot", default=str(DEFAULT_ROBOT))
     parser.add_argument("--payload-kg", type=float, default=PAYLOAD_KG)
-    parser.add_argument("--derate", type=float, default=DERATE)
+    parser.add_argument("--derate", type=float, default=None,
+                        help="fraction of the datasheet's line (default: the robot file's)")
     args = parser.parse_args(argv)
     robot = load_robot(args.robot)
+    args.derate = robot.servo.derating if args.derate is None else args.derate
     print(f"MX-28 at 12 V: stall {robot.servo.stall_torque_nm} N m, no load "
           f"{robot.servo.no_load_speed_rad_s} rad/s; derating {args.derate}, payload "
           f"{args.payload_kg} kg")
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                             strict=True):
         print(f"| {joint.name} | {bound.gravity_nm:.3f} | {bound.inertia_kgm2:.2e} "
               f"| {bound.velocity_rad_s:.2f} / {joint.velocity_rad_s:g} "
-              f"| {bound.acceleration_rad_s2:.0f} / {joint.acceleration_rad_s2:g} |")
+              f"| {bound.acceleration_rad_s2:.1f} / {joint.acceleration_rad_s2:g} |")
     return 0
 
 

@@ -72,6 +72,10 @@ class ServoBus:
     its input-voltage alarm (a power dip: ``bus_lost``)."""
     max_voltage_v: float = 14.8
     """Highest Limit Voltage written at setup [V]."""
+    derating: float = 0.6
+    """Fraction of the datasheet's stall torque and no-load speed a joint
+    limit may use (``python -m planner.limits`` turns it into bounds; a test
+    keeps every limit under them)."""
     p_gain: int = 32
     """P Gain (register 28) the driver writes to the joint servos at setup;
     the position error that holds a load follows from it
@@ -279,6 +283,7 @@ def load_robot(path: str | Path) -> Robot:
         stall_torque_nm=servo_table.number("stall_torque_nm", positive=True),
         no_load_speed_rad_s=servo_table.number("no_load_speed_rad_s", positive=True),
         response_lag_s=servo_table.number("response_lag_s", 0.0, 0.2, default=0.0),
+        derating=servo_table.number("derating", 0.0, 1.0, positive=True, default=0.6),
         p_gain=servo_table.integer("p_gain", 1, 254, default=32),
         min_voltage_v=servo_table.number("min_voltage_v", 5.0, 16.0, default=10.0),
         max_voltage_v=servo_table.number("max_voltage_v", 5.0, 16.0, default=14.8),

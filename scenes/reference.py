@@ -103,6 +103,8 @@ DESCRIPTIONS: dict[str, str] = {
     "servo.min_voltage_v": "Lowest Limit Voltage written at setup (a dip below: the "
                            "input-voltage alarm, `bus_lost`).",
     "servo.max_voltage_v": "Highest Limit Voltage written at setup.",
+    "servo.derating": "Fraction of the stall torque and no-load speed a joint limit may use "
+                      "(python -m planner.limits; a test holds the limits to it).",
     "servo.p_gain": "P Gain written to the joint servos at setup; the gravity "
                     "compensation's stiffness follows from it.",
     "gripper.servo_id": "Its bus ID.",

@@ -35,7 +35,10 @@ pytestmark = pytest.mark.timeout(120)
 
 MASS_SCALE = (1.2, 1.25, 0.8, 1.3, 0.75)
 PAYLOAD_KG = 0.03
-HOLD_TOLERANCE_RAD = math.radians(0.5)
+HOLD_TOLERANCE_RAD = math.radians(1.0)
+"""The issue's bound on tracking under gravity: what is left is the model's
+error (masses off by up to 30 %, a payload it does not know) times the sag,
+0.6 deg at rest here with the datasheet's servo masses."""
 
 
 def test_a_servo_holding_a_load_settles_short_of_its_goal() -> None:
@@ -119,13 +122,13 @@ def test_uncompensated_the_arm_sags_below_home_and_misses_the_totem(lab, task) -
 
 def test_compensated_the_arm_holds_the_plan_where_the_gripper_acts(lab, task) -> None:
     """With the robot file's masses (not the emulated arm's), the arm rests
-    within half a degree of home, holds every joint within half a degree of
+    within a degree of home, holds every joint within a degree of
     the plan while the gripper closes and opens, and sets the totem down in
     the place cell. (In motion the gap also holds the servos' dynamic lag and
     this machine's scheduling: bench/gravity_sag.py measures it.)"""
     with _arm(lab, compensate=True) as (emulator, executor):
         rest = _settled(executor) - lab.robot.q_home
-        assert np.abs(rest).max() < math.radians(0.5), np.degrees(rest)
+        assert np.abs(rest).max() < HOLD_TOLERANCE_RAD, np.degrees(rest)
         accepted = executor.execute(task)
         state = executor.wait_idle(accepted.expected_s + 20.0)
         assert state.status is Status.IDLE and state.last_fault is None, state.last_fault

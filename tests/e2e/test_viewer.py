@@ -463,7 +463,11 @@ def test_viewer_reads_the_state_through_the_access_controlled_setup(tmp_path: Pa
             "the driver's state on the page",
             stack,
         )
-        assert "q = [+0.0, +60.0, -30.0, +30.0, +0.0] deg" in text, text
+        shown = re.search(r"q = \[([^\]]*)\] deg", text)
+        assert shown is not None, text
+        q_deg = [float(v) for v in shown.group(1).split(",")]
+        # home, within a tick (0.09 deg): the gravity lead is not a whole tick
+        assert np.allclose(q_deg, [0.0, 60.0, -30.0, 30.0, 0.0], atol=0.1), text
     finally:
         if browser is not None:
             browser.close()

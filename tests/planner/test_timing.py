@@ -127,16 +127,28 @@ def test_natural_cubic_is_scipys_natural_spline() -> None:
 
 
 def test_the_robot_files_limits_are_within_the_datasheets_line(robot) -> None:
-    """Every joint's velocity and acceleration limit is one the MX-28 can
-    give at 12 V against the gravity it holds (planner/limits.py, no
-    derating: the derated table is in the robot file's comments)."""
+    """Every joint's velocity and acceleration limit is one the MX-28 gives
+    at the robot file's derating against the gravity it holds
+    (planner/limits.py), and the shoulder, the loaded joint, is held to it."""
     from planner.limits import joint_bounds
 
-    for joint, bound in zip(robot.joints, joint_bounds(robot, derate=1.0), strict=True):
+    assert robot.servo.derating == pytest.approx(0.6)
+    bounds = joint_bounds(robot)
+    for joint, bound in zip(robot.joints, bounds, strict=True):
         assert joint.velocity_rad_s <= bound.velocity_rad_s, joint.name
         assert joint.acceleration_rad_s2 <= bound.acceleration_rad_s2, joint.name
-    shoulder = joint_bounds(robot)[1]  # derated: the one the file says it exceeds
-    assert shoulder.velocity_rad_s == pytest.approx(1.54, abs=0.01)
+    shoulder = bounds[1]
+    assert 1.2 < shoulder.gravity_nm < 1.5  # 72 g servos at the joints, a 50 g totem
+    assert shoulder.acceleration_rad_s2 < 6.0  # the old limit exceeded it
+
+
+def test_a_limit_over_the_derated_line_is_caught(robot) -> None:
+    """The check above can fail: at derating 0.5 the shoulder has no torque
+    left to accelerate the stretched arm, and its limits exceed the bounds."""
+    from planner.limits import joint_bounds
+
+    shoulder = joint_bounds(robot, derate=0.5)[1]
+    assert robot.joints[1].acceleration_rad_s2 > shoulder.acceleration_rad_s2
 
 
 def test_the_top_view_draws_the_table_and_the_tool_path(tmp_path, scene) -> None:

@@ -114,7 +114,8 @@ def test_gravity_torques(robot):
     q = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
     tau = gravity_torques(model, data, q)
     joints = robot.joints
-    lever = [0.0, 0.0735, 0.147 + 0.0745, 0.296, 0.296]
+    # (the wrist's centres of mass sit straight below the wrist there)
+    lever = [0.0, joints[1].com_m[0], 0.147 + joints[2].com_m[0], 0.296, 0.296]
     expected = 9.81 * sum(j.mass_kg * x for j, x in zip(joints[1:], lever[1:], strict=True))
     assert tau[1] == pytest.approx(expected, rel=1e-6)
     assert abs(tau[0]) < 1e-12

@@ -68,6 +68,8 @@ def _robot_with(tmp_path: Path, old: str, new: str) -> Path:
             "> 0",
         ),
         ("servo_id = 2", "servo_id = 1", "joints", "distinct"),
+        ("derating = 0.6", "derating = 1.5", "servo.derating", "1"),
+        ("derating = 0.6", "derating = 0", "servo.derating", "> 0"),
         (
             "home_rad = [0.0, 1.0472, -0.5236, 0.5236, 0.0]",
             "home_rad = [0.0, 1.0]",

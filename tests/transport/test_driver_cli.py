@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -47,7 +48,9 @@ def trajectory_file(robot: Robot, tmp_path: Path) -> str:
 def test_run_a_trajectory_file_on_the_emulator(trajectory_file: str, capsys) -> None:
     assert main_driver(["--sim", *LATENCY, "--run", trajectory_file]) == 0
     out, err = capsys.readouterr()
-    assert "trajectory 1 done" in out and "final gap 0 ticks" in out
+    # under gravity the goal leads by the sag, which is not a whole tick: the
+    # arm ends within one tick of the plan
+    assert "trajectory 1 done" in out and re.search(r"final gap [01] ticks", out), out
     assert err == ""
 
 
