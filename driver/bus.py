@@ -45,7 +45,7 @@ from driver.exceptions import (
     ServoError,
     TickLimitExceeded,
 )
-from driver.protocol1 import error_names
+from driver.protocol1 import ErrorBit, error_names
 from driver.replies import ReplyCounts, ReplyTimes
 from driver.sdk import (
     Protocol1BulkRead,
@@ -57,6 +57,9 @@ from driver.sdk import (
 from scenes.model import Robot
 
 __all__ = [
+    "GRIPPER",
+    "GRIPPER_SHUTDOWN",
+    "JOINT_SHUTDOWN",
     "Bus",
     "BusOptions",
     "BusReadout",
@@ -94,6 +97,19 @@ STATE_LENGTH = MX28.present_temperature.address + 1 - STATE_ADDRESS
 GOAL_ADDRESS = MX28.goal_position.address
 GOAL_LENGTH = 4
 """Sync write span: goal position (30-31) and moving speed (32-33)."""
+
+
+GRIPPER = "gripper"
+"""The gripper servo's name among the servos (:func:`servo_specs`)."""
+JOINT_SHUTDOWN = ErrorBit.OVERHEATING | ErrorBit.OVERLOAD
+"""Alarm Shutdown (register 18) of the joint servos: the factory's 36. An
+overheated or overloaded joint cuts its own torque, so a motor never burns
+holding what it cannot (the executor reports it and waits for a reset)."""
+GRIPPER_SHUTDOWN = ErrorBit.OVERHEATING
+"""Alarm Shutdown of the gripper servo: overheating only. An overload
+there (a totem wider than its figure, pressed past the torque limit) keeps
+the torque on, at the limit: the servo reports it and the totem stays held,
+where the factory's 36 would open the fingers and drop it."""
 
 
 @dataclass(frozen=True)
@@ -194,7 +210,7 @@ def servo_specs(robot: Robot) -> tuple[ServoSpec, ...]:
         *(ServoSpec(j.servo_id, j.name, j.tick_min, j.tick_max) for j in robot.joints),
         ServoSpec(
             gripper.servo_id,
-            "gripper",
+            GRIPPER,
             min(gripper.open_tick, gripper.closed_tick),
             max(gripper.open_tick, gripper.closed_tick),
         ),
@@ -345,8 +361,9 @@ class Bus:
 
         For each servo: model number (MX-28 = 29), Return Delay Time, Status
         Return Level 2, the voltage limits (the robot file's rated range, so
-        a power dip raises the alarm, not only the factory's 6 V), P Gain
-        (the robot file's, joints), angle limits = tick
+        a power dip raises the alarm, not only the factory's 6 V), Alarm
+        Shutdown (:data:`JOINT_SHUTDOWN`, :data:`GRIPPER_SHUTDOWN`), P Gain
+        (the robot file's: the grasp check's load follows it), angle limits = tick
         range (if enabled), goal = where it rests (so nothing jumps; the
         gripper's clamped to its range), a slow moving speed; Torque Limit
         (the joints' Max Torque, the gripper's fraction from the robot file);
@@ -377,6 +394,9 @@ class Bus:
             for register, volts in ((MX28.min_voltage_limit, self.robot.servo.min_voltage_v),
                                     (MX28.max_voltage_limit, self.robot.servo.max_voltage_v)):
                 self._write_if_different(spec.servo_id, register, round(volts / VOLTAGE_UNIT_V))
+            shutdown = (GRIPPER_SHUTDOWN if spec.servo_id == self.robot.gripper.servo_id
+                        else JOINT_SHUTDOWN)
+            self._write_if_different(spec.servo_id, MX28.shutdown, int(shutdown))
             if self.options.write_angle_limits:
                 self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
@@ -394,8 +414,7 @@ class Bus:
             goals[:-1] = [min(s.tick_max, max(s.tick_min, int(t))) for s, t in
                           zip(joints, self.robot.to_ticks(hold(q)), strict=True)]
         for spec, goal in zip(self.servos, goals, strict=True):
-            if spec.servo_id != self.robot.gripper.servo_id:
-                self._write_if_different(spec.servo_id, MX28.p_gain, self.robot.servo.p_gain)
+            self._write_if_different(spec.servo_id, MX28.p_gain, self.robot.servo.p_gain)
             speed = speed_units(self.options.setup_speed_rad_s)
             self._again(self.write, spec.servo_id, MX28.moving_speed, speed)
             self._again(self.write, spec.servo_id, MX28.goal_position, goal)

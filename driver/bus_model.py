@@ -336,6 +336,14 @@ class BusModel:
         """The next ``count`` replies get a wrong checksum (-1: all of them)."""
         self.servo(servo_id).corrupt_replies = count
 
+    def hold_object(self, servo_id: int, width_tick: float | None) -> None:
+        """Something held between the fingers by hand: the servo's horn
+        stops at ``width_tick`` as it closes (None: taken away). Without a
+        table world only; a world places its own totems."""
+        servo = self.servo(servo_id)
+        servo.stop_below = width_tick
+        servo.touch()
+
     def set_overload(self, servo_id: int, overload: bool = True) -> None:
         """Raise or clear the overload condition (error bit 5)."""
         servo = self.servo(servo_id)

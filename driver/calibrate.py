@@ -86,6 +86,9 @@ class QuestionKind(enum.StrEnum):
     """Did the joint move the stated way? ("y" / "n"; none: not checked)."""
     SAVE = "save"
     """Save the new file? (only "y" saves)."""
+    TOTEM = "totem"
+    """A totem of the stated width is between the open fingers (any answer
+    goes on; with ``--sim`` the emulator puts it there)."""
 
 
 @dataclass(frozen=True)

@@ -153,6 +153,11 @@ class EmulatorControl:
         """Fault: the next ``count`` replies (-1: all) get a wrong checksum."""
         self._call("corrupt_replies", servo_id, count)
 
+    def hold_object(self, servo_id: int, width_tick: float | None) -> None:
+        """An object held between the gripper's fingers by hand, where they
+        stop closing (tick; None: taken away)."""
+        self._call("hold_object", servo_id, width_tick)
+
     def set_overload(self, servo_id: int, overload: bool = True) -> None:
         """Fault: overload error bit (the servo's shutdown cuts its torque)."""
         self._call("set_overload", servo_id, overload)

@@ -48,7 +48,6 @@ from driver.exceptions import (
 )
 from driver.run import TrajectoryRun
 from driver.state import (
-    TORQUE_OFF_ERRORS,
     CommandSample,
     DriverState,
     Fault,
@@ -637,11 +636,11 @@ class Executor:
         assert event.width_m is not None and readout is not None
         reading = readout.by_id(gripper.servo_id)
         width = gripper.width_at(reading.position_tick)
-        load = abs(reading.load)
-        if load >= gripper.min_grip_load and abs(width - event.width_m) <= gripper.grip_tolerance_m:
+        load, least = abs(reading.load), gripper.grip_load_threshold(self.robot.servo.p_gain)
+        if load >= least and abs(width - event.width_m) <= gripper.grip_tolerance_m:
             log.info("holding: gap %.1f mm, load %.2f", 1e3 * width, load)
             return
-        outcome = "missed" if load < gripper.min_grip_load else "jammed"
+        outcome = "missed" if load < least else "jammed"
         raise GraspFailed(outcome, width, event.width_m, load)
 
     def _finish_motion(self, bus: Bus) -> None:
@@ -691,10 +690,9 @@ class Executor:
 
     def _torque_off_faulted(self, bus: Bus) -> None:
         fault = self._fault
-        if fault is None or fault.servo_id is None:
+        if fault is None or not fault.cuts_torque:
             return
-        if not any(e in TORQUE_OFF_ERRORS for e in fault.errors):
-            return
+        assert fault.servo_id is not None
         try:
             bus.set_torque(False, [fault.servo_id])
             log.warning("torque off on servo %d (%s)", fault.servo_id, ", ".join(fault.errors))

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from dynamixel_sdk import robotis_def
 
-from driver.bus import ServoReading
+from driver.bus import GRIPPER, ServoReading
 from driver.exceptions import CommError, PortUnavailable, ServoError
 from driver.replies import ReplyCounts
 from scenes.exceptions import ArmplanError
@@ -95,6 +95,10 @@ class Fault:
             cause = "bus_lost"
             message = (f"{error}: the supply dipped out of the servos' voltage range; a dip "
                        "can leave servos limp or rebooted; check the arm and what it held")
+        elif joint_name(servo_id) == GRIPPER and errors == ("overload",):
+            message = (f"{error}: the gripper presses past its torque limit (what it holds is "
+                       "wider than its figure?) and keeps holding it: its Alarm Shutdown "
+                       "leaves overload out; check what it holds, then reset")
         return cls(
             cause=cause,
             message=message,
@@ -143,13 +147,28 @@ class Fault:
         return self.cause == "bus_lost" or (
             self.cause == "servo_error" and any(e in TORQUE_OFF_ERRORS for e in self.errors))
 
+    @property
+    def cuts_torque(self) -> bool:
+        """Whether the executor turns the faulted servo's torque off: the
+        errors of :data:`TORQUE_OFF_ERRORS`, except an overload on the
+        gripper, which keeps holding what it holds (its Alarm Shutdown,
+        ``driver.bus.GRIPPER_SHUTDOWN``, leaves overload out too)."""
+        errors = set(self.errors) & set(TORQUE_OFF_ERRORS)
+        if self.joint == GRIPPER:
+            errors.discard("overload")
+        return self.servo_id is not None and bool(errors)
+
     def to_json(self) -> dict[str, Any]:
+        to_clear = "clears by itself once every servo answers cleanly"
+        if self.needs_reset:
+            to_clear = ("torque stays off on that servo: " if self.cuts_torque else
+                        "the servo keeps its torque: ") + (
+                "check the arm, then `armplan driver reset` (or a query on "
+                "<prefix>/command/reset)")
         return {
             "cause": self.cause,
             "needs_reset": self.needs_reset,
-            "to_clear": ("torque stays off on that servo: check the arm, then `armplan driver "
-                         "reset` (or a query on <prefix>/command/reset)") if self.needs_reset
-            else "clears by itself once every servo answers cleanly",
+            "to_clear": to_clear,
             "message": self.message,
             "servo_id": self.servo_id,
             "joint": self.joint,
@@ -201,7 +220,7 @@ class ServoState:
                 name = joint.name
                 break
         else:
-            sign, name = 1, "gripper"
+            sign, name = 1, GRIPPER
             position = reading.position_tick * robot.rad_per_tick
         return cls(
             servo_id=reading.servo_id,

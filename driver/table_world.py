@@ -8,8 +8,10 @@ least :data:`PAD_GRIP_M` below the totem's top, so that the pads cover its
 side, pointing down or tilted by at most :data:`scenes.scene.MAX_TILT_LIMIT_RAD`) it places the
 totem in the gripper servo's way
 (:attr:`~driver.servo_model.ServoModel.stop_below` at the totem's width).
-Closed on it, the totem travels with the gripper; opened again, it stands
-where the tip is. With nothing there the fingers close to their goal.
+Closed on it, the totem travels with the gripper; opened again, or the
+gripper's torque cut (an alarm shutdown: the fingers no longer squeeze),
+it stands where the tip is. With nothing there the fingers close to their
+goal.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from driver.control_table import MX28
 from scenes.kinematics import fk
 from scenes.model import Robot, load_robot
 from scenes.scene import MAX_TILT_LIMIT_RAD, Scene
@@ -96,8 +99,10 @@ class WorldModel:
         # straddle an upright totem).
         tip, down = pose[:3, 3], pose[2, 2] < -math.cos(MAX_TILT_LIMIT_RAD) - 1e-9
         if self.held is not None:
-            if width > 2.0 * self.held.radius_m + RELEASE_MARGIN_M:
-                # let go: it stands where the tip is
+            limp = not servo.value(MX28.torque_enable)  # an alarm shutdown, a reset
+            if limp or width > 2.0 * self.held.radius_m + RELEASE_MARGIN_M:
+                # let go (or, limp, no longer squeezed: it falls): it stands
+                # where the tip is
                 self.standing.append(replace(self.held, x_m=float(tip[0]), y_m=float(tip[1])))
                 self.held, servo.stop_below = None, None
             else:

@@ -116,6 +116,16 @@ class Table:
         value = self._raw(key, _REQUIRED if default is None else default)
         return self._check_number(key, value, lo, hi, positive)
 
+    def optional_number(
+        self, key: str, lo: float | None = None, hi: float | None = None, positive: bool = False
+    ) -> float | None:
+        """A number that may be left out: None then, and the caller derives
+        it from other keys (the reference says so)."""
+        self._note(key, "number", DERIVED, lo=lo, hi=hi, positive=positive)
+        if not self.has(key):
+            return None
+        return self._check_number(key, self._raw(key, _REQUIRED), lo, hi, positive)
+
     def _check_number(
         self, key: str, value: Any, lo: float | None, hi: float | None, positive: bool
     ) -> float:
@@ -181,3 +191,5 @@ class Table:
 
 
 _REQUIRED = object()
+DERIVED = "derived"
+"""The reference's default of an optional number (:meth:`Table.optional_number`)."""

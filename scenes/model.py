@@ -119,8 +119,10 @@ class Gripper:
     presses with its proportional torque, below the limit."""
     grip_tolerance_m: float = 0.004
     """A grasp holds when the fingers stop within this of the object's width."""
-    min_grip_load: float = 0.05
-    """Present Load (fraction of the maximum) that says the fingers press."""
+    min_grip_load: float | None = None
+    """Present Load (fraction of the maximum) that says the fingers press,
+    as measured (``armplan calibrate --gripper``); None: derived from the
+    load model (:meth:`grip_load_threshold`)."""
     pad_length_m: float = 0.029
     """The finger pads' length, from the fingertips (the tool point) up to
     the gripper body [m]: how deep the fingers may reach down a totem."""
@@ -146,6 +148,28 @@ class Gripper:
         """The gap between the fingers at a gripper tick [m]."""
         fraction = (tick - self.closed_tick) / (self.open_tick - self.closed_tick)
         return self.closed_width_m + fraction * (self.open_width_m - self.closed_width_m)
+
+    def press_load(self, p_gain: int) -> float:
+        """The Present Load (fraction of the maximum) a close on a totem
+        gives: the proportional term over ``squeeze_m`` of error at
+        ``p_gain`` (the model of :func:`hold_error_ticks`, which the
+        emulator follows), capped by the torque limit."""
+        ticks = abs(self.tick_at(self.squeeze_m) - self.tick_at(0.0))
+        return min(self.torque_limit, ticks * p_gain / (8.0 * 1024.0))
+
+    def grip_load_threshold(self, p_gain: int) -> float:
+        """The least Present Load that says the fingers press on something:
+        the measured ``min_grip_load``, else :data:`GRIP_LOAD_MARGIN` of
+        :meth:`press_load`."""
+        if self.min_grip_load is not None:
+            return self.min_grip_load
+        return GRIP_LOAD_MARGIN * self.press_load(p_gain)
+
+
+GRIP_LOAD_MARGIN = 0.5
+"""The grasp check asks for this fraction of the load a close should give:
+a totem a little wider or softer than its figure still reads as held, a
+gripper that closed on air (load from friction alone) does not."""
 
 
 @dataclass(frozen=True)
@@ -302,8 +326,7 @@ def load_robot(path: str | Path) -> Robot:
         squeeze_m=gripper_table.number("squeeze_m", 0.0, 0.02, default=0.003),
         grip_tolerance_m=gripper_table.number("grip_tolerance_m", 0.0, 0.02, positive=True,
                                               default=0.004),
-        min_grip_load=gripper_table.number("min_grip_load", 0.0, 1.0, positive=True,
-                                           default=0.05),
+        min_grip_load=gripper_table.optional_number("min_grip_load", 0.0, 1.0, positive=True),
         pad_length_m=gripper_table.number("pad_length_m", positive=True, hi=0.2,
                                           default=0.029),
         pad_width_m=gripper_table.number("pad_width_m", positive=True, hi=0.1, default=0.008),

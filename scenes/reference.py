@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from scenes import DEFAULT_SCENE
-from scenes._toml import recording
+from scenes._toml import DERIVED, recording
 from scenes.scene import load_scene
 
 __all__ = ["DESCRIPTIONS", "reference"]
@@ -126,7 +126,9 @@ DESCRIPTIONS: dict[str, str] = {
                             "maximum torque, written at setup.",
     "gripper.squeeze_m": "A close on a totem aims this far inside its width (the grip).",
     "gripper.grip_tolerance_m": "Holding: the fingers stopped within this of the totem's width.",
-    "gripper.min_grip_load": "Holding: Present Load at least this (fraction of the maximum).",
+    "gripper.min_grip_load": "Holding: Present Load at least this (fraction of the maximum); "
+                             "measured by `armplan calibrate --gripper`. Derived when left "
+                             "out: half the load a squeeze_m press gives at servo.p_gain.",
     "collision": "The arm's collision capsules, one table each.",
     "collision[].name": "Its name (in contacts and clearances).",
     "collision[].frame": "The chain frame that carries it (0: the base plate, k: joint k).",
@@ -189,7 +191,7 @@ def reference(scene_file: str | Path = DEFAULT_SCENE) -> str:
             default = _DEFAULTS.get(key)
             if default is None:
                 value = info.get("default")
-                default = "required" if value is None else ("none" if value == "none"
+                default = "required" if value is None else (value if value in ("none", DERIVED)
                                                             else f"`{value}`")
             lines.append(f"| `{key}` | {info['kind']} | {_unit(key)} | {_range(info)} | "
                          f"{default} | {DESCRIPTIONS[key]} |")

@@ -264,8 +264,7 @@ def load_scene(path: str | Path) -> Scene:
     table.close()
     grasp = root.table("grasp")
     depth = grasp.number("depth_m", positive=True, hi=1.0)
-    given_height = (grasp.number("height_m", positive=True, hi=1.0) if grasp.has("height_m")
-                    else None)  # derived: only checked when given
+    given_height = grasp.optional_number("height_m", positive=True, hi=1.0)  # checked if given
     heights = dict(
         grasp_depth_m=depth,
         approach_m=grasp.number("approach_m", positive=True, hi=1.0),

@@ -10,6 +10,7 @@ import difflib
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from driver.bus import Bus, BusOptions
 from driver.calibrate import (
@@ -23,10 +24,14 @@ from driver.calibrate import (
     rewrite_robot_text,
     validate_robot_text,
 )
+from driver.grip_calibration import GripperMeasurement, measure_gripper, rewrite_grip_text
 from scenes import DEFAULT_ROBOT
 from scenes.exceptions import ArmplanError
 from scenes.model import Robot, load_robot
 from transport.cli_parser import StrictParser, UsageError
+
+if TYPE_CHECKING:
+    from driver.emulator_process import EmulatorProcess
 
 __all__ = ["main"]
 
@@ -48,10 +53,19 @@ def _parser() -> StrictParser:
     )
     parser.add_argument("--yes", action="store_true", help="save without asking")
     parser.add_argument("--no-sign-check", action="store_true", help="do not move any joint")
-    parser.add_argument(
+    instead = parser.add_mutually_exclusive_group()
+    instead.add_argument(
         "--lag", action="store_true",
         help="instead: measure how far the servos trail a moving goal (the wrist roll turns "
         "1 rad and back) and write servo.response_lag_s")
+    instead.add_argument(
+        "--gripper", action="store_true",
+        help="instead: measure the gripper's open and closed ticks and its load on a totem "
+        "of --totem-width-m (put between the fingers when asked) and write "
+        "gripper.min_grip_load")
+    parser.add_argument("--totem-width-m", type=float, default=None, metavar="M",
+                        help="the known totem's width for --gripper (default: the lab "
+                        "scene's totem)")
     parser.add_argument(
         "--latency-ms",
         type=float,
@@ -90,6 +104,37 @@ def _report(robot: Robot, result: CalibrationResult) -> None:
         )
 
 
+def _lab_totem_width() -> float:
+    from scenes import DEFAULT_SCENE
+    from scenes.scene import load_scene
+
+    return 2.0 * load_scene(DEFAULT_SCENE).totem_radius_m
+
+
+def _placing(ask: Ask, emulator: EmulatorProcess | None, robot: Robot, width_m: float) -> Ask:
+    """``ask``, except that with ``--sim`` the emulator holds the totem
+    between the fingers when the person is asked to."""
+    if emulator is None:
+        return ask
+
+    def answer(question: Question) -> str | None:
+        if question.kind is QuestionKind.TOTEM:
+            emulator.hold_object(robot.gripper.servo_id, robot.gripper.tick_at(width_m))
+            print(f"{question.text}(--sim: the emulator holds it)", flush=True)
+            return ""
+        return ask(question)
+
+    return answer
+
+
+def _report_gripper(found: GripperMeasurement) -> None:
+    print(f"gripper: stops at {found.open_tick} ticks open and {found.closed_tick} closed "
+          "(empty)")
+    print(f"on the {1e3 * found.totem_width_m:.1f} mm totem: stops at {found.on_totem_tick} "
+          f"ticks, where the robot file's width figures read {1e3 * found.on_totem_width_m:.1f}"
+          f" mm; Present Load {found.load:.3f} -> min_grip_load {found.min_grip_load:.3f}")
+
+
 def _offer(robot_path: Path, out: Path, new_text: str, yes: bool, ask: Ask) -> None:
     """Show the change as a diff; save it on ``--yes`` or an interactive y."""
     validate_robot_text(new_text, out)
@@ -116,7 +161,8 @@ def _offer(robot_path: Path, out: Path, new_text: str, yes: bool, ask: Ask) -> N
 
 def main(argv: list[str], ask: Ask | None = None) -> int:
     """``armplan calibrate (--port DEV | --sim) [--robot FILE] [--out FILE]
-    [--yes] [--no-sign-check | --lag]``; returns the exit status.
+    [--yes] [--no-sign-check | --lag | --gripper [--totem-width-m M]]``; returns the
+    exit status.
 
     Args:
         argv: Arguments after ``calibrate``.
@@ -153,6 +199,13 @@ def main(argv: list[str], ask: Ask | None = None) -> int:
                   f"(largest gap {found.max_gap_rad:.4f} rad over {found.cycles} cycles, "
                   "no lead)")
             new_text = rewrite_lag_text(robot_path.read_text(), max(0.0, found.lag_s))
+        elif args.gripper:
+            bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
+            bus.open()
+            width = args.totem_width_m or _lab_totem_width()
+            found = measure_gripper(bus, robot, _placing(ask, emulator, robot, width), width)
+            _report_gripper(found)
+            new_text = rewrite_grip_text(robot_path.read_text(), found.min_grip_load)
         else:
             bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
             bus.open()

@@ -135,6 +135,9 @@ def test_setup_pings_configures_and_enables_torque(robot: Robot, emulator: Emula
             assert registers["status_return_level"] == 2
             # the rated 10-14.8 V, not the factory's 6-16 V: a dip raises the alarm
             assert (registers["min_voltage_limit"], registers["max_voltage_limit"]) == (100, 148)
+            # the gripper's overload keeps its torque (and the totem), the joints' cuts it
+            assert registers["shutdown"] == (4 if spec.name == "gripper" else 36)
+            assert registers["p_gain"] == robot.servo.p_gain
             assert registers["torque_enable"] == 1
             assert (registers["cw_angle_limit"], registers["ccw_angle_limit"]) == (
                 spec.tick_min,

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from driver.bus import Bus, BusOptions
 from driver.calibrate import (
     CalibrationError,
     Question,
@@ -29,10 +30,12 @@ from driver.calibrate import (
 )
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
+from driver.grip_calibration import measure_gripper, rewrite_grip_text
 from scenes import DEFAULT_ROBOT
 from scenes.model import Robot, load_robot
 from tests.driver.settings import TEST_LATENCY_MS
 from transport.calibrate_cli import main
+from transport.driver_cli import home_positions
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -266,6 +269,41 @@ def test_lag_is_measured_on_the_emulator_and_written(tmp_path: Path, capsys) -> 
     changed = [(a, b) for a, b in zip(shipped, out.read_text().splitlines(), strict=True)
                if a != b]
     assert len(changed) == 1 and changed[0][0].startswith("response_lag_s")
+
+
+def test_gripper_is_measured_on_the_emulator_and_written(tmp_path: Path, capsys) -> None:
+    """``--gripper --sim``: open and closed ticks reached, the load on a
+    30 mm totem the emulator holds between the fingers, and min_grip_load =
+    half of it added to a copy (nothing else changes); the measured load is
+    what the load model derives."""
+    out = tmp_path / "gripped.toml"
+    assert main(["--sim", "--gripper", "--out", str(out), "--yes",
+                 "--latency-ms", str(TEST_LATENCY_MS)]) == 0
+    printed = capsys.readouterr().out
+    assert "stops at 512 ticks open and 0 closed" in printed
+    robot = load_robot(out)
+    derived = load_robot(DEFAULT_ROBOT).gripper.grip_load_threshold(robot.servo.p_gain)
+    assert robot.gripper.min_grip_load == pytest.approx(derived, abs=0.002)
+    shipped = Path(DEFAULT_ROBOT).read_text().splitlines()
+    added = [line for line in out.read_text().splitlines() if line not in shipped]
+    assert len(added) == 1 and added[0].startswith("min_grip_load = ")
+    again = rewrite_grip_text(out.read_text(), 0.1)  # a second run replaces the line
+    assert again.count("min_grip_load = ") == 1 and "min_grip_load = 0.100" in again
+
+
+def test_gripper_with_nothing_between_the_fingers_fails(make_arm, tmp_path: Path) -> None:
+    """No totem where the person was asked to put one: no load, refused."""
+    robot = load_robot(DEFAULT_ROBOT)
+    arm = make_arm(home_positions(robot))
+    bus = Bus(robot, arm.path, BusOptions(latency_timer_ms=TEST_LATENCY_MS))
+    bus.open()
+    try:
+        with pytest.raises(CalibrationError, match="no load on the totem"):
+            measure_gripper(bus, robot, lambda question: "", 0.030)
+        with pytest.raises(CalibrationError, match="does not fit"):
+            measure_gripper(bus, robot, lambda question: "", 0.060)
+    finally:
+        bus.close()
 
 
 def test_rewrite_keeps_everything_but_the_values() -> None:

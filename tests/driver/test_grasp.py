@@ -122,7 +122,8 @@ def test_a_pick_opens_grips_the_totem_and_sets_it_down(lab, task, with_totem) ->
     for state in carried:
         finger = state.servos[-1]
         assert gripper.width_at(finger.position_tick) == pytest.approx(width, abs=1e-3)
-        assert gripper.min_grip_load <= abs(finger.load) <= gripper.torque_limit + 0.002
+        assert abs(finger.load) == pytest.approx(gripper.press_load(lab.robot.servo.p_gain),
+                                                 abs=0.005)  # what the check derives from
     # The totem stands in the place cell, the fingers open again.
     table = emulator.world_state()
     assert table["held"] is None and len(table["standing"]) == 1
@@ -130,6 +131,38 @@ def test_a_pick_opens_grips_the_totem_and_sets_it_down(lab, task, with_totem) ->
     assert np.hypot(x - lab.cell_center(PLACE)[0], y - lab.cell_center(PLACE)[1]) < 1e-3
     assert emulator.registers(gripper.servo_id)["torque_limit"] == round(
         1023 * gripper.torque_limit)
+
+
+def test_the_grip_threshold_tells_a_press_from_friction(lab) -> None:
+    """The grasp check's least load is derived from the load model: half
+    what the squeeze gives, and above what friction alone reads while the
+    fingers move (the emulator's 0.05), so a close on air is never held."""
+    gripper = lab.robot.gripper
+    press = gripper.press_load(lab.robot.servo.p_gain)
+    assert gripper.min_grip_load is None  # not measured yet: derived
+    assert 0.05 < gripper.grip_load_threshold(lab.robot.servo.p_gain) == 0.5 * press
+    assert press < gripper.torque_limit  # the squeeze never trips the overload
+
+
+def test_an_overloaded_gripper_keeps_holding_the_totem(lab, task, with_totem) -> None:
+    """An overload on the gripper while it carries stops the arm and is
+    reported, but the fingers keep their torque: the totem is not dropped
+    (its Alarm Shutdown leaves overload out, and the driver does too)."""
+    emulator, executor = with_totem
+    accepted = executor.execute(task)
+    lift0, _ = _segment(task, "lift")
+    executor.wait_for(lambda s: (s.progress_s or 0.0) > lift0 + 0.1, accepted.expected_s)
+    assert emulator.world_state()["held"] is not None
+    emulator.set_overload(lab.robot.gripper.servo_id)
+    state = executor.wait_for(lambda s: s.status is Status.FAULT, 5.0)
+    fault = state.fault
+    assert fault is not None and (fault.joint, fault.errors) == ("gripper", ("overload",))
+    assert fault.needs_reset and "keeps its torque" in fault.to_json()["to_clear"]
+    time.sleep(0.5)
+    assert emulator.registers(lab.robot.gripper.servo_id)["torque_enable"] == 1
+    assert emulator.world_state()["held"] is not None  # still in the fingers
+    emulator.clear_faults()
+    assert executor.reset().status is Status.IDLE
 
 
 def _missed(executor: Executor, task: Trajectory) -> tuple[Fault, int]:
