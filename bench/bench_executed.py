@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from driver.bus import BusOptions
 from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
 from driver.executor import Executor, ExecutorOptions
@@ -42,27 +43,42 @@ from transport.driver_cli import home_positions
 FILED = Path(__file__).resolve().parent / "data" / "lab_task_ffc2509.json.gz"
 
 
-def execute(scene: Scene, trajectory: Trajectory) -> dict[str, Any]:
-    """Execute ``trajectory`` on a fresh emulated bus: the wall time from
-    ``execute`` to idle [s], and how it ended."""
+def execute_all(scene: Scene, trajectories: list[Trajectory],
+                adapter_latency_s: float = 0.0) -> list[dict[str, Any]]:
+    """Execute ``trajectories`` one after the other on one fresh emulated bus
+    (its table holding the scene's totems; the adapter adding
+    ``adapter_latency_s`` to every reply): for each, the wall time from
+    ``execute`` to idle [s] and how it ended."""
     robot = scene.robot
+    out = []
     with tempfile.TemporaryDirectory(prefix="armplan-bench-") as tmp:
         emulator = EmulatorProcess(EmulatorConfig(
             positions=home_positions(robot), link=str(Path(tmp) / "ttyDXL"),
-            world=TableWorld.of_scene(scene)))
-        executor = Executor(robot, emulator.path, ExecutorOptions())
+            world=TableWorld.of_scene(scene), adapter_latency_s=adapter_latency_s))
+        options = ExecutorOptions(bus=BusOptions(
+            latency_timer_ms=max(BusOptions().latency_timer_ms, 2e3 * adapter_latency_s)))
+        executor = Executor(robot, emulator.path, options)
         try:
             executor.start()
-            started = time.monotonic()
-            accepted = executor.execute(trajectory)
-            state = executor.wait_idle(accepted.expected_s + 10.0)
-            cycle_s = time.monotonic() - started
+            for trajectory in trajectories:
+                started = time.monotonic()
+                accepted = executor.execute(trajectory)
+                state = executor.wait_idle(accepted.expected_s + 10.0)
+                out.append({"motion_s": trajectory.duration_s,
+                            "cycle_s": time.monotonic() - started,
+                            "upper_bound_s": accepted.expected_s,
+                            "status": state.status.value,
+                            "fault": None if state.fault is None else state.fault.message})
         finally:
             executor.close()
             emulator.stop()
-    return {"motion_s": trajectory.duration_s, "cycle_s": cycle_s,
-            "upper_bound_s": accepted.expected_s, "status": state.status.value,
-            "fault": None if state.fault is None else state.fault.message}
+    return out
+
+
+def execute(scene: Scene, trajectory: Trajectory,
+            adapter_latency_s: float = 0.0) -> dict[str, Any]:
+    """:func:`execute_all` of one trajectory."""
+    return execute_all(scene, [trajectory], adapter_latency_s)[0]
 
 
 def main() -> None:
