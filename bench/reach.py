@@ -3,12 +3,12 @@
 Not a test: ``python bench/reach.py [--json F] [--doc docs/benchmarks.md]``.
 On the lab scene, for each of the 80 cells around the robot:
 
-- **the report's method**: straight down at the grasp height (lowered to
-  5.2 cm in its left region) by the closed-form IK, then its route home ->
-  checkpoint qc (q4 = pi) -> final as 51-step quintics (as
-  bench/bench_motion.py times it): "IK" counts the cells whose IK has a
-  branch within the joint limits, "valid" those whose route also keeps
-  the checkpoint within the limits and passes armplan's collision checker;
+- **the report's method** as bench/report_replay.py replays its listing:
+  the tool tip at the report's 6.5 cm (5.2 cm in its left region), its
+  IK branch; "IK" counts the cells where that branch is within the joint
+  limits, "valid" those whose commanded route (A.5's tick ramps from home
+  through its checkpoints) also passes its own checkMotLim and armplan's
+  collision checker;
 - **armplan, straight down**: a plan from home (``plan_to_cell``) with the
   scene's tilt limit at 0 (green and yellow cells);
 - **armplan, tilted**: the same with the scene's limit (25°).
@@ -26,12 +26,19 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import sections
-from bench.bench_motion import LEFT_GRASP_HEIGHT_M, LEFT_REGION, report_visit
+from bench.report_replay import (
+    OPEN_TICK,
+    from_traj_to_man,
+    one_traj2,
+    refused_by_check_mot_lim,
+    report_ik,
+)
 from collision.checker import WorldState
-from planner.ik import solve_ik
 from planner.plan import Planner
 from planner.workspace import Reach, ik_map
 from scenes import DEFAULT_SCENE
@@ -43,21 +50,24 @@ LIMITS_DEG = (0.0, 10.0, 15.0, 20.0, 25.0)
 
 def _report_method(planner: Planner, scene: Scene) -> dict[str, int]:
     robot = scene.robot
+    home = [int(t) for t in robot.to_ticks(robot.q_home)] + [OPEN_TICK]
     ik, valid = 0, 0
     for cell in scene.cells:
         if cell == scene.robot_cell:
             continue
-        grasp = scene.grasp_position(cell)
-        if cell in LEFT_REGION:
-            grasp = grasp + [0.0, 0.0, LEFT_GRASP_HEIGHT_M - scene.grasp_height_m]
         try:
-            q_goal = solve_ik(robot, grasp, q_ref=robot.q_home)[0].q
+            q_goal = report_ik(robot, cell)
         except ArmplanError:
             continue
+        if not np.all((robot.lower - 1e-9 <= q_goal) & (q_goal <= robot.upper + 1e-9)):
+            continue
         ik += 1
+        if refused_by_check_mot_lim(robot, cell) is not None:
+            continue
+        route = robot.from_ticks(from_traj_to_man(one_traj2(robot, cell), home))
         world = WorldState(scene.totems, cell if scene.totem_at(cell) else None, None)
-        route = report_visit(planner, scene, robot.q_home, q_goal, world, planner.allow_grasp)
-        valid += not route["problems"]
+        valid += planner.checker.check_path(np.clip(route, robot.lower, robot.upper), world,
+                                            allowed=planner.allow_grasp).collision_free
     return {"ik": ik, "valid": valid}
 
 
@@ -109,9 +119,10 @@ def render(report: dict[str, Any]) -> str:
         sections.describe(report["provenance"], "python bench/reach.py --doc docs/benchmarks.md")
         + f" The {report['cells']} cells around the robot on the {report['scene']} table: a "
         "cell counts for armplan when a plan from home to its grasp succeeds (verified by the "
-        "collision checker); for the report's method when its straight-down IK has a branch "
-        "within the joint limits (IK), and when its home → qc → final route also keeps qc "
-        "within the limits and passes the checker (valid).",
+        "collision checker); for the report's method (as bench/report_replay.py replays its "
+        "listing) when its IK branch at its own grasp height (6.5 cm, 5.2 cm in its left "
+        "region) is within the joint limits (IK), and when its commanded route from home "
+        "through its checkpoints also passes its checkMotLim and the checker (valid).",
         "",
         "| method | cells reached | of which tilted |",
         "|---|---|---|",

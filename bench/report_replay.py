@@ -41,7 +41,9 @@ Not a test: ``python -m bench.report_replay [--latency-ms 0 1] [--cells]
   been (``GoalPos6'``): as printed, the loop over ``size(GoalPos6, 1)``
   sends only the first element, the present position, and the gripper
   never moves.
-- **A.4 readPositions**: six blocking reads of Present Position.
+- **A.4 readPositions**: six blocking reads of Present Position. The
+  listing checks no transaction: a write whose status packet does not come
+  is counted and passed over, a read is asked again (counted).
 
 The servos as the report had them: the factory's settings (Moving Speed 0,
 no speed cap; Return Delay Time 250, 500 us; Torque Limit = Max Torque;
@@ -87,9 +89,11 @@ from driver.emulator_process import EmulatorProcess
 from driver.table_world import TableWorld
 from planner.ik import solve_ik
 from scenes import DEFAULT_SCENE
+from scenes.exceptions import ArmplanError
 from scenes.kinematics import fk
 from scenes.model import Robot
 from scenes.scene import Cell, Scene, load_scene
+from scenes.trajectory import Trajectory
 from transport.driver_cli import home_positions
 
 __all__ = [
@@ -127,6 +131,12 @@ SAMPLE_PERIOD_S = 0.01
 """How often the horns' positions are sampled for the path check [s]."""
 REST_TICKS_S = 1.0
 """A horn slower than this [tick/s] is at rest."""
+SDK_LATENCY_TIMER_MS = 16.0
+"""dynamixel-sdk's default ``LATENCY_TIMER`` [ms], as an unconfigured SDK
+has it (the report's own library does not say)."""
+READ_ATTEMPTS = 3
+"""Tries of one read before the replay gives up (a loaded machine can hold
+the emulator past the SDK's timeout now and then)."""
 PER_WRITE_SAMPLES = 200
 """Transactions timed to measure one write and one read at a latency."""
 
@@ -240,6 +250,10 @@ class Segment:
     """Rows of its matrix (MoveTo sends all but the last)."""
     writes: int = 0
     reads: int = 0
+    failed_writes: int = 0
+    """Writes whose status packet did not come (the listing ignores them)."""
+    failed_reads: int = 0
+    """Reads whose status packet did not come (asked again)."""
 
 
 @dataclass
@@ -253,13 +267,10 @@ class TaskRecord:
     elapsed_s: float = 0.0
     samples: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
-    @property
-    def writes(self) -> int:
-        return sum(s.writes for s in self.segments)
-
-    @property
-    def reads(self) -> int:
-        return sum(s.reads for s in self.segments)
+    def total(self, count: str) -> int:
+        """A count (``writes``, ``reads``, ``failed_writes``, ``failed_reads``)
+        over the segments."""
+        return sum(getattr(s, count) for s in self.segments)
 
     @property
     def rows_sent(self) -> int:
@@ -274,6 +285,12 @@ class Replay:
     def __init__(self, robot: Robot, port_path: str) -> None:
         import dynamixel_sdk
 
+        from driver.sdk import set_latency_timer
+
+        # the SDK's own default (process-wide: armplan's driver, timed in this
+        # process too, sets its own): reply timeouts of 34 ms, above any
+        # adapter latency replayed here
+        set_latency_timer(SDK_LATENCY_TIMER_MS)
         self.robot = robot
         self.port = dynamixel_sdk.PortHandler(port_path)
         self.packet = dynamixel_sdk.PacketHandler(1.0)
@@ -290,18 +307,21 @@ class Replay:
         result, _ = self.packet.write2ByteTxRx(self.port, servo_id, MX28.goal_position.address,
                                                int(tick))
         self._segment.writes += 1
-        if result != robotis_def.COMM_SUCCESS:
-            raise OSError(f"write to servo {servo_id}: {self.packet.getTxRxResult(result)}")
+        if result != robotis_def.COMM_SUCCESS:  # the listing never checks: it goes on
+            self._segment.failed_writes += 1
 
     def _read(self, servo_id: int) -> int:
         from dynamixel_sdk import robotis_def
 
-        value, result, _ = self.packet.read2ByteTxRx(self.port, servo_id,
-                                                     MX28.present_position.address)
-        self._segment.reads += 1
-        if result != robotis_def.COMM_SUCCESS:
-            raise OSError(f"read of servo {servo_id}: {self.packet.getTxRxResult(result)}")
-        return int(value)
+        for _ in range(READ_ATTEMPTS):
+            value, result, _ = self.packet.read2ByteTxRx(self.port, servo_id,
+                                                         MX28.present_position.address)
+            self._segment.reads += 1
+            if result == robotis_def.COMM_SUCCESS:
+                return int(value)
+            # the listing would go on with whatever the old SDK returned: ask again
+            self._segment.failed_reads += 1
+        raise OSError(f"read of servo {servo_id}: {self.packet.getTxRxResult(result)}")
 
     def read_positions(self) -> list[int]:
         """A.4: six blocking reads."""
@@ -486,7 +506,11 @@ def refused_by_check_mot_lim(robot: Robot, cell: Cell) -> str | None:
     """A.6 ``checkMotLim`` on the route from home: the joint and row it
     stops at (the report's method refuses the cell), or None."""
     present = [int(t) for t in robot.to_ticks(robot.q_home)] + [OPEN_TICK]
-    matrix = from_traj_to_man(one_traj2(robot, cell), present)
+    try:
+        rows = one_traj2(robot, cell)
+    except ArmplanError as error:  # no branch within the limits: A.6 stops at its angles
+        return f"no IK branch within the limits ({error.code})"
+    matrix = from_traj_to_man(rows, present)
     for row_index, row in enumerate(matrix):
         for k, joint in enumerate(robot.joints):
             if not joint.tick_min <= row[k] <= joint.tick_max:
@@ -537,73 +561,83 @@ def summarize(scene: Scene, record: TaskRecord, pick: Cell | None) -> dict[str, 
     final = np.array(record.events[-1]["ticks"])
     return {
         "rows_sent": record.rows_sent,
-        "writes": record.writes,
-        "reads": record.reads,
+        "writes": record.total("writes"),
+        "reads": record.total("reads"),
+        "failed_writes": record.total("failed_writes"),
+        "failed_reads": record.total("failed_reads"),
         "elapsed_s": record.elapsed_s,
-        "segments": [{"name": s.name, "rows": s.rows, "writes": s.writes, "reads": s.reads}
-                     for s in record.segments],
+        "segments": [{"name": s.name, "rows": s.rows, "writes": s.writes, "reads": s.reads,
+                      "failed_writes": s.failed_writes} for s in record.segments],
         "final_error_ticks": float(np.max(np.abs(final - home))),
         "final_error_deg": float(np.degrees(np.max(np.abs(robot.from_ticks(final)
                                                           - robot.q_home)))),
         "events": record.events[:-1],
         "path": path_clearance(scene, record, pick),
         "world_after": record.events[-1]["world"],
+        "off_table": [t[:2] for t in record.events[-1]["world"]["standing"]
+                      if max(abs(t[0]), abs(t[1])) > scene.table_half_size_m],
         "gripper_after": record.events[-1]["gripper"],
     }
 
 
-def ours_visits(scene: Scene, cells: list[Cell], latency_s: float) -> list[dict[str, Any]]:
-    """armplan's home -> cell -> home for each cell (the planner's motion to
-    the grasp, then its motion back home), executed through the driver on
-    one emulated bus: the two wall times added."""
-    from bench.bench_executed import execute_all
+def our_visits(scene: Scene, cells: list[Cell]) -> tuple[dict[Cell, list[Trajectory]],
+                                                          dict[Cell, str]]:
+    """armplan's home -> cell -> home for each cell it plans: its motion to
+    the grasp, then the same motion run backwards (a plan of its own from a
+    grasp beside a totem would start inside the clearance margin); and why
+    it plans none for the others."""
     from planner.plan import Planner
 
     planner = Planner(scene)
     planner.warm_up()
-    robot = scene.robot
-    trajectories = []
+    planned, refused = {}, {}
     for cell in cells:
-        there = planner.plan_to_cell(robot.q_home, cell).trajectory
-        back = planner.plan_to_joints(there.q[-1], robot.q_home).trajectory
-        trajectories += [there, back]
-    runs = execute_all(scene, trajectories, latency_s)
-    return [{"cycle_s": a["cycle_s"] + b["cycle_s"], "motion_s": a["motion_s"] + b["motion_s"],
-             "status": b["status"], "fault": a["fault"] or b["fault"]}
-            for a, b in zip(runs[::2], runs[1::2], strict=True)]
+        try:
+            there = planner.plan_to_cell(scene.robot.q_home, cell).trajectory
+        except ArmplanError as error:
+            refused[cell] = error.code
+            continue
+        back = Trajectory(there.joint_names, there.t[-1] - there.t[::-1], there.q[::-1],
+                          -there.qd[::-1], there.qdd[::-1])
+        planned[cell] = [there, back]
+    return planned, refused
 
 
 def compare_cells(scene: Scene, latency_s: float) -> dict[str, Any]:
-    """Every cell armplan reaches, home -> cell -> home: the report's way
-    (where its checkMotLim lets it) against armplan's, both executed."""
+    """Every cell both reach, home -> cell -> home: the report's way (where
+    its checkMotLim lets it) against armplan's, both executed."""
+    from bench.bench_executed import execute_all
     from planner.plan import Planner
     from planner.workspace import Reach
 
     robot = scene.robot
     reach = Planner(scene).reach
     cells = sorted(c.cell for c in reach.values() if c.status is not Reach.RED)
+    ours, unplanned = our_visits(scene, cells)
     refused = {cell: why for cell in cells if (why := refused_by_check_mot_lim(robot, cell))}
-    replayed = [cell for cell in cells if cell not in refused]
-    records = execute_visits(scene, latency_s, replayed)
-    ours = {cell: run for cell, run in zip(cells, ours_visits(scene, cells, latency_s),
-                                           strict=True)}
+    both = [cell for cell in cells if cell in ours and cell not in refused]
+    records = execute_visits(scene, latency_s, both)
+    runs = execute_all(scene, [t for cell in both for t in ours[cell]], latency_s)
     rows = []
-    for cell, record in zip(replayed, records, strict=True):
-        path = path_clearance(scene, record, cell)
+    for k, (cell, record) in enumerate(zip(both, records, strict=True)):
+        there, back = runs[2 * k], runs[2 * k + 1]
         rows.append({"cell": list(cell), "report_s": record.elapsed_s,
-                     "report_writes": record.writes, "ours_s": ours[cell]["cycle_s"],
-                     "ours_status": ours[cell]["status"], "report_path": path})
-    ratios = [r["ours_s"] / r["report_s"] for r in rows]
+                     "report_writes": record.total("writes"),
+                     "ours_s": there["cycle_s"] + back["cycle_s"],
+                     "ours_ok": all(r["status"] == "idle" and not r["fault"]
+                                    for r in (there, back)),
+                     "report_path": path_clearance(scene, record, cell)})
     return {
         "latency_ms": 1e3 * latency_s,
         "cells": len(cells),
-        "replayed": len(replayed),
+        "compared": len(both),
         "refused": {f"{c[0]},{c[1]}": why for c, why in refused.items()},
-        "ours_failed": [list(c) for c, r in ours.items() if r["status"] != "idle" or r["fault"]],
+        "ours_unplanned": {f"{c[0]},{c[1]}": why for c, why in unplanned.items()},
+        "ours_failed": [r["cell"] for r in rows if not r["ours_ok"]],
         "report_collides": [r["cell"] for r in rows if r["report_path"]["collides"]],
-        "ours_over_report": summary(ratios),
+        "ours_over_report": summary([r["ours_s"] / r["report_s"] for r in rows]),
         "report_s": summary([r["report_s"] for r in rows]),
-        "ours_s": summary([ours[c]["cycle_s"] for c in cells]),
+        "ours_s": summary([r["ours_s"] for r in rows]),
         "per_cell": rows,
     }
 
@@ -639,10 +673,12 @@ def main(argv: list[str] | None = None) -> int:
         close = next(e for e in figures["events"] if e["action"] == "close")
         world, gripper = figures["world_after"], figures["gripper_after"]
         print(f"report, lab task at {latency_ms:g} ms: {figures['rows_sent']} rows, "
-              f"{figures['writes']} blocking writes, {figures['reads']} reads, executed in "
-              f"{figures['elapsed_s']:.2f} s; the close ends with the tip "
+              f"{figures['writes']} blocking writes ({figures['failed_writes']} unanswered), "
+              f"{figures['reads']} reads, executed in {figures['elapsed_s']:.2f} s; "
+              f"the close ends with the tip "
               f"{1e3 * (close['tip_z_m'] - top.height_m):+.1f} mm from the totem's top; "
-              f"after: totems standing {[t[:2] for t in world['standing']]}, held "
+              f"after: totems standing {[t[:2] for t in world['standing']]} (off the table: "
+              f"{len(figures['off_table'])}), held "
               f"{world['held'] is not None}, gripper overload {gripper['overload']}, torque "
               f"{gripper['torque_enable']}; final error {figures['final_error_deg']:.2f} deg; "
               f"nearest the world {1e3 * figures['path']['min_world_m']:.1f} mm "
@@ -663,8 +699,9 @@ def main(argv: list[str] | None = None) -> int:
         cells = compare_cells(scene, 1e-3)
         out["cells"] = cells
         ratio = cells["ours_over_report"]
-        print(f"home -> cell -> home at 1 ms, {cells['replayed']} of {cells['cells']} cells "
-              f"(checkMotLim refuses {len(cells['refused'])}): armplan / report median "
+        print(f"home -> cell -> home at 1 ms, {cells['compared']} of {cells['cells']} cells "
+              f"(checkMotLim refuses {len(cells['refused'])}, armplan plans no motion to "
+              f"{len(cells['ours_unplanned'])}): armplan / report median "
               f"{ratio['median']:.3f} (p95 {ratio['p95']:.3f}); the report's path collides "
               f"at {len(cells['report_collides'])}")
     if args.json:
@@ -672,6 +709,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.doc:
         write_section(Path(args.doc), "replay", section("replay", _doc_lines(out, info, args)))
     return 0
+
+
+def _by_reason(refused: dict[str, str]) -> dict[str, list[str]]:
+    grouped: dict[str, list[str]] = {}
+    for cell, why in refused.items():
+        grouped.setdefault(why, []).append(cell)
+    return grouped
 
 
 def _doc_lines(out: dict[str, Any], info: dict[str, Any], args: argparse.Namespace) -> list[str]:
@@ -689,8 +733,9 @@ def _doc_lines(out: dict[str, Any], info: dict[str, Any], args: argparse.Namespa
         if not isinstance(figures, dict):
             continue
         ours = out["ours"][key]
-        lines.append(f"| {key[:-2]} ms | {figures['rows_sent']} / {figures['writes']} / "
-                     f"{figures['reads']} | {figures['elapsed_s']:.2f} s | "
+        lines.append(f"| {key[:-2]} ms | {figures['rows_sent']} / {figures['writes']} "
+                     f"({figures['failed_writes']} unanswered) / {figures['reads']} | "
+                     f"{figures['elapsed_s']:.2f} s | "
                      f"{ours['cycle_s']:.2f} s | {ours['cycle_s'] / figures['elapsed_s']:.3f} |")
     slow_key = next(k for k in out["lab_task"] if k.endswith("_estimated_s"))
     slow = out["transactions"][slow_key.split("_")[0]]
@@ -703,7 +748,8 @@ def _doc_lines(out: dict[str, Any], info: dict[str, Any], args: argparse.Namespa
     world, gripper = first["world_after"], first["gripper_after"]
     where = ("was still held" if world["held"] else
              f"stood at {[round(v, 3) for v in world['standing'][0][:2]]} m"
-             if world["standing"] else "was gone")
+             + (" (off the table: the limp fingers dropped it on the way)"
+                if first["off_table"] else "") if world["standing"] else "was gone")
     lines += ["", f"What the report's task did (at {next(iter(out['lab_task']))[:-2]} ms): "
               f"the close ended with the fingertips "
               f"{1e3 * (close['tip_z_m'] - TOTEM_TOP_M):+.1f} mm from the totem's top (the arm "
@@ -718,11 +764,15 @@ def _doc_lines(out: dict[str, Any], info: dict[str, Any], args: argparse.Namespa
     if "cells" in out:
         cells = out["cells"]
         ratio, report_s, ours_s = cells["ours_over_report"], cells["report_s"], cells["ours_s"]
-        lines += ["", f"Home → cell → home for each of the {cells['cells']} cells armplan "
-                  f"reaches, at {cells['latency_ms']:g} ms: the report's listing refuses "
-                  f"{len(cells['refused'])} in checkMotLim ("
-                  + ", ".join(f"({k}): {v}" for k, v in cells["refused"].items())
-                  + f"); of the {cells['replayed']} it executes, its path collides at "
+        lines += ["", f"Home → cell → home for each of the {cells['cells']} cells of armplan's "
+                  f"map, at {cells['latency_ms']:g} ms: the report's method refuses "
+                  f"{len(cells['refused'])} ("
+                  + "; ".join(f"{why}: " + ", ".join(f"({k})" for k in keys)
+                              for why, keys in _by_reason(cells["refused"]).items())
+                  + "); armplan plans no motion to "
+                  + (", ".join(f"({k}): {v}" for k, v in cells["ours_unplanned"].items())
+                     or "none")
+                  + f"; of the {cells['compared']} both execute, the report's path collides at "
                   f"{len(cells['report_collides'])} "
                   f"({', '.join(str(tuple(c)) for c in cells['report_collides']) or 'none'}). "
                   f"Executed time, median / p95: report {report_s['median']:.2f} / "
