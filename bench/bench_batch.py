@@ -20,6 +20,7 @@ import statistics
 import time
 from typing import Any
 
+from bench.reference import cpu_s, reference_cpu_s
 from planner.batch import clear_planner_cache, deterministic, plan_map, plan_pairs
 from scenes import DEFAULT_SCENE
 
@@ -27,13 +28,15 @@ from scenes import DEFAULT_SCENE
 def _run(kind: str, scene: str, workers: int | None, scheduler: str | None,
          cold: bool, repeat: int) -> tuple[dict[str, Any], dict[str, Any]]:
     batch = plan_map if kind == "map" else plan_pairs
-    walls, result = [], {}
+    walls, ratios, result = [], [], {}
     for _ in range(repeat):
         if cold:
             clear_planner_cache()
-        started = time.perf_counter()
+        reference = reference_cpu_s()
+        started, cpu = time.perf_counter(), cpu_s()
         result = batch(scene, workers=workers, scheduler=scheduler, progress=False)
         walls.append(time.perf_counter() - started)
+        ratios.append((cpu_s() - cpu) / reference)
     timing, summary = result["timing"], result["summary"]
     row = {
         "kind": kind,
@@ -47,6 +50,9 @@ def _run(kind: str, scene: str, workers: int | None, scheduler: str | None,
         "planned": (sum(v["planned"] for k, v in summary.items() if k != "failures")
                     if kind == "map" else summary["planned"]),
         "solve_s_total": round(timing["solve_ms_total"] / 1e3, 3),
+        # this process's CPU time over the reference workload's: the whole
+        # map when it plans in this process (one worker, no pool)
+        "cpu_over_reference": statistics.median(ratios),
     }
     return row, result
 

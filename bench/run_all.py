@@ -13,7 +13,20 @@ after the other so that no two compete for the two cores:
 - ``plan``: the planner vs the report's IK + quintic, every reachable cell;
 - ``rrt``: pyroboplan RRT-Connect + shortcutting + trapezoidal timing;
 - ``timing``: TOPP-RA vs the time-optimal bound, Ruckig;
-- ``driver``: ``bench/bench_driver.py`` on the emulator, if that file exists.
+- ``driver``: ``bench/bench_driver.py`` on the emulator, if that file exists;
+- ``service``: ``bench/bench_service.py``, the planner service over loopback
+  Zenoh: its ready time and each plan's overhead over the same plan in
+  process, one client;
+- ``scaling``: the same, 1 and 2 workers loaded in turn: the cores kept
+  planning;
+- ``map``: ``bench/bench_batch.py``, the 81-cell map in this process;
+- ``replay``: ``bench/report_replay.py`` at 1 ms: the report's listing and
+  armplan's lab task, both executed on the emulated bus.
+
+Speed is gated as CPU time over a reference workload timed beside it in the
+same process (``bench/reference.py``), or as ratios within the run; what
+does not depend on the machine (counts, durations, path lengths) is gated
+just above what is seen.
 
 Every ratio is computed from figures measured in the same run. It refuses
 to run while the measured code has uncommitted changes (the doc names the
@@ -43,12 +56,23 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-SECTIONS = ("ik", "plan", "rrt", "timing", "driver")
-SECTION_TIMEOUT_S = {"ik": 300, "plan": 180, "rrt": 300, "timing": 120, "driver": 180}
+SECTIONS = ("ik", "plan", "rrt", "timing", "driver", "service", "scaling", "map", "replay")
+SECTION_TIMEOUT_S = {"ik": 300, "plan": 180, "rrt": 300, "timing": 120, "driver": 180,
+                     "service": 180, "scaling": 300, "map": 300, "replay": 300}
+SCRIPTS = {
+    "driver": ["bench/bench_driver.py"],
+    "service": ["bench/bench_service.py", "--clients", "1", "--queries", "20", "--in-process"],
+    "scaling": ["bench/bench_service.py", "--scaling", "1,2", "--rounds", "4", "--clients", "2",
+                "--queries", "8"],
+    "map": ["bench/bench_batch.py", "--workers", "1", "--no-pairs", "--repeat", "1"],
+    "replay": ["bench/report_replay.py", "--latency-ms", "1"],
+}
+"""The sections that are benchmark scripts of their own (``--json F`` added)."""
 BUDGET_S = 600.0
 DRIVER_ATTEMPTS = 3
 PRODUCT_PATHS = ("planner", "collision", "driver", "transport", "scenes", "bench/bench_plan.py",
-                 "bench/bench_driver.py")
+                 "bench/bench_driver.py", "bench/bench_service.py", "bench/bench_batch.py",
+                 "bench/report_replay.py", "bench/reference.py")
 """What the figures depend on besides the suite: listed in the report when it
 differs from the commit (several engineers work in one tree)."""
 PACKAGES = ("numpy", "scipy", "roboticstoolbox-python", "spatialmath-python", "pin", "coal",
@@ -121,12 +145,10 @@ def _machine() -> dict[str, Any]:
 
 def _spawn(name: str, out_dir: Path, paths_file: Path) -> dict[str, Any]:
     json_path = out_dir / f"{name}.json"
-    if name == "driver":
-        script = ROOT / "bench" / "bench_driver.py"
-        if not script.exists():
-            return {"status": "skipped", "reason": "bench/bench_driver.py does not exist",
-                    "wall_s": 0.0}
-        command = [sys.executable, str(script), "--json", str(json_path)]
+    if name in SCRIPTS:
+        script, *extra = SCRIPTS[name]
+        module = script.removesuffix(".py").replace("/", ".")
+        command = [sys.executable, "-m", module, *extra, "--json", str(json_path)]
     else:
         command = [sys.executable, str(Path(__file__).resolve()), "--section", name,
                    "--json", str(json_path), "--paths", str(paths_file)]
@@ -172,6 +194,8 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
             if m.get("pos_err_max_m") is not None:
                 out[f"ik.{set_name}.pos_err_max_m.{method}"] = m["pos_err_max_m"]
                 out[f"ik.{set_name}.rot_err_max_rad.{method}"] = m["rot_err_max_rad"]
+            if m.get("cpu_over_reference") is not None:
+                out[f"ik.{set_name}.cpu_over_reference.{method}"] = m["cpu_over_reference"]
             if method != "ours":
                 out[f"ik.{set_name}.us_ratio.ours/{method}"] = m["us_ratio_ours_over_peer"]
                 out[f"ik.{set_name}.peer_branches_not_in_ours.{method}"] = (
@@ -181,14 +205,21 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
         out["plan.ours.success"] = plan["ours"]["planned"] / plan["cells"]
         out["plan.ours.collision_rate"] = plan["ours"]["collision_rate"]
         out["plan.ours.plan_ms_median"] = plan["ours"]["plan_ms"]["median"]
+        out["plan.ours.cpu_over_reference"] = plan["ours"]["cpu_over_reference"]
+        out["plan.ours.duration_s_median"] = plan["ours"]["duration_s"]["median"]
+        out["plan.ours.duration_s_max"] = plan["ours"]["duration_s"]["max"]
+        out["plan.ours.path_rad_median"] = plan["ours"]["path_rad"]["median"]
+        out["plan.ours.rounds_total"] = plan["ours"]["rounds_total"]
         out["plan.ours.approach_xy_max_m"] = plan["ours"]["approach_xy_m"]["max"]
         if plan["ours"]["peak_jerk_over_limit"]["max"] is not None:
             out["plan.ours.peak_jerk_over_limit.max"] = plan["ours"]["peak_jerk_over_limit"]["max"]
         out["plan.report.collision_rate"] = plan["report"]["collision_rate"]
-        out["plan.duration_ratio.ours/report"] = plan["ratio_duration_ours_over_report"]["median"]
+        out["plan.duration_ratio.ours/quintic"] = plan["ratio_duration_ours_over_report"]["median"]
         out["plan.cells_reachable"] = plan["cells"]
         if plan.get("pick_place", {}).get("places"):
             out["plan.ours.pick_place_ms_median"] = plan["pick_place"]["plan_ms"]["median"]
+            out["plan.ours.pick_place_cpu_over_reference"] = (
+                plan["pick_place"]["cpu_over_reference"])
     rrt = _get(sections, "rrt", "result")
     if rrt:
         out["plan.rrt.success"] = rrt["success_rate"]
@@ -207,6 +238,7 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
                 out[f"timing.{key}.median"] = timing[key]["median"]
         out["timing.dense_over_bound.min"] = timing["dense_over_bound"]["min"]
         out["timing.toppra_ms.median"] = timing["toppra_ms"]["median"]
+        out["timing.toppra_cpu_over_reference"] = timing["toppra_cpu_over_reference"]
         out["timing.failures"] = len(timing["failures"])
     driver = _get(sections, "driver", "result")
     if driver:
@@ -217,6 +249,29 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
             out[f"driver.{latency}.rate_hz.driver"] = run["methods"]["driver"]["rate_hz"]
             out[f"driver.{latency}.comm_failures.driver"] = (
                 run["methods"]["driver"]["comm_failures"])
+    service = _get(sections, "service", "result")
+    if service:
+        out["service.ready_s"] = service["ready_s"]
+        out["service.overhead_ms"] = service["p50_ms"] - service["in_process_p50_ms"]
+        out["service.lost"] = service["lost"] + service["duplicated"] + service["error"]
+    scaling = _get(sections, "scaling", "result")
+    if scaling:
+        two = scaling["ratios"].get("2") or scaling["ratios"].get(2)
+        if two and two.get("planning_cores_median") is not None:
+            out["scaling.planning_cores.2_over_1"] = two["planning_cores_median"]
+    batch = _get(sections, "map", "result")
+    if batch:
+        row = batch["runs"][0]
+        out["map.planned"] = row["planned"]
+        out["map.cpu_over_reference"] = row["cpu_over_reference"]
+    replay = _get(sections, "replay", "result")
+    if replay:
+        lab, ours = replay["lab_task"]["1ms"], replay["ours"]["1ms"]
+        out["replay.lab.1ms.writes"] = lab["writes"]
+        out["replay.lab.1ms.rows_sent"] = lab["rows_sent"]
+        out["replay.lab.1ms.ours_over_report"] = ours["cycle_s"] / lab["elapsed_s"]
+        out["executed.lab.1ms.cycle_s"] = ours["cycle_s"]
+        out["executed.lab.1ms.finished"] = float(ours["status"] == "idle" and not ours["fault"])
     return out
 
 
@@ -245,7 +300,8 @@ def kept_sections(doc: Path) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--section", choices=SECTIONS[:-1], help=argparse.SUPPRESS)
+    parser.add_argument("--section", choices=[s for s in SECTIONS if s not in SCRIPTS],
+                        help=argparse.SUPPRESS)
     parser.add_argument("--json", help=argparse.SUPPRESS)
     parser.add_argument("--paths", help=argparse.SUPPRESS)
     parser.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))

@@ -28,6 +28,7 @@ from bench.peers.common import (
 )
 from bench.peers.pin_dls_ik import DlsIk
 from bench.peers.rtb_ik import FREE_YAW_MASK, FULL_MASK, RtbIk
+from bench.reference import Meter
 from planner.ik import IkStatus, solve_ik_batch
 from scenes import DEFAULT_SCENE
 from scenes.kinematics import fk, tool_down_rotation
@@ -60,9 +61,10 @@ def _ours(robot, position, rotation, repeats: int) -> dict:  # type: ignore[no-u
 
     batch = run()  # warm-up, and the result measured
     samples = []
+    meter = Meter()  # the batched call's CPU time against the reference workload
     for _ in range(repeats):
         started = time.perf_counter()
-        run()
+        meter.time(run)
         samples.append((time.perf_counter() - started) / len(position) * 1e6)
     n = len(position)
     single = []  # the same solver called with one target, as a caller with one goal does
@@ -86,6 +88,7 @@ def _ours(robot, position, rotation, repeats: int) -> dict:  # type: ignore[no-u
         "timed_targets": n,
         "us_per_target": statistics.median(samples),
         "us_note": f"one batched call, median of {repeats}",
+        "cpu_over_reference": meter.median_ratio(),
         "us_single_median": statistics.median(single),
         "single_targets": len(single),
         "solved": int(ok.sum()),

@@ -29,6 +29,7 @@ import time
 import numpy as np
 
 from bench.peers.common import approach_deviation
+from bench.reference import Meter
 from bench.stats import summary
 from collision.checker import WorldState
 from driver.moves import quintic_duration, quintic_path
@@ -56,10 +57,12 @@ PICK = (2, 2)
 """The lab totem's cell: picked and placed in every free reachable cell."""
 
 
-def _pick_and_place_ms(planner: Planner, scene: Scene, cells: list[tuple[int, int]]) -> list[float]:
+def _pick_and_place_ms(meter: Meter, planner: Planner, scene: Scene,
+                       cells: list[tuple[int, int]]) -> list[float]:
     """Wall time of ``Planner.pick_and_place`` from home, the lab totem from
     PICK to each free reachable cell and home again [ms] (every task is
-    planned against the same lab table; none is executed). The carrying
+    planned against the same lab table; none is executed; ``meter`` gets
+    their CPU time against the reference workload). The carrying
     NLPs are loaded first, outside the timing, as the home-to-cell one is."""
     planner.warm_up()
     out = []
@@ -67,7 +70,7 @@ def _pick_and_place_ms(planner: Planner, scene: Scene, cells: list[tuple[int, in
         if place == PICK or scene.totem_at(place) is not None:
             continue
         started = time.perf_counter()
-        planner.pick_and_place(scene.robot.q_home, PICK, place)
+        meter.time(planner.pick_and_place, scene.robot.q_home, PICK, place)
         out.append(1e3 * (time.perf_counter() - started))
     return out
 
@@ -85,11 +88,12 @@ def run_plan(paths_file: str) -> dict:
     checker = planner.checker
     ours = {"plan_ms": [], "duration_s": [], "collisions": 0, "failures": [],
             "stage_ms": {}, "min_clearance_m": [], "approach_xy_m": [], "approach_tilt_rad": [],
-            "peak_jerk": []}
+            "peak_jerk": [], "path_rad": [], "rounds": []}
     report = {"plan_us": [], "duration_s": [], "collisions": 0, "failures": [],
               "collided_cells": [], "min_clearance_m": [], "approach_xy_m": [],
               "approach_tilt_rad": [], "peak_jerk": []}
     ratio_duration = []
+    meter = Meter()  # the plans' CPU time, each against the reference workload
     saved: dict[str, np.ndarray] = {}
     for cell in cells:
         world = _world(scene, cell)
@@ -97,7 +101,7 @@ def run_plan(paths_file: str) -> dict:
         # --- ours
         started = time.perf_counter()
         try:
-            result = planner.plan_to_cell(robot.q_home, cell)
+            result = meter.time(planner.plan_to_cell, robot.q_home, cell)
         except Exception as error:
             ours["failures"].append(f"{cell}: {type(error).__name__}: {error}")
             result = None
@@ -106,6 +110,10 @@ def run_plan(paths_file: str) -> dict:
             trajectory = result.trajectory
             ours["plan_ms"].append(elapsed_ms)
             ours["duration_s"].append(trajectory.duration_s)
+            # the joint-space path's length (deterministic: same plan, same length)
+            ours["path_rad"].append(float(np.sum(np.linalg.norm(np.diff(trajectory.q, axis=0),
+                                                                axis=1))))
+            ours["rounds"].append(result.rounds)
             for stage, value in result.timing_ms.items():
                 ours["stage_ms"].setdefault(stage, []).append(value)
             check = checker.check_path(trajectory.q, world)
@@ -157,7 +165,8 @@ def run_plan(paths_file: str) -> dict:
         if result is not None:
             ratio_duration.append(result.trajectory.duration_s / duration)
     np.savez(paths_file, **saved)
-    pick_place_ms = _pick_and_place_ms(planner, scene, cells)
+    pick_place_meter = Meter()
+    pick_place_ms = _pick_and_place_ms(pick_place_meter, planner, scene, cells)
     n = len(cells)
     return {
         "cells": n,
@@ -165,8 +174,11 @@ def run_plan(paths_file: str) -> dict:
         "warmup_ms": warmup_ms,
         "ours": {
             "plan_ms": summary(ours["plan_ms"]),
+            "cpu_over_reference": meter.median_ratio(),
             "stage_ms": {k: summary(v) for k, v in ours["stage_ms"].items()},
             "duration_s": summary(ours["duration_s"]),
+            "path_rad": summary(ours["path_rad"]),
+            "rounds_total": int(sum(ours["rounds"])),
             "planned": len(ours["plan_ms"]),
             "failures": ours["failures"],
             "collisions": ours["collisions"],
@@ -190,7 +202,8 @@ def run_plan(paths_file: str) -> dict:
             "peak_jerk_over_limit": summary(report["peak_jerk"]),
         },
         "pick_place": {"pick": list(PICK), "places": len(pick_place_ms),
-                       "plan_ms": summary(pick_place_ms)},
+                       "plan_ms": summary(pick_place_ms),
+                       "cpu_over_reference": pick_place_meter.median_ratio()},
         "ratio_duration_ours_over_report": summary(ratio_duration),
         "ratio_plan_time_ours_over_report": (
             statistics.median(ours["plan_ms"]) * 1e3 / statistics.median(report["plan_us"])

@@ -204,7 +204,8 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
     rows = [
         row("armplan planner (IK seeds, IPOPT, collision check, timing)", ours, ours["planned"],
             ours["plan_ms"]),
-        row("lab report: IK + quintic, 51 steps", report, report["planned"],
+        row("IK + one 51-step quintic at armplan's limits (the report's idea, not its "
+            "listing: see The report's method, executed)", report, report["planned"],
             report["plan_us"], 1e-3),
     ]
     if rrt is not None:
@@ -216,10 +217,10 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
     stage = ours["stage_ms"]
     lines += ["", "Ratios (medians of per-cell ratios, or of medians where stated):", ""]
     ratio_rows = [
-        ["motion duration, armplan / lab report quintic (per cell)",
+        ["motion duration, armplan / IK + quintic (per cell)",
          _f(plan["ratio_duration_ours_over_report"]["median"]),
          _f(plan["ratio_duration_ours_over_report"]["p95"])],
-        ["planning time, armplan / lab report (medians)",
+        ["planning time, armplan / IK + quintic (medians)",
          _f(plan["ratio_plan_time_ours_over_report"]), "–"],
     ]
     if rrt is not None:
@@ -227,7 +228,7 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
             ["motion duration, armplan / pyroboplan (per cell)",
              _f(rrt["ratio_duration_ours_over_rrt"]["median"]),
              _f(rrt["ratio_duration_ours_over_rrt"]["p95"])],
-            ["motion duration, pyroboplan / lab report quintic (per cell)",
+            ["motion duration, pyroboplan / IK + quintic (per cell)",
              _f(rrt["ratio_duration_over_report"]["median"]),
              _f(rrt["ratio_duration_over_report"]["p95"])],
             ["planning time, armplan / pyroboplan (medians)",
@@ -239,7 +240,7 @@ def _plan(plan: dict[str, Any] | None, rrt: dict[str, Any] | None,
         f"armplan's planning time by stage (median ms): IK {_f(stage['ik']['median'])}, "
         f"optimize {_f(stage['optimize']['median'])}, check {_f(stage['check']['median'])}, "
         f"parameterize {_f(stage['parameterize']['median'])}; the first plan, which builds "
-        f"the NLP, took {_f(plan['warmup_ms'], 3)} ms and is not counted. The lab report's "
+        f"the NLP, took {_f(plan['warmup_ms'], 3)} ms and is not counted. The quintic's "
         "planning time is the IK and the 51-step blend only (no collision model). "
         + _pick_place_sentence(plan) +
         "Smallest clearance along the motions: armplan "
@@ -432,6 +433,52 @@ def _thresholds(rows: list[dict[str, Any]], path: Path) -> list[str]:
     return lines + _table(["metric", "value", "limit", "result"], table) + [""]
 
 
+def _service(service: dict[str, Any] | None, scaling: dict[str, Any] | None,
+             batch: dict[str, Any] | None) -> list[str]:
+    lines = ["## The service and the map", ""]
+    if service is not None:
+        lines += [
+            f"`armplan serve` over loopback Zenoh (`bench/bench_service.py`, one client, "
+            f"{service['queries_per_client']} plans home → a cell, each also planned in the "
+            f"bench's own process right after it): ready {_f(service['ready_s'])} s after its "
+            f"start; a plan's median {_f(service['p50_ms'])} ms over Zenoh against "
+            f"{_f(service['in_process_p50_ms'])} ms in process, "
+            f"{_f(service['p50_ms'] - service['in_process_p50_ms'])} ms of overhead; "
+            f"lost {service['lost']}, duplicated {service['duplicated']}, errors "
+            f"{service['error']}.", ""]
+    if scaling is not None:
+        two = scaling["ratios"].get("2") or scaling["ratios"].get(2) or {}
+        lines += [
+            f"Two workers against one, loaded in turn ({len(scaling['rounds']) // 2} rounds of "
+            f"{scaling['queries_per_load']} plans): the rate x{_f(two.get('median'))}, the cores "
+            f"kept planning x{_f(two.get('planning_cores_median'))} (the workers' CPU time over "
+            "the wall time: the figure the machine's speed does not move).", ""]
+    if batch is not None:
+        row = batch["runs"][0]
+        lines += [
+            f"The full-plan map of the lab table (`bench/bench_batch.py`, in this process, "
+            f"cold): {row['planned']} of {row['tasks']} cells planned in "
+            f"{_f(row['wall_s_median'])} s, {_f(row['cpu_over_reference'])}x the reference "
+            "workload's CPU time.", ""]
+    return lines
+
+
+def _replay(replay: dict[str, Any] | None) -> list[str]:
+    lines = ["## The report's method, executed", ""]
+    if replay is None:
+        return lines + ["The replay section did not run.", ""]
+    lab, ours = replay["lab_task"]["1ms"], replay["ours"]["1ms"]
+    return lines + [
+        "The lab task (pick (2, 2), place (9, 9)) with a 1 ms adapter latency, both executed "
+        "on the MX-28 emulator through the real dynamixel-sdk (`bench/report_replay.py`, which "
+        "replays the report's MATLAB listing line by line; the per-cell comparison is in its "
+        "own section below): the report's "
+        f"{lab['rows_sent']} rows, {lab['writes']} blocking writes and {lab['reads']} reads "
+        f"take {_f(lab['elapsed_s'])} s; armplan's task through its driver takes "
+        f"{_f(ours['cycle_s'])} s ({ours['status']}): "
+        f"{_f(ours['cycle_s'] / lab['elapsed_s'])}x the report's.", ""]
+
+
 def render(machine: dict[str, Any], sections: dict[str, dict[str, Any]],
            values: dict[str, float], thresholds: list[dict[str, Any]], total_s: float,
            budget_s: float, thresholds_path: Path) -> str:
@@ -461,5 +508,7 @@ def render(machine: dict[str, Any], sections: dict[str, dict[str, Any]],
     lines += _plan(result("plan"), result("rrt"), sections.get("rrt", {}))
     lines += _timing(result("timing"))
     lines += _driver(result("driver"), sections.get("driver", {}))
+    lines += _service(result("service"), result("scaling"), result("map"))
+    lines += _replay(result("replay"))
     lines += _thresholds(thresholds, thresholds_path)
     return "\n".join(lines).rstrip() + "\n"

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from bench.reference import Meter
 from bench.stats import summary
 from planner.exceptions import TimingFailed
 from planner.timing import GeometricPath, TimingOptions, ruckig_move, toppra_path
@@ -85,13 +86,14 @@ def run(paths_file: str) -> dict:
     plain = (dataclasses.replace(options, jerk_limited=False)
              if "jerk_limited" in names and options.jerk_limited else None)
     failures: list[str] = []
+    meter = Meter()  # TOPP-RA's CPU time per path, each against the reference workload
     for key in keys:
         path = GeometricPath(paths[key])
         if path.is_point:
             continue
         started = time.perf_counter()
         try:
-            toppra_s = toppra_path(robot, path, key, options).duration_s
+            toppra_s = meter.time(toppra_path, robot, path, key, options).duration_s
         except TimingFailed as error:
             failures.append(f"{key}: {error}")
             continue
@@ -134,5 +136,6 @@ def run(paths_file: str) -> dict:
         "acceleration_rad_s2": [float(v) for v in robot.acceleration],
         "dense_gridpoints": DENSE_GRID,
         "failures": failures,
+        "toppra_cpu_over_reference": meter.median_ratio(),
         **{k: summary(v) for k, v in rows.items()},
     }
