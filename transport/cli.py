@@ -336,11 +336,11 @@ def _cmd_credentials(args: argparse.Namespace, scene: Scene) -> int:
 
 def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
     import faulthandler
-    import signal
 
     from transport.config import announce_private, warn_if_open
     from transport.keys import Keys
     from transport.planner_service import PlannerService, ServiceOptions
+    from transport.signals import until_signal, wait
     from transport.single import PlannerClaim
     from transport.world_store import WorldStore, default_world_file
 
@@ -374,13 +374,11 @@ def _cmd_serve(args: argparse.Namespace, scene: Scene) -> int:
             ServiceOptions(workers=args.workers, max_in_flight=args.max_in_flight),
             world, claim,
         ).start()
-        done = service.ended
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: done.set())
-        print(f"armplan serve: {keys.prefix}/{{plan,ik,map,world}} and "
-              f"{keys.prefix}/command/{{plan,world}} ready", flush=True)
-        announce_private("armplan serve", settings)
-        done.wait()
+        with until_signal(service.ended) as done:
+            print(f"armplan serve: {keys.prefix}/{{plan,ik,map,world}} and "
+                  f"{keys.prefix}/command/{{plan,world}} ready", flush=True)
+            announce_private("armplan serve", settings)
+            wait(done)
         service.close()
         if service.lost_to is not None:
             raise service.lost_to

@@ -15,12 +15,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 
@@ -36,6 +33,7 @@ from scenes.model import Robot, load_robot
 from scenes.scene import load_scene
 from scenes.trajectory import Trajectory, load_trajectory
 from transport.cli_parser import StrictParser, UsageError
+from transport.signals import until_signal
 
 __all__ = ["main_driver", "main_emulator"]
 
@@ -53,23 +51,6 @@ class _BusFailed(Exception):
 def _fail(prog: str, message: str, status: int) -> int:
     print(f"{prog}: error: {message}", file=sys.stderr)
     return status
-
-
-@contextmanager
-def _until_signal() -> Iterator[threading.Event]:
-    """An event set by SIGINT or SIGTERM (handlers restored afterwards)."""
-    done = threading.Event()
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    on_main = threading.current_thread() is threading.main_thread()
-    if on_main:
-        for signum in previous:
-            signal.signal(signum, lambda *_: done.set())
-    try:
-        yield done
-    finally:
-        if on_main:
-            for signum, handler in previous.items():
-                signal.signal(signum, handler)
 
 
 def home_positions(robot: Robot) -> dict[int, int]:
@@ -298,7 +279,7 @@ def main_driver(argv: list[str]) -> int:
             check_no_placeholder(args.zenoh_config)
         robot = load_robot(args.robot)
         trajectory = load_trajectory(args.run, "--run") if args.run else None
-        with _until_signal() as done:
+        with until_signal() as done:
             if args.sim:
                 table = TableWorld.of_scene(load_scene(args.sim_scene), args.robot)
                 emulator = EmulatorProcess(EmulatorConfig(positions=home_positions(robot),
@@ -384,7 +365,7 @@ def main_emulator(argv: list[str]) -> int:
     except OSError as error:
         return _fail(prog, f"cannot open a pty: {error}", EXIT_FAILURE)
     try:
-        with _until_signal() as done:
+        with until_signal() as done:
             print(emulator.path, flush=True)
             stopper = threading.Thread(
                 target=lambda: (done.wait(), emulator.request_stop()), daemon=True

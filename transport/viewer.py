@@ -31,7 +31,6 @@ import collections
 import json
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -47,6 +46,7 @@ from scenes.scene import Scene, load_scene
 from scenes.trajectory import Trajectory, load_trajectory, trajectory_of
 from scenes.world import TotemStatus, World, WorldTotem
 from transport.cli_parser import StrictParser, UsageError
+from transport.signals import until_signal, wait
 
 __all__ = ["COLORS", "VIEW_TRAJECTORY_KEY", "ArmView", "ViewerOptions", "main", "tool_path"]
 
@@ -524,15 +524,13 @@ def main(argv: list[str]) -> int:
         threading.Thread(target=ask_world, name="world-query", daemon=True).start()
         path_key = f"{keys.prefix}/{VIEW_TRAJECTORY_KEY}"
         path_subscriber = session.declare_subscriber(path_key, on_trajectory)
-        done = threading.Event()
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: done.set())
-        print(
-            f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state} and "
-            f"{keys.world_changes}, paths from {path_key}",
-            flush=True,
-        )
-        done.wait()
+        with until_signal() as done:
+            print(
+                f"armplan view: http://{HOST}:{server.get_port()}/ following {keys.state} and "
+                f"{keys.world_changes}, paths from {path_key}",
+                flush=True,
+            )
+            wait(done)
         subscriber.undeclare()
         world_subscriber.undeclare()
         path_subscriber.undeclare()
