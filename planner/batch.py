@@ -16,7 +16,6 @@ scene's result is the same JSON whatever ran it.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -26,12 +25,12 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import as_completed
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from planner.ik import solve_ik
 from planner.plan import Planner, PlanResult
 from planner.pool import process_pool
+from planner.scene_ref import SceneLike, SceneRef, scene_digest, scene_ref
 from planner.workspace import CellReach, Reach, ik_map, ik_map_to_json
 from scenes.exceptions import ArmplanError, InvalidInput
 from scenes.scene import Cell, Scene, Totem, load_scene
@@ -56,23 +55,7 @@ DIGITS = 6
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer [s]."""
 
-SceneLike = str | Path | Scene
-
-
 # --- tasks and the per-worker planner cache --------------------------------
-
-
-@dataclass(frozen=True)
-class SceneRef:
-    """A scene as a task names it: its file, the files' digest, its totems."""
-
-    path: str
-    digest: str
-    totems: tuple[Totem, ...]
-
-    @property
-    def key(self) -> tuple[str, str, tuple[Totem, ...]]:
-        return (self.path, self.digest, self.totems)
 
 
 @dataclass(frozen=True)
@@ -87,41 +70,19 @@ _PLANNERS: dict[tuple[str, str, tuple[Totem, ...]], tuple[Planner, threading.Loc
 _CACHE_LOCK = threading.Lock()
 
 
-def _digest(scene: Scene) -> str:
-    sha = hashlib.sha256()
-    for source in (scene.source, scene.robot.source):
-        sha.update(Path(source).read_bytes())
-    return sha.hexdigest()[:16]
-
-
-def scene_ref(scene: SceneLike) -> tuple[SceneRef, Scene]:
-    """The task form of a scene file (or of a loaded scene and its totems).
-
-    A loaded :class:`Scene` is named by its ``source`` file and its totems;
-    any other in-memory change is not carried to the workers.
-    """
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    if scene.source == "<memory>" or not Path(scene.source).is_file():
-        raise InvalidInput("scene", "a batch needs a scene loaded from a file")
-    path = str(Path(scene.source).resolve())
-    return SceneRef(path, _digest(scene), scene.totems), scene
-
-
 def _planner(ref: SceneRef) -> tuple[Planner, threading.Lock]:
     """This process's planner for ``ref``, built on first use."""
     with _CACHE_LOCK:
         if ref.key not in _PLANNERS:
             scene = load_scene(ref.path)
-            if _digest(scene) != ref.digest:
+            if scene_digest(scene) != ref.digest:
                 from scenes.exceptions import ConfigError
 
                 raise ConfigError(ref.path, "scene", "this worker's copy differs from the "
                                   "file the batch was started with")
             if scene.totems != ref.totems:
                 scene = scene.with_totems(ref.totems)
-            # The forkserver's, when it built this scene's (planner.preload,
-            # imported there after this module: it imports this one).
+            # the forkserver's, when it built this scene's (planner.preload)
             from planner.preload import preloaded
 
             planner = preloaded(scene) or Planner(scene)

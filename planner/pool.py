@@ -30,6 +30,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing.connection import Connection
 from typing import Any
 
+from planner.preload import PRELOAD_CARRYING_ENV, PRELOAD_SCENE_ENV
 from scenes.exceptions import ReasonError
 from scenes.scene import Scene
 
@@ -51,13 +52,6 @@ class PlannerCrashed(ReasonError):
 
 PRELOAD = ["planner.plan", "planner.batch", "planner.preload"]
 """What the forkserver imports once, for every worker it forks."""
-PRELOAD_SCENE_ENV = "ARMPLAN_PRELOAD_SCENE"
-"""A scene file whose planner the forkserver builds once (its IK map and
-NLPs loaded, :mod:`planner.preload`): every worker forked from it starts
-with them."""
-PRELOAD_CARRYING_ENV = "ARMPLAN_PRELOAD_CARRYING"
-"""Set: the preloaded planner loads the carrying NLPs too, and every
-solver (the service's first request that needs IPOPT does not wait)."""
 
 
 def start_forkserver(scene_file: str | os.PathLike[str] | None = None,

@@ -1,8 +1,5 @@
 """Planners built once in the planner's forkserver, for every worker it forks.
 
-The forkserver imports this module after :mod:`planner.batch` (which reads
-its planners lazily: this module imports it).
-
 With ``$ARMPLAN_PRELOAD_SCENE`` set when the forkserver starts
 (:func:`planner.pool.start_forkserver`), importing this module there builds
 a :class:`~planner.plan.Planner` for that scene file: its IK map, and its
@@ -21,14 +18,20 @@ import logging
 import os
 from typing import Any
 
-from planner.pool import PRELOAD_CARRYING_ENV, PRELOAD_SCENE_ENV
+from planner.scene_ref import scene_ref
 
-__all__ = ["preloaded"]
+__all__ = ["PRELOAD_CARRYING_ENV", "PRELOAD_SCENE_ENV", "preloaded"]
 
 log = logging.getLogger(__name__)
 
+PRELOAD_SCENE_ENV = "ARMPLAN_PRELOAD_SCENE"
+"""A scene file whose planner the forkserver builds once (its IK map and
+NLPs loaded): every worker forked from it starts with them."""
+PRELOAD_CARRYING_ENV = "ARMPLAN_PRELOAD_CARRYING"
+"""Set: the preloaded planner loads the carrying NLPs too, and every
+solver (the service's first request that needs IPOPT does not wait)."""
 PLANNERS: dict[tuple[Any, ...], Any] = {}
-"""The preloaded planners, by :attr:`planner.batch.SceneRef.key`."""
+"""The preloaded planners, by :attr:`planner.scene_ref.SceneRef.key`."""
 
 
 def preloaded(scene: Any) -> Any:
@@ -38,7 +41,6 @@ def preloaded(scene: Any) -> Any:
         return None
     import pickle
 
-    from planner.batch import scene_ref
     from scenes.exceptions import ArmplanError
 
     try:
@@ -52,7 +54,6 @@ def preloaded(scene: Any) -> Any:
 
 
 def _preload(path: str, carrying: bool) -> None:
-    from planner.batch import scene_ref
     from planner.plan import Planner
 
     try:

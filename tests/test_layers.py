@@ -5,7 +5,8 @@ one way, down to ``scenes``.
         └───────► driver ───────────────────► scenes
 
 Every import counts, the lazy ones inside functions too. A new upward import
-fails here with the two modules named.
+fails here with the two modules named, and so does a cycle between modules
+(a module that, through the modules it imports, imports itself).
 """
 
 from __future__ import annotations
@@ -47,6 +48,73 @@ def upward_imports(root: Path) -> list[str]:
                             f"{package} may import only {sorted(allowed) or 'nothing of ours'}"
                         )
     return found
+
+
+def _module_imports(root: Path) -> dict[str, set[str]]:
+    """Module -> the modules of ours it imports (``from a import b`` names
+    module ``a.b`` when that is a module, else ``a``), lazy imports too."""
+    modules = {".".join(path.relative_to(root).with_suffix("").parts).removesuffix(".__init__"):
+               path for package in MAY_IMPORT for path in sorted((root / package).rglob("*.py"))}
+    graph: dict[str, set[str]] = {}
+    for module, path in modules.items():
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                targets |= {f"{node.module}.{alias.name}" if f"{node.module}.{alias.name}"
+                            in modules else node.module for alias in node.names}
+        graph[module] = {t for t in targets if t in modules and t != module}
+    return graph
+
+
+def module_cycles(root: Path) -> list[list[str]]:
+    """Every set of modules that import each other in a loop (Tarjan's
+    strongly connected components of more than one module), sorted."""
+    graph = _module_imports(root)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(module: str) -> None:
+        index[module] = low[module] = len(index)
+        stack.append(module)
+        for target in sorted(graph[module]):
+            if target not in index:
+                visit(target)
+                low[module] = min(low[module], low[target])
+            elif target in stack:
+                low[module] = min(low[module], index[target])
+        if low[module] == index[module]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == module:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for module in sorted(graph):
+        if module not in index:
+            visit(module)
+    return sorted(cycles)
+
+
+def test_no_module_imports_itself_through_others():
+    assert module_cycles(REPO) == []
+
+
+def test_a_module_cycle_is_caught_and_named(tmp_path):
+    for package in MAY_IMPORT:
+        (tmp_path / package).mkdir()
+        (tmp_path / package / "__init__.py").write_text("")
+    (tmp_path / "planner" / "a.py").write_text("from planner.b import f\n")
+    (tmp_path / "planner" / "b.py").write_text("def f():\n    from planner import c\n")
+    (tmp_path / "planner" / "c.py").write_text("import planner.a\n")
+    (tmp_path / "planner" / "d.py").write_text("from planner.a import x\n")  # into it, not in it
+    assert module_cycles(tmp_path) == [["planner.a", "planner.b", "planner.c"]]
 
 
 def test_every_import_points_down():
