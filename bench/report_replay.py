@@ -348,6 +348,12 @@ class Replay:
                                  shoulder_tick + left * LIFT_TICKS):
             self._write(2, tick)
 
+    def go(self, record: TaskRecord, name: str, q: np.ndarray) -> None:
+        """One of A.1's moves: read the positions, ``fromTraj2Man`` of the
+        joint rows ``q`` from there, ``MoveTo``."""
+        self.begin(record, name)
+        self.move_to(from_traj_to_man(q, self.read_positions()))
+
     def begin(self, record: TaskRecord, name: str) -> None:
         self._segment = Segment(name)
         record.segments.append(self._segment)
@@ -362,44 +368,25 @@ class Replay:
             if on_gripper is not None:
                 on_gripper(name)
 
-        self.begin(record, "home")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(Q_HOME, present))
+        self.go(record, "home", Q_HOME)
         grip("open")
-        self.begin(record, f"to {pick}")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(one_traj2(self.robot, pick), present))
+        self.go(record, f"to {pick}", one_traj2(self.robot, pick))
         grip("close")
-        left = -1 if in_left_region(pick) else 1
         self.begin(record, "lift")
-        present = self.read_positions()
-        self.lift(present[1], left)
-        self.begin(record, "home")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(Q_HOME, present))
-        self.begin(record, f"to {place}")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(one_traj2(self.robot, place), present))
+        self.lift(self.read_positions()[1], -1 if in_left_region(pick) else 1)
+        self.go(record, "home", Q_HOME)
+        self.go(record, f"to {place}", one_traj2(self.robot, place))
         grip("open")
         self.begin(record, "lift")
-        present = self.read_positions()
-        self.lift(present[1], 1)
-        self.begin(record, "home")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(Q_HOME, present))
+        self.lift(self.read_positions()[1], 1)
+        self.go(record, "home", Q_HOME)
 
     def visit(self, cell: Cell, record: TaskRecord) -> None:
         """Home -> the cell's grasp -> home, the report's way (A.1's steps
         without the gripper and the lift)."""
-        self.begin(record, "home")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(Q_HOME, present))
-        self.begin(record, f"to {cell}")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(one_traj2(self.robot, cell), present))
-        self.begin(record, "home")
-        present = self.read_positions()
-        self.move_to(from_traj_to_man(Q_HOME, present))
+        self.go(record, "home", Q_HOME)
+        self.go(record, f"to {cell}", one_traj2(self.robot, cell))
+        self.go(record, "home", Q_HOME)
 
 
 # -- executing it ------------------------------------------------------------

@@ -106,10 +106,14 @@ def test_no_module_imports_itself_through_others():
     assert module_cycles(REPO) == []
 
 
-def test_a_module_cycle_is_caught_and_named(tmp_path):
+def _empty_packages(root: Path) -> None:
     for package in MAY_IMPORT:
-        (tmp_path / package).mkdir()
-        (tmp_path / package / "__init__.py").write_text("")
+        (root / package).mkdir()
+        (root / package / "__init__.py").write_text("")
+
+
+def test_a_module_cycle_is_caught_and_named(tmp_path):
+    _empty_packages(tmp_path)
     (tmp_path / "planner" / "a.py").write_text("from planner.b import f\n")
     (tmp_path / "planner" / "b.py").write_text("def f():\n    from planner import c\n")
     (tmp_path / "planner" / "c.py").write_text("import planner.a\n")
@@ -122,9 +126,7 @@ def test_every_import_points_down():
 
 
 def test_an_upward_import_is_caught_and_named(tmp_path):
-    for package in MAY_IMPORT:
-        (tmp_path / package).mkdir()
-        (tmp_path / package / "__init__.py").write_text("")
+    _empty_packages(tmp_path)
     (tmp_path / "scenes" / "model.py").write_text("def f():\n    from planner.plan import P\n")
     (tmp_path / "driver" / "bus.py").write_text("import transport.keys\nfrom scenes import x\n")
     assert upward_imports(tmp_path) == [
