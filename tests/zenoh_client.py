@@ -30,6 +30,10 @@ def client_session(connect: list[str], user: str | None = None,
     config.insert_json5("mode", '"client"' if pinned else '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(connect))
+    # A test opens its sessions while the processes start: retry a socket
+    # that does not listen yet every 0.1-0.5 s, not Zenoh's 1-4 s.
+    config.insert_json5("connect/retry", json.dumps(
+        {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}))
     if user is not None:
         config.insert_json5("transport/auth/usrpwd",
                             json.dumps({"user": user, "password": password}))

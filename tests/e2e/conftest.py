@@ -170,6 +170,11 @@ def live_stack(workdir: Path, world_file: Path | None = None
     client = client_session([running.planner_ep, running.driver_ep])
     try:
         wait_linked(running)
+        # The client opened before the sockets listened: its own links come
+        # up on Zenoh's retries, and a query before them finds no queryable
+        # and returns no reply at once (seen on a loaded machine).
+        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(client),
+                 90.0, "the client linked to both", running)
         yield running, client
     finally:
         client.close()

@@ -95,6 +95,8 @@ def _secured(workdir: Path, strip: str | None) -> Iterator[tuple[Stack, dict[str
         f"{PREFIX}/state", lambda s: watch.states.append(json.loads(s.payload.to_bytes())))
     try:
         wait_linked(stack, "observer", passwords["observer"])
+        wait_for(lambda: {f"{PREFIX}/alive/planner", f"{PREFIX}/alive/driver"} <= alive(session),
+                 90.0, "the commander linked to both", stack)
         wait_for(lambda: watch.states and watch.states[-1]["status"] == "idle", 60.0,
                  "the driver idle", stack)
         yield stack, passwords, watch
