@@ -1,8 +1,9 @@
 """The lab report's method, replayed as its MATLAB listing does it, executed
 on the emulated bus.
 
-Not a test: ``python -m bench.report_replay [--latency-ms 0 1] [--cells]
-[--json F]``. The listing (the report's appendix A) is followed line by line:
+Not a test: ``python bench/report_replay.py [--latency-ms 0 1] [--cells]
+[--json F] [--doc docs/benchmarks.md]`` (or ``python -m bench.report_replay``).
+The listing (the report's appendix A) is followed line by line:
 
 - **A.1 Main**: read the six positions; go home; ``actionGripper('Open')``;
   read; ``oneTraj2`` to the pick cell; ``MoveTo``; ``actionGripper('close')``;
@@ -70,6 +71,7 @@ import argparse
 import contextlib
 import json
 import math
+import sys
 import tempfile
 import threading
 import time
@@ -79,6 +81,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `python bench/report_replay.py`
 
 from bench.sections import describe, provenance, section, write_section
 from bench.stats import summary
