@@ -65,8 +65,10 @@ __all__ = [
     "BusReadout",
     "ServoReading",
     "ServoSpec",
+    "alarm_shutdown",
     "servo_specs",
     "speed_units",
+    "torque_limit_units",
 ]
 
 log = logging.getLogger(__name__)
@@ -110,6 +112,18 @@ GRIPPER_SHUTDOWN = ErrorBit.OVERHEATING
 there (a totem wider than its figure, pressed past the torque limit) keeps
 the torque on, at the limit: the servo reports it and the totem stays held,
 where the factory's 36 would open the fingers and drop it."""
+
+
+def alarm_shutdown(name: str) -> ErrorBit:
+    """The Alarm Shutdown setup writes to the servo named ``name`` (a
+    joint's, or :data:`GRIPPER`): the errors after which it cuts its own
+    torque."""
+    return GRIPPER_SHUTDOWN if name == GRIPPER else JOINT_SHUTDOWN
+
+
+def torque_limit_units(fraction: float) -> int:
+    """Torque Limit (register 34) for ``fraction`` of the maximum torque."""
+    return round(MX28.torque_limit.hi * fraction)
 
 
 @dataclass(frozen=True)
@@ -394,9 +408,7 @@ class Bus:
             for register, volts in ((MX28.min_voltage_limit, self.robot.servo.min_voltage_v),
                                     (MX28.max_voltage_limit, self.robot.servo.max_voltage_v)):
                 self._write_if_different(spec.servo_id, register, round(volts / VOLTAGE_UNIT_V))
-            shutdown = (GRIPPER_SHUTDOWN if spec.servo_id == self.robot.gripper.servo_id
-                        else JOINT_SHUTDOWN)
-            self._write_if_different(spec.servo_id, MX28.shutdown, int(shutdown))
+            self._write_if_different(spec.servo_id, MX28.shutdown, int(alarm_shutdown(spec.name)))
             if self.options.write_angle_limits:
                 self._write_if_different(spec.servo_id, MX28.cw_angle_limit, spec.tick_min)
                 self._write_if_different(spec.servo_id, MX28.ccw_angle_limit, spec.tick_max)
@@ -424,7 +436,7 @@ class Bus:
         # under it without stalling into the overload alarm.
         gripper = self.robot.gripper
         for spec in self.servos:
-            limit = (round(MX28.torque_limit.hi * gripper.torque_limit)
+            limit = (torque_limit_units(gripper.torque_limit)
                      if spec.servo_id == gripper.servo_id
                      else self._again(self.read, spec.servo_id, MX28.max_torque))
             self._write_if_different(spec.servo_id, MX28.torque_limit, limit)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from driver.bus import Bus, again
+from driver.bus import Bus, again, torque_limit_units
 from driver.calibrate import (
     Ask,
     CalibrationError,
@@ -32,7 +32,7 @@ from driver.calibrate import (
     _settle,
     _torque,
 )
-from driver.control_table import LOAD_UNIT, MX28, decode_signed_magnitude
+from driver.control_table import MX28
 from scenes.model import GRIP_LOAD_MARGIN, Robot
 
 __all__ = ["GripperMeasurement", "measure_gripper", "rewrite_grip_text"]
@@ -84,7 +84,7 @@ def measure_gripper(bus: Bus, robot: Robot, ask: Ask, totem_width_m: float,
         raise CalibrationError("gripper", f"a {1e3 * totem_width_m:.1f} mm totem does not fit "
                                f"between the fingers ({1e3 * gripper.closed_width_m:.1f}-"
                                f"{1e3 * gripper.open_width_m:.1f} mm)")
-    again(n, bus.write, sid, MX28.torque_limit, round(MX28.torque_limit.hi * gripper.torque_limit))
+    again(n, bus.write, sid, MX28.torque_limit, torque_limit_units(gripper.torque_limit))
     again(n, bus.write, sid, MX28.goal_position, again(n, bus.read, sid, MX28.present_position))
     _torque(bus, True, [sid], n)
     try:
@@ -95,7 +95,7 @@ def measure_gripper(bus: Bus, robot: Robot, ask: Ask, totem_width_m: float,
                      "open fingers and hold it there; press Enter when it is. "))
         goal = gripper.tick_for_width(totem_width_m - gripper.squeeze_m)
         on_totem = _go(bus, sid, goal, options)
-        load = LOAD_UNIT * abs(decode_signed_magnitude(again(n, bus.read, sid, MX28.present_load)))
+        load = abs(again(n, bus.read_state).by_id(sid).load)
         _go(bus, sid, gripper.open_tick, options)
     finally:
         _torque(bus, False, [sid], n)

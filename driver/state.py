@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 from dynamixel_sdk import robotis_def
 
-from driver.bus import GRIPPER, ServoReading
+from driver.bus import GRIPPER, JOINT_SHUTDOWN, ServoReading, alarm_shutdown
 from driver.exceptions import CommError, PortUnavailable, ServoError
+from driver.protocol1 import error_names
 from driver.replies import ReplyCounts
 from scenes.exceptions import ArmplanError
 from scenes.model import Robot
@@ -75,6 +76,7 @@ class Fault:
     ) -> Fault:
         """The fault an error stands for."""
         servo_id = getattr(error, "servo_id", None)
+        joint = joint_name(servo_id)
         errors: tuple[str, ...] = ()
         comm_code = None
         if isinstance(error, PortUnavailable):
@@ -95,7 +97,7 @@ class Fault:
             cause = "bus_lost"
             message = (f"{error}: the supply dipped out of the servos' voltage range; a dip "
                        "can leave servos limp or rebooted; check the arm and what it held")
-        elif joint_name(servo_id) == GRIPPER and errors == ("overload",):
+        elif joint == GRIPPER and errors == ("overload",):
             message = (f"{error}: the gripper presses past its torque limit (what it holds is "
                        "wider than its figure?) and keeps holding it: its Alarm Shutdown "
                        "leaves overload out; check what it holds, then reset")
@@ -103,7 +105,7 @@ class Fault:
             cause=cause,
             message=message,
             servo_id=servo_id,
-            joint=joint_name(servo_id),
+            joint=joint,
             errors=errors,
             comm_code=comm_code,
             code=error.code,
@@ -149,14 +151,14 @@ class Fault:
 
     @property
     def cuts_torque(self) -> bool:
-        """Whether the executor turns the faulted servo's torque off: the
-        errors of :data:`TORQUE_OFF_ERRORS`, except an overload on the
-        gripper, which keeps holding what it holds (its Alarm Shutdown,
-        ``driver.bus.GRIPPER_SHUTDOWN``, leaves overload out too)."""
-        errors = set(self.errors) & set(TORQUE_OFF_ERRORS)
-        if self.joint == GRIPPER:
-            errors.discard("overload")
-        return self.servo_id is not None and bool(errors)
+        """Whether the executor turns the faulted servo's torque off: an
+        input-voltage alarm, or an error the servo's own Alarm Shutdown
+        cuts its torque for (:func:`driver.bus.alarm_shutdown`: not an
+        overload on the gripper, which keeps holding what it holds)."""
+        if self.servo_id is None:
+            return False
+        cut = {"input_voltage", *error_names(alarm_shutdown(self.joint or ""))}
+        return bool(cut & set(self.errors))
 
     def to_json(self) -> dict[str, Any]:
         to_clear = "clears by itself once every servo answers cleanly"
@@ -179,10 +181,11 @@ class Fault:
         }
 
 
-TORQUE_OFF_ERRORS = ("input_voltage", "overheating", "overload")
-"""Error bits after which a servo's torque is turned off (the firmware's
-default Shutdown byte, 36, already does it for overheating and overload),
-and stays off until a reset."""
+TORQUE_OFF_ERRORS = ("input_voltage", *error_names(JOINT_SHUTDOWN))
+"""Error bits after which a joint's torque is cut (its Alarm Shutdown, 36,
+and the driver for a dipped supply) and stays off: the fault waits for a
+person's reset. The gripper waits too, its torque kept on an overload
+(:attr:`Fault.cuts_torque`)."""
 
 
 @dataclass(frozen=True)
