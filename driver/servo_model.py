@@ -33,7 +33,7 @@ from driver.control_table import (
     factory_table,
 )
 from driver.protocol1 import ErrorBit
-from scenes.model import hold_error_ticks
+from scenes.model import hold_error_ticks, torque_fraction
 
 __all__ = ["MotionModel", "ServoModel"]
 
@@ -263,7 +263,7 @@ class ServoModel:
         error = self.stop_below - self.value(MX28.goal_position)
         if error <= 0.0 or self.position_tick > self.stop_below + 0.5:
             return 0.0
-        return (self.value(MX28.p_gain) / 8.0) * error / 1024.0
+        return float(torque_fraction(error, self.value(MX28.p_gain)))
 
     def _press(self, elapsed: float) -> None:
         """Count how long the demand exceeds Torque Limit; overload after

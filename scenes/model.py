@@ -96,6 +96,13 @@ def hold_error_ticks(torque_fraction: Any, p_gain: float) -> Any:
     return torque_fraction * 1024.0 * 8.0 / p_gain
 
 
+def torque_fraction(error_ticks: Any, p_gain: float) -> Any:
+    """The fraction of its stall torque an MX-28's proportional term gives
+    at ``error_ticks`` of position error: the inverse of
+    :func:`hold_error_ticks`."""
+    return error_ticks * p_gain / (8.0 * 1024.0)
+
+
 @dataclass(frozen=True)
 class Gripper:
     """The gripper servo: its id, open and closed ticks, actuation time,
@@ -152,10 +159,10 @@ class Gripper:
     def press_load(self, p_gain: int) -> float:
         """The Present Load (fraction of the maximum) a close on a totem
         gives: the proportional term over ``squeeze_m`` of error at
-        ``p_gain`` (the model of :func:`hold_error_ticks`, which the
-        emulator follows), capped by the torque limit."""
+        ``p_gain`` (:func:`torque_fraction`, which the emulator follows),
+        capped by the torque limit."""
         ticks = abs(self.tick_at(self.squeeze_m) - self.tick_at(0.0))
-        return min(self.torque_limit, ticks * p_gain / (8.0 * 1024.0))
+        return min(self.torque_limit, torque_fraction(ticks, p_gain))
 
     def grip_load_threshold(self, p_gain: int) -> float:
         """The least Present Load that says the fingers press on something:
