@@ -43,6 +43,15 @@ from transport.driver_cli import home_positions
 FILED = Path(__file__).resolve().parent / "data" / "lab_task_ffc2509.json.gz"
 
 
+def lab_emulator(scene: Scene, folder: Path, adapter_latency_s: float = 0.0) -> EmulatorProcess:
+    """The MX-28 emulator in its own process, the arm at home with the
+    gripper open, its table holding the scene's totems, its pty linked in
+    ``folder``; the adapter adds ``adapter_latency_s`` to every reply."""
+    return EmulatorProcess(EmulatorConfig(
+        positions=home_positions(scene.robot), link=str(folder / "ttyDXL"),
+        world=TableWorld.of_scene(scene), adapter_latency_s=adapter_latency_s))
+
+
 def execute_all(scene: Scene, trajectories: list[Trajectory],
                 adapter_latency_s: float = 0.0) -> list[dict[str, Any]]:
     """Execute ``trajectories`` one after the other on one fresh emulated bus
@@ -52,9 +61,7 @@ def execute_all(scene: Scene, trajectories: list[Trajectory],
     robot = scene.robot
     out = []
     with tempfile.TemporaryDirectory(prefix="armplan-bench-") as tmp:
-        emulator = EmulatorProcess(EmulatorConfig(
-            positions=home_positions(robot), link=str(Path(tmp) / "ttyDXL"),
-            world=TableWorld.of_scene(scene), adapter_latency_s=adapter_latency_s))
+        emulator = lab_emulator(scene, Path(tmp), adapter_latency_s)
         options = ExecutorOptions(bus=BusOptions(
             latency_timer_ms=max(BusOptions().latency_timer_ms, 2e3 * adapter_latency_s)))
         executor = Executor(robot, emulator.path, options)

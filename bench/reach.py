@@ -32,8 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import sections
 from bench.report_replay import (
-    OPEN_TICK,
     from_traj_to_man,
+    home_present,
     one_traj2,
     refused_by_check_mot_lim,
     report_ik,
@@ -50,7 +50,7 @@ LIMITS_DEG = (0.0, 10.0, 15.0, 20.0, 25.0)
 
 def _report_method(planner: Planner, scene: Scene) -> dict[str, int]:
     robot = scene.robot
-    home = [int(t) for t in robot.to_ticks(robot.q_home)] + [OPEN_TICK]
+    home = home_present(robot)
     ik, valid = 0, 0
     for cell in scene.cells:
         if cell == scene.robot_cell:

@@ -84,13 +84,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `python bench/report_replay.py`
 
+from bench.bench_executed import execute, execute_all, lab_emulator
 from bench.sections import describe, provenance, section, write_section
 from bench.stats import summary
 from collision.checker import CollisionChecker, WorldState
 from driver.control_table import MX28
-from driver.emulator import EmulatorConfig
 from driver.emulator_process import EmulatorProcess
-from driver.table_world import TableWorld
 from planner.ik import solve_ik
 from scenes import DEFAULT_SCENE
 from scenes.exceptions import ArmplanError
@@ -415,12 +414,6 @@ def _at_rest(emulator: EmulatorProcess) -> bool:
     return all(abs(emulator.state(i)["velocity_tick_s"]) < REST_TICKS_S for i in range(1, 7))
 
 
-def _emulator(scene: Scene, latency_s: float, folder: str) -> EmulatorProcess:
-    return EmulatorProcess(EmulatorConfig(
-        positions=home_positions(scene.robot), link=str(Path(folder) / "ttyREPORT"),
-        adapter_latency_s=latency_s, world=TableWorld.of_scene(scene)))
-
-
 def _torque_on(emulator: EmulatorProcess) -> None:
     """The arm powered and holding (the report's had been): torque on."""
     for servo_id in range(1, 7):
@@ -433,7 +426,7 @@ def session(scene: Scene, latency_s: float) -> Iterator[tuple[EmulatorProcess, R
     ``latency_s`` to every reply), the arm at home with torque on, and the
     replay's port on it."""
     with tempfile.TemporaryDirectory(prefix="armplan-report-") as folder:
-        emulator = _emulator(scene, latency_s, folder)
+        emulator = lab_emulator(scene, Path(folder), latency_s)
         replay = Replay(scene.robot, emulator.path)
         try:
             _torque_on(emulator)
@@ -493,10 +486,16 @@ def execute_visits(scene: Scene, latency_s: float, cells: list[Cell]) -> list[Ta
                 for cell in cells]
 
 
+def home_present(robot: Robot) -> list[int]:
+    """A.4's ``PresentPos`` of the arm at home, the gripper open: servos 1-6."""
+    positions = home_positions(robot)
+    return [positions[servo_id] for servo_id in sorted(positions)]
+
+
 def refused_by_check_mot_lim(robot: Robot, cell: Cell) -> str | None:
     """A.6 ``checkMotLim`` on the route from home: the joint and row it
     stops at (the report's method refuses the cell), or None."""
-    present = [int(t) for t in robot.to_ticks(robot.q_home)] + [OPEN_TICK]
+    present = home_present(robot)
     try:
         rows = one_traj2(robot, cell)
     except ArmplanError as error:  # no branch within the limits: A.6 stops at its angles
@@ -597,7 +596,6 @@ def our_visits(scene: Scene, cells: list[Cell]) -> tuple[dict[Cell, list[Traject
 def compare_cells(scene: Scene, latency_s: float) -> dict[str, Any]:
     """Every cell both reach, home -> cell -> home: the report's way (where
     its checkMotLim lets it) against armplan's, both executed."""
-    from bench.bench_executed import execute_all
     from planner.plan import Planner
     from planner.workspace import Reach
 
@@ -651,7 +649,6 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, Any] = {"lab_task": {}, "ours": {}, "transactions": {}}
     top = scene.totem_at(pick)
     assert top is not None
-    from bench.bench_executed import execute
     from planner.plan import Planner
 
     task = Planner(scene).pick_and_place(scene.robot.q_home, pick, place).trajectory

@@ -256,7 +256,7 @@ def metrics(sections: dict[str, dict[str, Any]], total_s: float) -> dict[str, fl
         out["service.lost"] = service["lost"] + service["duplicated"] + service["error"]
     scaling = _get(sections, "scaling", "result")
     if scaling:
-        two = scaling["ratios"].get("2") or scaling["ratios"].get(2)
+        two = scaling["ratios"].get("2")  # (JSON: the worker counts are strings)
         if two and two.get("planning_cores_median") is not None:
             out["scaling.planning_cores.2_over_1"] = two["planning_cores_median"]
     batch = _get(sections, "map", "result")

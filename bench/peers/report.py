@@ -447,7 +447,7 @@ def _service(service: dict[str, Any] | None, scaling: dict[str, Any] | None,
             f"lost {service['lost']}, duplicated {service['duplicated']}, errors "
             f"{service['error']}.", ""]
     if scaling is not None:
-        two = scaling["ratios"].get("2") or scaling["ratios"].get(2) or {}
+        two = scaling["ratios"].get("2", {})
         lines += [
             f"Two workers against one, loaded in turn ({len(scaling['rounds']) // 2} rounds of "
             f"{scaling['queries_per_load']} plans): the rate x{_f(two.get('median'))}, the cores "
