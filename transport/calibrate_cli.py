@@ -199,22 +199,21 @@ def main(argv: list[str], ask: Ask | None = None) -> int:
                   f"(largest gap {found.max_gap_rad:.4f} rad over {found.cycles} cycles, "
                   "no lead)")
             new_text = rewrite_lag_text(robot_path.read_text(), max(0.0, found.lag_s))
-        elif args.gripper:
-            bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
-            bus.open()
-            width = args.totem_width_m or _lab_totem_width()
-            found = measure_gripper(bus, robot, _placing(ask, emulator, robot, width), width)
-            _report_gripper(found)
-            new_text = rewrite_grip_text(robot_path.read_text(), found.min_grip_load)
         else:
             bus = Bus(robot, port, BusOptions(latency_timer_ms=args.latency_ms))
             bus.open()
-            options = CalibrationOptions(check_signs=not args.no_sign_check)
-            result = calibrate(bus, robot, ask, options)
-            _report(robot, result)
-            new_text = rewrite_robot_text(
-                robot_path.read_text(), robot.joint_names, result.new_offsets, result.new_signs
-            )
+            if args.gripper:
+                width = (_lab_totem_width() if args.totem_width_m is None
+                         else args.totem_width_m)
+                found = measure_gripper(bus, robot, _placing(ask, emulator, robot, width), width)
+                _report_gripper(found)
+                new_text = rewrite_grip_text(robot_path.read_text(), found.min_grip_load)
+            else:
+                options = CalibrationOptions(check_signs=not args.no_sign_check)
+                result = calibrate(bus, robot, ask, options)
+                _report(robot, result)
+                new_text = rewrite_robot_text(robot_path.read_text(), robot.joint_names,
+                                              result.new_offsets, result.new_signs)
         _offer(robot_path, out, new_text, args.yes, ask)
         return EXIT_OK
     except CalibrationError as error:
